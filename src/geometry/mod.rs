@@ -1,0 +1,10 @@
+//! Cameras and triangulation, in f64 with nalgebra.
+
+pub mod camera;
+pub mod triangulate;
+
+pub use camera::{Camera, CameraError, Intrinsics, Projection, Ray};
+pub use triangulate::{
+    HeatmapView, RobustPoint, TriangulationConfig, TriangulationError, intersect_rays,
+    triangulate_heatmaps, triangulate_points,
+};

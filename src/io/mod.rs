@@ -1,0 +1,264 @@
+//! Calibration files: tack's own JSON, COLMAP text models and NeRF/Blender `transforms.json`, all
+//! read into one [`Calibration`] of named cameras in tack's convention (OpenCV axes, pixel centres
+//! at integers, `world_from_camera` poses).
+//!
+//! Parsing works on text so that the browser can use it; [`load_calibration`] (native only) adds
+//! the file system: a path to a file or folder, its format recognised from the content.
+
+mod colmap;
+mod tack_json;
+mod transforms;
+
+pub use colmap::parse_colmap;
+pub use tack_json::{parse_tack_json, to_tack_json};
+pub use transforms::parse_transforms;
+
+use nalgebra::{Isometry3, Matrix3, Matrix4, Rotation3, Translation3, UnitQuaternion};
+
+use crate::geometry::camera::{Camera, CameraError};
+
+/// A camera and the name observations refer to it by.
+#[derive(Debug, Clone, PartialEq)]
+pub struct NamedCamera {
+    /// Our JSON's `name`, COLMAP's image NAME, or a frame's `file_path`.
+    pub name: String,
+    /// The calibrated camera.
+    pub camera: Camera,
+}
+
+/// The cameras of a calibration file, in file order, with names unique.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Calibration {
+    /// The cameras.
+    pub cameras: Vec<NamedCamera>,
+    /// What was read but not used (e.g. lens distortion), one sentence each.
+    pub warnings: Vec<String>,
+}
+
+impl Calibration {
+    /// The camera with this name.
+    pub fn get(&self, name: &str) -> Option<&Camera> {
+        self.cameras
+            .iter()
+            .find(|c| c.name == name)
+            .map(|c| &c.camera)
+    }
+
+    /// Adds a camera, refusing a name already present.
+    fn push(&mut self, file: &str, field: String, named: NamedCamera) -> Result<(), CalibError> {
+        if self.get(&named.name).is_some() {
+            return Err(CalibError::Field {
+                file: file.into(),
+                field,
+                message: format!("camera name {:?} appears twice", named.name),
+            });
+        }
+        self.cameras.push(named);
+        Ok(())
+    }
+}
+
+/// The calibration formats tack reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Format {
+    /// tack's JSON (`{"cameras": [...]}`, see `tack_json`).
+    Tack,
+    /// NeRF/Blender `transforms.json`.
+    Transforms,
+    /// COLMAP text model (`cameras.txt` + `images.txt`).
+    Colmap,
+}
+
+/// A malformed or unreadable calibration, naming the file and the line or field at fault.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum CalibError {
+    /// The file could not be read.
+    #[error("{file}: {message}")]
+    Io {
+        /// File or folder.
+        file: String,
+        /// What went wrong.
+        message: String,
+    },
+    /// The text is not valid JSON, or lacks a required field.
+    #[error("{file}: line {line}, column {column}: {message}")]
+    Json {
+        /// File name.
+        file: String,
+        /// 1-based line.
+        line: usize,
+        /// 1-based column.
+        column: usize,
+        /// serde_json's description.
+        message: String,
+    },
+    /// A line of a text format is malformed.
+    #[error("{file}: line {line}: {message}")]
+    Line {
+        /// File name.
+        file: String,
+        /// 1-based line.
+        line: usize,
+        /// What is wrong with it.
+        message: String,
+    },
+    /// A field holds an unusable value.
+    #[error("{file}: {field}: {message}")]
+    Field {
+        /// File name.
+        file: String,
+        /// Path of the field, e.g. `cameras[2].fx`.
+        field: String,
+        /// What is wrong with it.
+        message: String,
+    },
+    /// The content matches no format tack reads.
+    #[error(
+        "{file}: not a calibration tack reads (expected tack JSON with \"cameras\", a transforms.json with \"frames\", or a COLMAP cameras.txt + images.txt)"
+    )]
+    UnknownFormat {
+        /// File name.
+        file: String,
+    },
+}
+
+impl CalibError {
+    fn json(file: &str, e: &serde_json::Error) -> Self {
+        CalibError::Json {
+            file: file.into(),
+            line: e.line(),
+            column: e.column(),
+            message: e.to_string(),
+        }
+    }
+
+    fn field(file: &str, field: impl Into<String>, message: impl Into<String>) -> Self {
+        CalibError::Field {
+            file: file.into(),
+            field: field.into(),
+            message: message.into(),
+        }
+    }
+}
+
+/// Parses a JSON calibration (tack's or `transforms.json`), telling them apart by their keys.
+/// `image_size` supplies the size of a frame's image when a `transforms.json` omits `w`/`h`.
+pub fn parse_json(
+    file: &str,
+    text: &str,
+    image_size: &dyn Fn(&str) -> Option<(u32, u32)>,
+) -> Result<Calibration, CalibError> {
+    let value: serde_json::Value =
+        serde_json::from_str(text).map_err(|e| CalibError::json(file, &e))?;
+    match detect_json(&value) {
+        Some(Format::Tack) => parse_tack_json(file, text),
+        Some(Format::Transforms) => parse_transforms(file, text, image_size),
+        _ => Err(CalibError::UnknownFormat { file: file.into() }),
+    }
+}
+
+fn detect_json(value: &serde_json::Value) -> Option<Format> {
+    let object = value.as_object()?;
+    if object.contains_key("frames") {
+        Some(Format::Transforms)
+    } else if object.contains_key("cameras") {
+        Some(Format::Tack)
+    } else {
+        None
+    }
+}
+
+/// Reads a calibration from a path: a tack JSON file, a `transforms.json`, a COLMAP text model's
+/// folder, or its `cameras.txt`/`images.txt` (the other file is looked up beside it). A
+/// `transforms.json` without `w`/`h` takes each frame's size from its image file.
+#[cfg(not(target_arch = "wasm32"))]
+pub fn load_calibration(path: &std::path::Path) -> Result<Calibration, CalibError> {
+    use std::path::Path;
+    let shown = path.display().to_string();
+    let read = |p: &Path| {
+        std::fs::read_to_string(p).map_err(|e| CalibError::Io {
+            file: p.display().to_string(),
+            message: e.to_string(),
+        })
+    };
+    let colmap_dir = |dir: &Path| -> Result<Calibration, CalibError> {
+        let cameras = dir.join("cameras.txt");
+        let images = dir.join("images.txt");
+        parse_colmap(
+            &cameras.display().to_string(),
+            &read(&cameras)?,
+            &images.display().to_string(),
+            &read(&images)?,
+        )
+    };
+    if path.is_dir() {
+        if path.join("cameras.txt").is_file() && path.join("images.txt").is_file() {
+            return colmap_dir(path);
+        }
+        let transforms = path.join("transforms.json");
+        if transforms.is_file() {
+            return load_calibration(&transforms);
+        }
+        return Err(CalibError::Io {
+            file: shown,
+            message: "folder holds neither cameras.txt + images.txt (COLMAP) nor transforms.json"
+                .into(),
+        });
+    }
+    let text = read(path)?;
+    if text.trim_start().starts_with('{') {
+        let base = path.parent().unwrap_or(Path::new(".")).to_path_buf();
+        let image_size = move |file_path: &str| frame_image_size(&base, file_path);
+        return parse_json(&shown, &text, &image_size);
+    }
+    let dir = path.parent().unwrap_or(Path::new("."));
+    if colmap::looks_like_colmap(&text) {
+        return colmap_dir(dir);
+    }
+    Err(CalibError::UnknownFormat { file: shown })
+}
+
+/// The size of a `transforms.json` frame's image; Blender's synthetic scenes name frames without
+/// their `.png` extension.
+#[cfg(not(target_arch = "wasm32"))]
+fn frame_image_size(base: &std::path::Path, file_path: &str) -> Option<(u32, u32)> {
+    let path = base.join(file_path);
+    image::image_dimensions(&path)
+        .or_else(|_| image::image_dimensions(path.with_extension("png")))
+        .ok()
+}
+
+/// A rigid pose from a 4×4 matrix, checking that it is one: last row `0 0 0 1`, rotation part
+/// orthonormal with determinant +1 (to `tolerance`, for files written with few digits).
+fn rigid_from_matrix(m: &Matrix4<f64>, tolerance: f64) -> Result<Isometry3<f64>, String> {
+    if m.iter().any(|v| !v.is_finite()) {
+        return Err("matrix holds NaN or infinity".into());
+    }
+    let last = m.row(3);
+    if (last - nalgebra::RowVector4::new(0.0, 0.0, 0.0, 1.0))
+        .abs()
+        .max()
+        > tolerance
+    {
+        return Err(format!("last row must be [0, 0, 0, 1], got {last}"));
+    }
+    let r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
+    let orthogonality = (r.transpose() * r - Matrix3::identity()).abs().max();
+    if orthogonality > tolerance {
+        return Err(format!(
+            "rotation part is not orthonormal (|RᵀR − I| = {orthogonality:.2e}); scaled or sheared poses are not rigid"
+        ));
+    }
+    if r.determinant() < 0.0 {
+        return Err("rotation part has determinant −1 (a reflection, not a rotation)".into());
+    }
+    let rotation = Rotation3::from_matrix(&r);
+    Ok(Isometry3::from_parts(
+        Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]),
+        UnitQuaternion::from_rotation_matrix(&rotation),
+    ))
+}
+
+fn camera_error(file: &str, field: String, e: CameraError) -> CalibError {
+    CalibError::field(file, field, e.to_string())
+}

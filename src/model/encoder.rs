@@ -1,0 +1,85 @@
+//! The task encoder `Enc(I, t) → c` (Section III-C, appendix "Network diagrams").
+//!
+//! Image and target heatmap are concatenated along channels (they are spatially aligned), a first
+//! convolution projects them to `base_channels`, and each stage applies a residual block, a ReLU
+//! and a stride-2 convolution that halves the resolution and doubles the channels. A spatial max
+//! and an MLP reduce the result to the K-dimensional embedding.
+
+use burn::config::Config;
+use burn::module::Module;
+use burn::nn::conv::Conv2d;
+use burn::nn::{Linear, LinearConfig};
+use burn::tensor::activation::relu;
+use burn::tensor::{Device, Tensor};
+
+use super::blocks::{ResidualBlock, ResidualBlockConfig, channel_schedule, conv3x3};
+
+/// Configuration of the [`Encoder`].
+#[derive(Config, Debug)]
+pub struct EncoderConfig {
+    /// Channels after the first convolution (paper: 32).
+    pub base_channels: usize,
+    /// Number of downsampling stages (paper: 5).
+    pub stages: usize,
+    /// Upper bound on channels per level.
+    pub max_channels: usize,
+    /// Embedding size K (paper: 4).
+    pub embedding_size: usize,
+    /// Hidden width of the final MLP.
+    pub mlp_hidden: usize,
+}
+
+/// One encoder stage: residual block → ReLU → stride-2 convolution.
+#[derive(Module, Debug)]
+pub struct EncoderStage {
+    residual: ResidualBlock,
+    down: Conv2d,
+}
+
+/// The task encoder.
+#[derive(Module, Debug)]
+pub struct Encoder {
+    stem: Conv2d,
+    stages: Vec<EncoderStage>,
+    mlp_hidden: Linear,
+    mlp_out: Linear,
+}
+
+impl EncoderConfig {
+    /// Builds the encoder on `device`.
+    pub fn init(&self, device: &Device) -> Encoder {
+        let channels = channel_schedule(self.base_channels, self.stages + 1, self.max_channels);
+        let stages = channels
+            .windows(2)
+            .map(|c| EncoderStage {
+                residual: ResidualBlockConfig::new(c[0]).init(device),
+                down: conv3x3(c[0], c[1], 2).init(device),
+            })
+            .collect();
+        let last = channels[self.stages];
+        Encoder {
+            stem: conv3x3(4, self.base_channels, 1).init(device),
+            stages,
+            mlp_hidden: LinearConfig::new(last, self.mlp_hidden).init(device),
+            mlp_out: LinearConfig::new(self.mlp_hidden, self.embedding_size).init(device),
+        }
+    }
+}
+
+impl Encoder {
+    /// Embeds each (image, target) pair.
+    ///
+    /// # Shapes
+    /// - `images`: `[batch, 3, H, W]`, RGB centred on zero (see [`super::Tack`])
+    /// - `targets`: `[batch, 1, H, W]`, Gaussian target heatmaps with peak 1
+    /// - output: `[batch, K]`
+    pub fn forward(&self, images: Tensor<4>, targets: Tensor<4>) -> Tensor<2> {
+        let mut x = self.stem.forward(Tensor::cat(vec![images, targets], 1));
+        for stage in &self.stages {
+            x = stage.down.forward(relu(stage.residual.forward(x)));
+        }
+        let [batch, channels, _, _] = x.dims();
+        let pooled = x.max_dims(&[2, 3]).reshape([batch, channels]);
+        self.mlp_out.forward(relu(self.mlp_hidden.forward(pooled)))
+    }
+}

@@ -1,0 +1,313 @@
+//! The TACK network: a task encoder and a conditioned decoder (Section III-C).
+//!
+//! [`TackConfig`] holds every architectural choice and is saved next to the weights, so a
+//! checkpoint always knows the network that produced it. Images enter as RGB in `[0, 1]`; the
+//! model centres them itself, so every caller feeds the same thing.
+
+pub mod blocks;
+pub mod condition;
+pub mod decoder;
+pub mod encoder;
+
+use burn::config::Config;
+use burn::module::Module;
+use burn::tensor::{Device, Tensor};
+
+pub use condition::Conditioning;
+pub use decoder::{Decoder, DecoderConfig, DecoderOutput};
+pub use encoder::{Encoder, EncoderConfig};
+
+/// Architecture of a TACK model. The defaults are the paper's network.
+#[derive(Config, Debug, PartialEq)]
+pub struct TackConfig {
+    /// Model input width in pixels (paper: 160).
+    #[config(default = 160)]
+    pub width: usize,
+    /// Model input height in pixels (paper: 120).
+    #[config(default = 120)]
+    pub height: usize,
+    /// Channels of the first level (paper: 32).
+    #[config(default = 32)]
+    pub base_channels: usize,
+    /// Downsampling stages of encoder and decoder (paper: 5).
+    #[config(default = 5)]
+    pub stages: usize,
+    /// Cap on channels per level; the paper doubles to 32·2⁵ = 1024.
+    #[config(default = 1024)]
+    pub max_channels: usize,
+    /// Embedding size K (paper: 4, appendix "Choosing the Embedding Size").
+    #[config(default = 4)]
+    pub embedding_size: usize,
+    /// Hidden width of the encoder's final MLP.
+    #[config(default = 64)]
+    pub mlp_hidden: usize,
+    /// Decoder conditioning (paper: FiLM).
+    #[config(default = "Conditioning::Film")]
+    pub conditioning: Conditioning,
+}
+
+/// A configuration that cannot build a model.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ModelError {
+    /// A size is zero or out of range.
+    #[error("invalid model config: {field} = {value} ({reason})")]
+    BadConfig {
+        /// Field name.
+        field: &'static str,
+        /// Its value.
+        value: usize,
+        /// What it must be.
+        reason: &'static str,
+    },
+}
+
+impl TackConfig {
+    /// The paper's network: base 32, 5 stages, K = 4, 160×120, FiLM.
+    pub fn paper() -> Self {
+        Self::new()
+    }
+
+    /// The size proposed for shipping (browser and 2-core training): base 16, 4 stages, channels
+    /// capped at 128, at the paper's 160×120 input.
+    pub fn compact() -> Self {
+        Self::new()
+            .with_base_channels(16)
+            .with_stages(4)
+            .with_max_channels(128)
+    }
+
+    /// Checks that the config builds a usable model.
+    pub fn validate(&self) -> Result<(), ModelError> {
+        let check = |field, value: usize, ok: bool, reason| {
+            if ok {
+                Ok(())
+            } else {
+                Err(ModelError::BadConfig {
+                    field,
+                    value,
+                    reason,
+                })
+            }
+        };
+        check(
+            "width",
+            self.width,
+            (1..=4096).contains(&self.width),
+            "1 to 4096",
+        )?;
+        check(
+            "height",
+            self.height,
+            (1..=4096).contains(&self.height),
+            "1 to 4096",
+        )?;
+        check(
+            "base_channels",
+            self.base_channels,
+            (1..=1024).contains(&self.base_channels),
+            "1 to 1024",
+        )?;
+        check(
+            "stages",
+            self.stages,
+            (1..=8).contains(&self.stages),
+            "1 to 8",
+        )?;
+        check(
+            "max_channels",
+            self.max_channels,
+            self.max_channels >= self.base_channels && self.max_channels <= 4096,
+            "base_channels to 4096",
+        )?;
+        check(
+            "embedding_size",
+            self.embedding_size,
+            (1..=1024).contains(&self.embedding_size),
+            "1 to 1024",
+        )?;
+        check(
+            "mlp_hidden",
+            self.mlp_hidden,
+            (1..=4096).contains(&self.mlp_hidden),
+            "1 to 4096",
+        )
+    }
+
+    /// Builds a randomly initialised model on `device`.
+    pub fn init(&self, device: &Device) -> Result<Tack, ModelError> {
+        self.validate()?;
+        Ok(Tack {
+            encoder: EncoderConfig::new(
+                self.base_channels,
+                self.stages,
+                self.max_channels,
+                self.embedding_size,
+                self.mlp_hidden,
+            )
+            .init(device),
+            decoder: DecoderConfig::new(
+                self.base_channels,
+                self.stages,
+                self.max_channels,
+                self.embedding_size,
+                self.conditioning,
+            )
+            .init(device),
+        })
+    }
+}
+
+/// The TACK model.
+#[derive(Module, Debug)]
+pub struct Tack {
+    /// `Enc(I, t) → c`.
+    pub encoder: Encoder,
+    /// `Dec(c, I) → p`.
+    pub decoder: Decoder,
+}
+
+/// Maps RGB in `[0, 1]` to `[−½, ½]`.
+fn centre(images: Tensor<4>) -> Tensor<4> {
+    images.sub_scalar(0.5)
+}
+
+impl Tack {
+    /// Embeds each annotation: one (image, target heatmap) pair per row.
+    ///
+    /// # Shapes
+    /// - `images`: `[n, 3, H, W]`, RGB in `[0, 1]`
+    /// - `targets`: `[n, 1, H, W]`, Gaussian targets (see [`crate::heatmap::gaussian_targets`])
+    /// - output: `[n, K]`
+    pub fn encode(&self, images: Tensor<4>, targets: Tensor<4>) -> Tensor<2> {
+        self.encoder.forward(centre(images), targets)
+    }
+
+    /// The task embedding `c = Σᵢ Enc(Iᵢ, tᵢ) / L` of Eq. 1: the mean over L annotations.
+    ///
+    /// # Shapes
+    /// - `images`: `[L, 3, H, W]`, `targets`: `[L, 1, H, W]`
+    /// - output: `[1, K]`
+    pub fn task_embedding(&self, images: Tensor<4>, targets: Tensor<4>) -> Tensor<2> {
+        self.encode(images, targets).mean_dim(0)
+    }
+
+    /// Detects the embedded point in each image.
+    ///
+    /// # Shapes
+    /// - `embedding`: `[n, K]`, or `[1, K]` to use one embedding for all images
+    /// - `images`: `[n, 3, H, W]`, RGB in `[0, 1]`
+    /// - output: heatmap and segmentation logits, `[n, 1, H, W]` each
+    pub fn decode(&self, embedding: Tensor<2>, images: Tensor<4>) -> DecoderOutput {
+        let [n, _, _, _] = images.dims();
+        let [rows, k] = embedding.dims();
+        let embedding = if rows == 1 && n > 1 {
+            embedding.expand([n, k])
+        } else {
+            embedding
+        };
+        self.decoder.forward(embedding, centre(images))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::Distribution;
+
+    fn tiny(conditioning: Conditioning) -> TackConfig {
+        TackConfig::new()
+            .with_width(20)
+            .with_height(15)
+            .with_base_channels(4)
+            .with_stages(2)
+            .with_max_channels(8)
+            .with_mlp_hidden(8)
+            .with_conditioning(conditioning)
+    }
+
+    #[test]
+    fn shapes_hold_for_every_conditioning() {
+        let dev = Device::flex();
+        for kind in [Conditioning::Film, Conditioning::Gate, Conditioning::Concat] {
+            let config = tiny(kind);
+            let model = config.init(&dev).unwrap();
+            let images = Tensor::<4>::random([3, 3, 15, 20], Distribution::Uniform(0.0, 1.0), &dev);
+            let targets =
+                Tensor::<4>::random([3, 1, 15, 20], Distribution::Uniform(0.0, 1.0), &dev);
+            assert_eq!(model.encode(images.clone(), targets.clone()).dims(), [3, 4]);
+            let c = model.task_embedding(images.clone(), targets);
+            assert_eq!(c.dims(), [1, 4]);
+            let out = model.decode(c, images);
+            assert_eq!(out.heatmap.dims(), [3, 1, 15, 20], "{kind:?}");
+            assert_eq!(out.segmentation.dims(), [3, 1, 15, 20]);
+        }
+    }
+
+    #[test]
+    fn task_embedding_is_the_mean_of_the_encodings() {
+        let dev = Device::flex();
+        let model = tiny(Conditioning::Film).init(&dev).unwrap();
+        let images = Tensor::<4>::random([3, 3, 15, 20], Distribution::Uniform(0.0, 1.0), &dev);
+        let targets = Tensor::<4>::random([3, 1, 15, 20], Distribution::Uniform(0.0, 1.0), &dev);
+        let each: Vec<f32> = model
+            .encode(images.clone(), targets.clone())
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        let mean: Vec<f32> = model
+            .task_embedding(images, targets)
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        for k in 0..4 {
+            let expected = (each[k] + each[4 + k] + each[8 + k]) / 3.0;
+            assert!((mean[k] - expected).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn the_embedding_changes_the_detection() {
+        // FiLM must make the decoder depend on c: two embeddings, two different heatmaps.
+        let dev = Device::flex();
+        let model = tiny(Conditioning::Film).init(&dev).unwrap();
+        let images = Tensor::<4>::random([1, 3, 15, 20], Distribution::Uniform(0.0, 1.0), &dev);
+        let a = model
+            .decode(Tensor::zeros([1, 4], &dev), images.clone())
+            .heatmap;
+        let b = model.decode(Tensor::ones([1, 4], &dev), images).heatmap;
+        let diff: f32 = (a - b).abs().sum().into_scalar();
+        assert!(diff > 1e-4, "{diff}");
+    }
+
+    #[test]
+    fn configs_are_validated_and_round_trip_as_json() {
+        assert!(matches!(
+            TackConfig::new().with_stages(0).init(&Device::flex()),
+            Err(ModelError::BadConfig {
+                field: "stages",
+                ..
+            })
+        ));
+        assert!(TackConfig::new().with_max_channels(8).validate().is_err());
+        let config = TackConfig::compact().with_conditioning(Conditioning::Gate);
+        let json = serde_json::to_string(&config).unwrap();
+        assert_eq!(serde_json::from_str::<TackConfig>(&json).unwrap(), config);
+        assert_eq!(TackConfig::paper().base_channels, 32);
+    }
+
+    #[test]
+    fn parameter_count_matches_a_hand_count() {
+        // Channels [4, 8, 8], K = 4, MLP hidden 8; a 3×3 conv c→d has 9cd + d parameters.
+        // Encoder: stem 4→4 (148), stage 0 res(4) 296 + down 4→8 296, stage 1 res(8) 1168 +
+        // down 8→8 584, MLP 8→8 (72) and 8→4 (36): 2600.
+        // Decoder: stem 3→4 (112) + FiLM 2·(4·4+4) (40) + res 296; down 4→8 296 + FiLM 80 + res
+        // 1168; down 8→8 584 + 80 + 1168; up (8+4)→4 436 + 40 + 296; up (8+8)→8 1160 + 80 +
+        // 1168; head 1×1 4→2 (10): 7014.
+        let model = tiny(Conditioning::Film).init(&Device::flex()).unwrap();
+        assert_eq!(model.encoder.num_params(), 2600);
+        assert_eq!(model.decoder.num_params(), 7014);
+        // Gate has one linear layer per block instead of two: 20 + 40 + 40 + 20 + 40 fewer.
+        let gate = tiny(Conditioning::Gate).init(&Device::flex()).unwrap();
+        assert_eq!(gate.decoder.num_params(), 7014 - 160);
+    }
+}

@@ -1,0 +1,250 @@
+//! `tack triangulate` end to end: the real binary on calibration files in every format.
+
+use std::path::Path;
+use std::process::Command;
+
+use nalgebra::{Point3, Vector3};
+use serde_json::Value;
+use tack::geometry::{Camera, Intrinsics};
+use tack::io::{Calibration, NamedCamera, to_tack_json};
+
+/// Four 640×480 cameras on a ring of radius 2 m, 1 m up, looking at the origin.
+fn rig() -> Calibration {
+    let k = Intrinsics {
+        fx: 600.0,
+        fy: 600.0,
+        cx: 319.5,
+        cy: 239.5,
+    };
+    let cameras = (0..4)
+        .map(|i| {
+            let a = f64::from(i) * std::f64::consts::FRAC_PI_2 + 0.3;
+            let eye = Point3::new(2.0 * a.cos(), 2.0 * a.sin(), 1.0);
+            let camera = Camera::look_at(k, 640, 480, eye, Point3::origin(), Vector3::z())
+                .unwrap()
+                .unwrap();
+            NamedCamera {
+                name: format!("cam{i}"),
+                camera,
+            }
+        })
+        .collect();
+    Calibration {
+        cameras,
+        warnings: vec![],
+    }
+}
+
+fn observations(calibration: &Calibration, truth: Point3<f64>, wrong: Option<usize>) -> String {
+    let obs: Vec<Value> = calibration
+        .cameras
+        .iter()
+        .enumerate()
+        .map(|(i, c)| {
+            let p = c.camera.project(&truth).unwrap().pixel;
+            let (x, y) = if Some(i) == wrong {
+                (30.0, 400.0)
+            } else {
+                (p.x, p.y)
+            };
+            serde_json::json!({"camera": c.name, "x": x, "y": y})
+        })
+        .collect();
+    serde_json::json!({ "observations": obs }).to_string()
+}
+
+fn run(cameras: &Path, points: &Path) -> (bool, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_tack"))
+        .args(["triangulate", "--cameras"])
+        .arg(cameras)
+        .arg("--points")
+        .arg(points)
+        .output()
+        .unwrap();
+    (
+        out.status.success(),
+        String::from_utf8(out.stdout).unwrap(),
+        String::from_utf8(out.stderr).unwrap(),
+    )
+}
+
+#[test]
+fn triangulates_from_tack_json_and_votes_out_a_wrong_camera() {
+    let dir = tempfile::tempdir().unwrap();
+    let calibration = rig();
+    let truth = Point3::new(0.05, -0.1, 0.2);
+    let cams = dir.path().join("rig.json");
+    std::fs::write(&cams, to_tack_json(&calibration)).unwrap();
+    let pts = dir.path().join("points.json");
+    std::fs::write(&pts, observations(&calibration, truth, Some(2))).unwrap();
+    let (ok, stdout, stderr) = run(&cams, &pts);
+    assert!(ok, "{stderr}");
+    let v: Value = serde_json::from_str(&stdout).unwrap();
+    let p: Vec<f64> = v["point"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|x| x.as_f64().unwrap())
+        .collect();
+    assert!(
+        (Point3::new(p[0], p[1], p[2]) - truth).norm() < 1e-6,
+        "{stdout}"
+    );
+    assert_eq!(
+        v["cameras_used"],
+        serde_json::json!(["cam0", "cam1", "cam3"])
+    );
+    assert!(v["reprojection_px"]["cam2"].as_f64().unwrap() > 50.0);
+    assert!(v["reprojection_px"]["cam0"].as_f64().unwrap() < 1e-6);
+}
+
+#[test]
+fn reads_colmap_and_transforms_json() {
+    let dir = tempfile::tempdir().unwrap();
+    let calibration = rig();
+    let truth = Point3::new(-0.1, 0.02, 0.1);
+    // COLMAP: camera_from_world poses, principal points with the top-left pixel centre at 0.5.
+    let mut cameras_txt = String::from("# Camera list\n");
+    let mut images_txt = String::from("# Image list\n");
+    let mut frames = Vec::new();
+    for (i, c) in calibration.cameras.iter().enumerate() {
+        let k = c.camera.intrinsics;
+        cameras_txt += &format!(
+            "{} PINHOLE 640 480 {} {} {} {}\n",
+            i + 1,
+            k.fx,
+            k.fy,
+            k.cx + 0.5,
+            k.cy + 0.5
+        );
+        let cw = c.camera.world_from_camera.inverse();
+        let (q, t) = (cw.rotation.quaternion(), cw.translation.vector);
+        images_txt += &format!(
+            "{} {} {} {} {} {} {} {} {} {}\n\n",
+            i + 1,
+            q.w,
+            q.i,
+            q.j,
+            q.k,
+            t.x,
+            t.y,
+            t.z,
+            i + 1,
+            c.name
+        );
+        // transforms.json: OpenGL axes (flip camera y and z).
+        let m = c.camera.world_from_camera.to_homogeneous()
+            * nalgebra::Matrix4::from_diagonal(&nalgebra::Vector4::new(1.0, -1.0, -1.0, 1.0));
+        let rows: Vec<Vec<f64>> = (0..4)
+            .map(|r| (0..4).map(|col| m[(r, col)]).collect())
+            .collect();
+        frames.push(serde_json::json!({"file_path": c.name, "transform_matrix": rows}));
+    }
+    let colmap = dir.path().join("sparse");
+    std::fs::create_dir(&colmap).unwrap();
+    std::fs::write(colmap.join("cameras.txt"), cameras_txt).unwrap();
+    std::fs::write(colmap.join("images.txt"), images_txt).unwrap();
+    let transforms = dir.path().join("transforms.json");
+    let k = calibration.cameras[0].camera.intrinsics;
+    let tj = serde_json::json!({"fl_x": k.fx, "fl_y": k.fy, "cx": 320.0, "cy": 240.0, "w": 640, "h": 480, "frames": frames});
+    std::fs::write(&transforms, tj.to_string()).unwrap();
+    let pts = dir.path().join("points.json");
+    std::fs::write(&pts, observations(&calibration, truth, None)).unwrap();
+    for cams in [colmap.clone(), colmap.join("images.txt"), transforms] {
+        let (ok, stdout, stderr) = run(&cams, &pts);
+        assert!(ok, "{}: {stderr}", cams.display());
+        let v: Value = serde_json::from_str(&stdout).unwrap();
+        let p: Vec<f64> = v["point"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| x.as_f64().unwrap())
+            .collect();
+        assert!(
+            (Point3::new(p[0], p[1], p[2]) - truth).norm() < 1e-6,
+            "{}: {stdout}",
+            cams.display()
+        );
+        assert_eq!(v["cameras_used"].as_array().unwrap().len(), 4);
+    }
+}
+
+#[test]
+fn bad_input_exits_non_zero_with_one_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let calibration = rig();
+    let cams = dir.path().join("rig.json");
+    std::fs::write(&cams, to_tack_json(&calibration)).unwrap();
+    let write = |name: &str, text: &str| {
+        let p = dir.path().join(name);
+        std::fs::write(&p, text).unwrap();
+        p
+    };
+    let good = write(
+        "good.json",
+        &observations(&calibration, Point3::origin(), None),
+    );
+    let cases = [
+        (
+            cams.clone(),
+            write(
+                "unknown.json",
+                r#"{"observations":[{"camera":"nope","x":1,"y":1},{"camera":"cam0","x":1,"y":1}]}"#,
+            ),
+            "no camera named \"nope\"",
+        ),
+        (
+            cams.clone(),
+            write(
+                "outside.json",
+                r#"{"observations":[{"camera":"cam0","x":700,"y":1},{"camera":"cam1","x":1,"y":1}]}"#,
+            ),
+            "lies outside \"cam0\"'s 640×480 image",
+        ),
+        (
+            cams.clone(),
+            write(
+                "one.json",
+                r#"{"observations":[{"camera":"cam0","x":7,"y":1}]}"#,
+            ),
+            "need at least 2 rays",
+        ),
+        (
+            cams.clone(),
+            write(
+                "twice.json",
+                r#"{"observations":[{"camera":"cam0","x":7,"y":1},{"camera":"cam0","x":7,"y":1}]}"#,
+            ),
+            "observed twice",
+        ),
+        (
+            cams.clone(),
+            write("garbage.json", "{\"observations\": ["),
+            "not a points file",
+        ),
+        (
+            write("bad_rig.json", "{\"cameras\": [{\"name\": 3}]}"),
+            good.clone(),
+            "bad_rig.json: line 1",
+        ),
+        (
+            write("other.json", "{\"hello\": 1}"),
+            good.clone(),
+            "not a calibration tack reads",
+        ),
+        (
+            dir.path().join("missing.json"),
+            good.clone(),
+            "missing.json",
+        ),
+    ];
+    for (cams, pts, expected) in cases {
+        let (ok, stdout, stderr) = run(&cams, &pts);
+        assert!(!ok, "{expected}: {stdout}");
+        assert_eq!(stderr.lines().count(), 1, "{stderr}");
+        assert!(
+            stderr.contains(expected),
+            "expected {expected:?} in {stderr:?}"
+        );
+    }
+}
