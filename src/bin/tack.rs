@@ -92,7 +92,7 @@ fn triangulate(
     inlier_px: f64,
     min_angle_deg: f64,
 ) -> Result<()> {
-    if !(inlier_px > 0.0 && min_angle_deg >= 0.0 && min_angle_deg < 90.0) {
+    if !(inlier_px > 0.0 && (0.0..90.0).contains(&min_angle_deg)) {
         bail!("--inlier-px must be positive and --min-angle-deg within [0, 90)");
     }
     let calibration = load_calibration(cameras)?;

@@ -103,10 +103,8 @@ impl Camera {
         world_from_camera: Isometry3<f64>,
     ) -> Result<Self, CameraError> {
         let Intrinsics { fx, fy, cx, cy } = intrinsics;
-        if !(fx > 0.0 && fy > 0.0 && fx.is_finite() && fy.is_finite())
-            || !cx.is_finite()
-            || !cy.is_finite()
-        {
+        let usable = fx > 0.0 && fy > 0.0 && [fx, fy, cx, cy].iter().all(|v| v.is_finite());
+        if !usable {
             return Err(CameraError::BadIntrinsics { fx, fy, cx, cy });
         }
         if width == 0 || height == 0 {

@@ -131,7 +131,7 @@ pub fn intersect_rays(
         b += projector * ray.origin.coords;
     }
     let angle_deg = parallax_deg(&a, rays.len());
-    if !(angle_deg >= config.min_ray_angle_deg) {
+    if !angle_deg.is_finite() || angle_deg < config.min_ray_angle_deg {
         return Err(TriangulationError::NearParallel {
             angle_deg,
             min_deg: config.min_ray_angle_deg,

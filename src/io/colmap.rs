@@ -92,12 +92,12 @@ pub fn parse_colmap(
             camera_from_world.inverse(),
         )
         .map_err(|e| camera_error(images_file, format!("line {}", index + 1), e))?;
-        if let Some(kind) = model.distorted {
-            if warned.insert(camera_id) {
-                calibration.warnings.push(format!(
+        if let Some(kind) = model.distorted
+            && warned.insert(camera_id)
+        {
+            calibration.warnings.push(format!(
                     "{cameras_file}: camera {camera_id} is {kind}; its lens distortion is ignored (undistort the images for exact results)"
                 ));
-            }
         }
         let name = tokens[9].trim().to_string();
         calibration.push(
