@@ -21,7 +21,6 @@ fn ring(n: usize) -> Vec<Camera> {
             let eye = Point3::new(a.cos(), a.sin(), 0.5);
             Camera::look_at(k, 160, 120, eye, Point3::origin(), Vector3::z())
                 .expect("eye differs from target")
-                .expect("valid camera")
         })
         .collect()
 }

@@ -239,8 +239,15 @@ impl Heatmap {
     }
 
     /// `KL(t̂ ‖ softmax(self))` against an unnormalised target of the same size, in f64.
-    pub fn kl_from(&self, target: &[f32]) -> f64 {
-        assert_eq!(target.len(), self.logits.len(), "target size must match");
+    pub fn kl_from(&self, target: &[f32]) -> Result<f64, HeatmapError> {
+        if target.len() != self.logits.len() {
+            return Err(HeatmapError::SizeMismatch {
+                width: self.width,
+                height: self.height,
+                expected: self.logits.len(),
+                got: target.len(),
+            });
+        }
         let log_total: f64 = self
             .logits
             .iter()
@@ -248,7 +255,7 @@ impl Heatmap {
             .sum::<f64>()
             .ln();
         let target_total: f64 = target.iter().map(|&t| f64::from(t)).sum();
-        target
+        Ok(target
             .iter()
             .zip(&self.logits)
             .filter(|(t, _)| **t > 0.0)
@@ -257,7 +264,7 @@ impl Heatmap {
                 let log_pred = f64::from(p - self.max_logit) - log_total;
                 t * (t.ln() - log_pred)
             })
-            .sum()
+            .sum())
     }
 }
 
@@ -318,7 +325,7 @@ mod tests {
         let kl = to_vec(kl_divergence(t, p));
         assert!((f64::from(kl[0]) - expected).abs() < 1e-6);
         let h = Heatmap::new(2, 1, vec![0.0, 3f32.ln()]).unwrap();
-        assert!((h.kl_from(&[1.0, 1.0]) - expected).abs() < 1e-7);
+        assert!((h.kl_from(&[1.0, 1.0]).unwrap() - expected).abs() < 1e-7);
     }
 
     #[test]
@@ -336,7 +343,7 @@ mod tests {
         let target = gaussian_target(16, 12, 6.3, 4.2, 2.0);
         let logits: Vec<f32> = target.iter().map(|t| t.max(1e-30).ln()).collect();
         let h = Heatmap::new(16, 12, logits).unwrap();
-        assert!(h.kl_from(&target).abs() < 1e-6);
+        assert!(h.kl_from(&target).unwrap().abs() < 1e-6);
     }
 
     #[test]
@@ -362,6 +369,11 @@ mod tests {
                 got: 5,
                 ..
             })
+        ));
+        let h = Heatmap::new(2, 1, vec![0.0, 0.0]).unwrap();
+        assert!(matches!(
+            h.kl_from(&[1.0]),
+            Err(HeatmapError::SizeMismatch { got: 1, .. })
         ));
         assert!(matches!(
             Heatmap::new(0, 2, vec![]),
@@ -401,7 +413,7 @@ mod tests {
             prop_assert!((f64::from(xy[0]) - x).abs() < 1e-3);
             prop_assert!((f64::from(xy[1]) - y).abs() < 1e-3);
             let kl = to_vec(kl_divergence(t, p));
-            let kl_ref = h.kl_from(&target);
+            let kl_ref = h.kl_from(&target).unwrap();
             prop_assert!((f64::from(kl[0]) - kl_ref).abs() < 1e-3 * (1.0 + kl_ref));
             let sm = h.softmax();
             prop_assert!((sm.iter().map(|&v| f64::from(v)).sum::<f64>() - 1.0).abs() < 1e-5);

@@ -11,6 +11,7 @@
 
 #![deny(missing_docs)]
 
+pub mod data;
 pub mod geometry;
 pub mod heatmap;
 pub mod io;

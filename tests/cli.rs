@@ -20,9 +20,7 @@ fn rig() -> Calibration {
         .map(|i| {
             let a = f64::from(i) * std::f64::consts::FRAC_PI_2 + 0.3;
             let eye = Point3::new(2.0 * a.cos(), 2.0 * a.sin(), 1.0);
-            let camera = Camera::look_at(k, 640, 480, eye, Point3::origin(), Vector3::z())
-                .unwrap()
-                .unwrap();
+            let camera = Camera::look_at(k, 640, 480, eye, Point3::origin(), Vector3::z()).unwrap();
             NamedCamera {
                 name: format!("cam{i}"),
                 camera,

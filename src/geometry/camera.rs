@@ -92,6 +92,9 @@ pub enum CameraError {
     /// The pose contains NaN or infinity.
     #[error("camera pose is not finite")]
     BadPose,
+    /// `look_at` got an eye on its target, or an `up` along the viewing direction.
+    #[error("look-at is undefined: eye equals target or up is parallel to the view direction")]
+    DegenerateLookAt,
 }
 
 impl Camera {
@@ -132,7 +135,6 @@ impl Camera {
     }
 
     /// A camera at `eye` looking at `target`, with `up` roughly the image's upward direction.
-    /// Returns `None` when `eye == target` or `up` is parallel to the viewing direction.
     pub fn look_at(
         intrinsics: Intrinsics,
         width: u32,
@@ -140,10 +142,15 @@ impl Camera {
         eye: Point3<f64>,
         target: Point3<f64>,
         up: Vector3<f64>,
-    ) -> Option<Result<Self, CameraError>> {
-        let z = (target - eye).try_normalize(1e-12)?;
+    ) -> Result<Self, CameraError> {
+        let z = (target - eye)
+            .try_normalize(1e-12)
+            .ok_or(CameraError::DegenerateLookAt)?;
         // Image y points down, so the camera's y axis is the opposite of `up`, made orthogonal to z.
-        let x = (-up).cross(&z).try_normalize(1e-12)?;
+        let x = (-up)
+            .cross(&z)
+            .try_normalize(1e-12)
+            .ok_or(CameraError::DegenerateLookAt)?;
         let y = z.cross(&x);
         let rotation =
             nalgebra::Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z]));
@@ -151,7 +158,7 @@ impl Camera {
             eye.coords.into(),
             nalgebra::UnitQuaternion::from_rotation_matrix(&rotation),
         );
-        Some(Self::new(intrinsics, width, height, pose))
+        Self::new(intrinsics, width, height, pose)
     }
 
     /// The camera centre in world coordinates.
@@ -282,14 +289,13 @@ mod tests {
             Point3::new(0.1, 0.2, 0.3),
             Vector3::new(0.0, -1.0, 0.0),
         )
-        .unwrap()
         .unwrap();
         let p = cam.project(&Point3::new(0.1, 0.2, 0.3)).unwrap();
         assert!((p.pixel - Point2::new(320.0, 240.0)).norm() < 1e-9);
         // A point "up" (world −y here) appears above the centre (smaller row).
         let above = cam.project(&Point3::new(0.1, 0.1, 0.3)).unwrap();
         assert!(above.pixel.y < 240.0);
-        assert!(
+        assert_eq!(
             Camera::look_at(
                 intrinsics(),
                 1,
@@ -297,8 +303,8 @@ mod tests {
                 Point3::origin(),
                 Point3::origin(),
                 Vector3::y()
-            )
-            .is_none()
+            ),
+            Err(CameraError::DegenerateLookAt)
         );
     }
 

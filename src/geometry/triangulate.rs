@@ -493,9 +493,7 @@ mod tests {
             .map(|i| {
                 let a = i as f64 * std::f64::consts::TAU / n as f64;
                 let eye = Point3::new(a.cos(), a.sin(), 0.5);
-                Camera::look_at(k, 160, 120, eye, Point3::origin(), Vector3::z())
-                    .unwrap()
-                    .unwrap()
+                Camera::look_at(k, 160, 120, eye, Point3::origin(), Vector3::z()).unwrap()
             })
             .collect()
     }
@@ -629,7 +627,7 @@ mod tests {
                             eye,
                             Point3::new(aim.0, aim.1, aim.2),
                             Vector3::z(),
-                        )?
+                        )
                         .ok()
                     })
                     .collect::<Option<_>>()?;

@@ -25,7 +25,7 @@ struct Model {
 
 /// Whether text looks like a COLMAP `cameras.txt` or `images.txt` (comment header or the first
 /// data line's shape).
-pub(super) fn looks_like_colmap(text: &str) -> bool {
+pub(crate) fn looks_like_colmap(text: &str) -> bool {
     let mut lines = text.lines().map(str::trim).filter(|l| !l.is_empty());
     match lines.next() {
         Some(l) if l.starts_with("# Camera list") || l.starts_with("# Image list") => true,

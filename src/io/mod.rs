@@ -157,6 +157,19 @@ pub fn parse_json(
     }
 }
 
+/// Recognises a calibration's format from its text: JSON with `"frames"` is a transforms.json,
+/// JSON with `"cameras"` is tack's, and COLMAP text is recognised by its header or first line
+/// (either of its two files).
+pub fn detect_format(text: &str) -> Option<Format> {
+    if text.trim_start().starts_with('{') {
+        detect_json(&serde_json::from_str(text).ok()?)
+    } else if colmap::looks_like_colmap(text) {
+        Some(Format::Colmap)
+    } else {
+        None
+    }
+}
+
 fn detect_json(value: &serde_json::Value) -> Option<Format> {
     let object = value.as_object()?;
     if object.contains_key("frames") {
@@ -206,16 +219,16 @@ pub fn load_calibration(path: &std::path::Path) -> Result<Calibration, CalibErro
         });
     }
     let text = read(path)?;
+    let dir = path.parent().unwrap_or(Path::new("."));
     if text.trim_start().starts_with('{') {
-        let base = path.parent().unwrap_or(Path::new(".")).to_path_buf();
+        let base = dir.to_path_buf();
         let image_size = move |file_path: &str| frame_image_size(&base, file_path);
         return parse_json(&shown, &text, &image_size);
     }
-    let dir = path.parent().unwrap_or(Path::new("."));
-    if colmap::looks_like_colmap(&text) {
-        return colmap_dir(dir);
+    match detect_format(&text) {
+        Some(Format::Colmap) => colmap_dir(dir),
+        _ => Err(CalibError::UnknownFormat { file: shown }),
     }
-    Err(CalibError::UnknownFormat { file: shown })
 }
 
 /// The size of a `transforms.json` frame's image; Blender's synthetic scenes name frames without
@@ -261,4 +274,29 @@ fn rigid_from_matrix(m: &Matrix4<f64>, tolerance: f64) -> Result<Isometry3<f64>,
 
 fn camera_error(file: &str, field: String, e: CameraError) -> CalibError {
     CalibError::field(file, field, e.to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn formats_are_recognised_from_content() {
+        assert_eq!(detect_format(r#"{"cameras": []}"#), Some(Format::Tack));
+        assert_eq!(
+            detect_format(r#" {"frames": [], "cameras": 1}"#),
+            Some(Format::Transforms)
+        );
+        assert_eq!(
+            detect_format("# Camera list with one line of data per camera:\n"),
+            Some(Format::Colmap)
+        );
+        assert_eq!(
+            detect_format("1 PINHOLE 640 480 1 1 1 1\n"),
+            Some(Format::Colmap)
+        );
+        assert_eq!(detect_format(r#"{"hello": 1}"#), None);
+        assert_eq!(detect_format("{ not json"), None);
+        assert_eq!(detect_format("P6 640 480"), None);
+    }
 }

@@ -1,0 +1,4 @@
+//! Synthetic data: meshes and the renderer that turns them into training images.
+
+pub mod mesh;
+pub mod raster;
