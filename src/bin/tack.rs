@@ -9,6 +9,10 @@ use clap::{Parser, Subcommand};
 use nalgebra::Point2;
 use serde::{Deserialize, Serialize};
 
+use tack::data::load::load_mesh;
+use tack::data::preview::{task_grid, view_image};
+use tack::data::shoe::Split;
+use tack::data::task::{Background, TaskConfig, TaskSampler};
 use tack::geometry::{Camera, TriangulationConfig, triangulate_points};
 use tack::io::load_calibration;
 
@@ -43,6 +47,64 @@ enum Command {
         #[arg(long, default_value_t = TriangulationConfig::default().min_ray_angle_deg)]
         min_angle_deg: f64,
     },
+    /// Render one mesh (OBJ, glTF/GLB, PLY, or a folder holding one) from a random view.
+    Render {
+        /// Mesh file or folder (e.g. a Google Scanned Objects model folder).
+        #[arg(long)]
+        mesh: PathBuf,
+        /// Output PNG.
+        #[arg(long)]
+        out: PathBuf,
+        /// Seed of the view.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Image width.
+        #[arg(long, default_value_t = 320)]
+        width: usize,
+        /// Image height.
+        #[arg(long, default_value_t = 240)]
+        height: usize,
+    },
+    /// Synthetic training data.
+    Data {
+        #[command(subcommand)]
+        command: DataCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum DataCommand {
+    /// Write a PNG grid of tasks: each view with its target heatmap (blue) and keypoint (white
+    /// cross, red when occluded), followed by its mask.
+    Preview {
+        /// Output PNG.
+        #[arg(long)]
+        out: PathBuf,
+        /// Seed of the first task.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Shoes to draw from: train or eval.
+        #[arg(long, default_value = "train")]
+        split: String,
+        /// Number of tasks (rows).
+        #[arg(long, default_value_t = 6)]
+        tasks: u64,
+        /// Background: black (the paper) or random.
+        #[arg(long, default_value = "black")]
+        background: String,
+        /// Up to this many occluding distractor objects per view.
+        #[arg(long, default_value_t = 0)]
+        distractors: usize,
+        /// Move keypoints off the surface by N(0, σ²) per axis, metres.
+        #[arg(long)]
+        off_surface: Option<f64>,
+    },
+    /// Measure how many frames per second the task generator makes at 160×120.
+    Bench {
+        /// Number of tasks (4 views each) per measurement.
+        #[arg(long, default_value_t = 64)]
+        tasks: u64,
+    },
 }
 
 #[derive(Deserialize)]
@@ -76,6 +138,33 @@ fn main() -> ExitCode {
             inlier_px,
             min_angle_deg,
         } => triangulate(&cameras, &points, inlier_px, min_angle_deg),
+        Command::Render {
+            mesh,
+            out,
+            seed,
+            width,
+            height,
+        } => render(&mesh, &out, seed, width, height),
+        Command::Data { command } => match command {
+            DataCommand::Preview {
+                out,
+                seed,
+                split,
+                tasks,
+                background,
+                distractors,
+                off_surface,
+            } => preview(
+                &out,
+                seed,
+                &split,
+                tasks,
+                &background,
+                distractors,
+                off_surface,
+            ),
+            DataCommand::Bench { tasks } => bench(tasks),
+        },
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -158,5 +247,99 @@ fn triangulate(
             .collect(),
     };
     println!("{}", serde_json::to_string(&out)?);
+    Ok(())
+}
+
+fn split_sampler(split: Split, config: TaskConfig) -> Result<TaskSampler> {
+    let meshes = (0..split.len()).map(|i| split.shoe(i).1).collect();
+    Ok(TaskSampler::new(config, meshes)?)
+}
+
+fn render(
+    mesh: &std::path::Path,
+    out: &std::path::Path,
+    seed: u64,
+    width: usize,
+    height: usize,
+) -> Result<()> {
+    let loaded = load_mesh(mesh)?;
+    for warning in &loaded.warnings {
+        eprintln!("tack: warning: {warning}");
+    }
+    let config = TaskConfig {
+        width,
+        height,
+        conditioning_views: 1,
+        validation_views: 0,
+        pad: 0,
+        ..TaskConfig::default()
+    };
+    let sampler = TaskSampler::new(config, vec![loaded.mesh])?;
+    let task = sampler.sample(seed)?;
+    view_image(&task.views[0])
+        .save(out)
+        .with_context(|| format!("{}: cannot write", out.display()))?;
+    eprintln!("tack: wrote {}", out.display());
+    Ok(())
+}
+
+#[allow(clippy::too_many_arguments)]
+fn preview(
+    out: &std::path::Path,
+    seed: u64,
+    split: &str,
+    tasks: u64,
+    background: &str,
+    distractors: usize,
+    off_surface: Option<f64>,
+) -> Result<()> {
+    let split = Split::from_name(split)
+        .with_context(|| format!("--split must be train or eval, not {split:?}"))?;
+    let background = match background {
+        "black" => Background::Black,
+        "random" => Background::Random,
+        other => bail!("--background must be black or random, not {other:?}"),
+    };
+    if !(1..=64).contains(&tasks) {
+        bail!("--tasks must be 1 to 64");
+    }
+    let config = TaskConfig {
+        background,
+        max_distractors: distractors,
+        off_surface_sigma: off_surface,
+        ..TaskConfig::default()
+    };
+    let sampler = split_sampler(split, config)?;
+    let drawn = sampler.sample_many(seed..seed + tasks)?;
+    task_grid(&drawn, 2)
+        .save(out)
+        .with_context(|| format!("{}: cannot write", out.display()))?;
+    eprintln!("tack: wrote {} ({} tasks)", out.display(), drawn.len());
+    Ok(())
+}
+
+fn bench(tasks: u64) -> Result<()> {
+    if tasks == 0 {
+        bail!("--tasks must be positive");
+    }
+    let sampler = split_sampler(Split::Train, TaskConfig::default())?;
+    let views = tasks * sampler.config().conditioning_views as u64
+        + tasks * sampler.config().validation_views as u64;
+    // Warm up caches and the thread pool.
+    sampler.sample_many(0..4)?;
+    let start = std::time::Instant::now();
+    for seed in 0..tasks {
+        sampler.sample(seed)?;
+    }
+    let serial = start.elapsed().as_secs_f64();
+    let start = std::time::Instant::now();
+    sampler.sample_many(0..tasks)?;
+    let parallel = start.elapsed().as_secs_f64();
+    println!(
+        "{{\"tasks\":{tasks},\"frames\":{views},\"frames_per_s_1_thread\":{:.1},\"frames_per_s_all_threads\":{:.1},\"threads\":{}}}",
+        views as f64 / serial,
+        views as f64 / parallel,
+        rayon::current_num_threads()
+    );
     Ok(())
 }

@@ -2,7 +2,7 @@
 
 use nalgebra::{Point3, Vector3};
 
-/// An RGB texture, linear values in `[0, 1]`, row-major, row 0 at the top (v = 1).
+/// An RGB texture, display values in `[0, 1]`, row-major, row 0 at the top (v = 1).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Texture {
     /// Width in texels.
@@ -202,10 +202,22 @@ impl Mesh {
     }
 
     /// Whether every edge is shared by exactly two triangles with opposite orientation: a closed,
-    /// consistently oriented (watertight) surface.
+    /// consistently oriented (watertight) surface. Vertices at the same position count as one,
+    /// so texture seams (duplicated vertices with different UVs) are not holes.
     pub fn is_watertight(&self) -> bool {
+        let mut ids = std::collections::HashMap::new();
+        let canonical: Vec<u32> = self
+            .positions
+            .iter()
+            .map(|p| {
+                let key = p.coords.map(f32::to_bits);
+                let next = ids.len() as u32;
+                *ids.entry((key.x, key.y, key.z)).or_insert(next)
+            })
+            .collect();
         let mut edges = std::collections::HashMap::new();
         for t in &self.triangles {
+            let t = t.map(|i| canonical[i as usize]);
             for k in 0..3 {
                 *edges.entry((t[k], t[(k + 1) % 3])).or_insert(0u32) += 1;
             }
@@ -249,6 +261,11 @@ mod tests {
         let mut flipped = m.clone();
         flipped.triangles[0] = [0, 1, 2];
         assert!(!flipped.is_watertight());
+        // A seam: vertex 3 duplicated (as a texture seam would) is still closed.
+        let mut seam = m.clone();
+        seam.positions.push(seam.positions[3]);
+        seam.triangles[3] = [1, 2, 4];
+        assert!(seam.is_watertight());
     }
 
     #[test]

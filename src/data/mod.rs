@@ -1,5 +1,11 @@
-//! Synthetic data: meshes and the renderer that turns them into training images.
+//! Synthetic data: shoes (procedural or loaded), the renderer, and the paper's task sampler.
+//!
+//! Colours are display RGB in `[0, 1]` throughout (as an sRGB photo would give), so rendered
+//! images and user photos reach the model in the same encoding.
 
+pub mod load;
 pub mod mesh;
+pub mod preview;
 pub mod raster;
 pub mod shoe;
+pub mod task;

@@ -31,7 +31,7 @@ pub struct Frame {
     pub width: usize,
     /// Height in pixels.
     pub height: usize,
-    /// Linear RGB in `[0, 1]`, row-major.
+    /// Display RGB in `[0, 1]`, row-major.
     pub rgb: Vec<[f32; 3]>,
     /// Camera-frame z of the nearest surface; `+∞` where nothing was drawn.
     pub depth: Vec<f32>,

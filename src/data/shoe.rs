@@ -241,24 +241,64 @@ impl ShoeParams {
         heel * back * toe
     }
 
-    /// Height of the bottom of the sole at `u`: the heel lifted, a heel shoe's arch.
-    fn bottom(&self, u: f32) -> f32 {
-        self.heel_lift * (1.0 - smoothstep(0.25, 0.62, u))
+    /// Height of the foot's bed above the ground at `u`, minus the sole: the heel raised.
+    fn lift(&self, u: f32) -> f32 {
+        self.heel_lift * (1.0 - smoothstep(0.3, 0.66, u))
     }
 
-    /// Height of the top of the side wall above the bottom at `u`.
-    fn wall(&self, u: f32) -> f32 {
-        let collar = 1.0 - smoothstep(self.opening_end - 0.12, self.opening_end + 0.1, u);
-        let toe = self.sole + self.toe_height;
-        toe + (self.collar_height - self.toe_height) * collar
+    /// Height of the sole's underside at `u`. A heel shoe stands on a heel block under the back
+    /// (u < 0.2) with its arch raised; other shoes rest on a wedge that follows the foot.
+    fn bottom(&self, u: f32) -> f32 {
+        match self.style {
+            Style::Heel => self.lift(u) * smoothstep(0.15, 0.24, u),
+            _ => self.lift(u),
+        }
+    }
+
+    /// Height of the insole (the top of the sole) at `u`.
+    fn insole(&self, u: f32) -> f32 {
+        self.lift(u) + self.sole
+    }
+
+    /// Height of the rim where the side wall meets the top, at `u`: the toe box at the front,
+    /// rising to the collar (a boot's shaft) at the back.
+    fn rim(&self, u: f32) -> f32 {
+        let reach = if self.style == Style::Boot { 0.22 } else { 0.1 };
+        let collar = 1.0 - smoothstep(self.opening_end - 0.1, self.opening_end + reach, u);
+        self.insole(u) + self.toe_height + (self.collar_height - self.toe_height) * collar
+    }
+
+    /// How far the side wall leans in at fraction `s` of its height: tall shafts narrow more.
+    fn taper(&self, u: f32, s: f32) -> f32 {
+        let tall = smoothstep(0.08, 0.2, self.rim(u) - self.bottom(u));
+        1.0 - (0.12 + 0.22 * tall) * s * s
+    }
+
+    /// Height of the top surface at `u` and `across` (0 on the centre line, 1 at the rim): a
+    /// crowned toe box and instep, dipping to the insole inside the opening. Also says whether
+    /// the point is inside the opening.
+    fn top(&self, u: f32, across: f32) -> (f32, bool) {
+        let crown = 0.012 * smoothstep(0.6, 0.8, u) * (1.0 - smoothstep(0.93, 1.0, u))
+            + self.instep * smoothstep(0.3, 0.6, u) * (1.0 - smoothstep(0.7, 0.95, u));
+        let z = self.rim(u) + crown * (1.0 - across * across).max(0.0).sqrt();
+        let mut opening = (1.0 - smoothstep(self.opening_end - 0.05, self.opening_end + 0.02, u))
+            * (1.0 - smoothstep(self.opening_width - 0.1, self.opening_width, across))
+            * smoothstep(0.03, 0.09, u);
+        if self.style == Style::Sandal {
+            // Straps across the foot: the top stays up in two bands and around the heel.
+            let band = |c: f32| 1.0 - smoothstep(0.025, 0.04, (u - c).abs());
+            opening *= 1.0 - band(self.opening_end - 0.12).max(band(self.opening_end - 0.4));
+        }
+        (z + (self.insole(u) - z) * opening, opening > 0.5)
     }
 
     /// Builds the mesh.
     pub fn mesh(&self, seed: u32) -> Mesh {
         let l = self.length;
         let half_max = 0.5 * self.width_ratio * l;
-        let rows = 2 * CAP_RINGS + WALL_ROWS + 1;
-        // Outline samples: parameter t around the foot, u along its length, side ±1.
+        // Ring rows: the underside (ρ = 1/C … 1), the wall, the top (ρ = (C−1)/C … 1/C); then the pole.
+        let rows = 2 * CAP_RINGS + WALL_ROWS;
+        // Outline samples: u along the foot, y to the side.
         let outline: Vec<(f32, f32)> = (0..AROUND)
             .map(|k| {
                 // Cosine spacing in u puts more samples at heel and toe, where the outline bends.
@@ -269,68 +309,50 @@ impl ShoeParams {
             })
             .collect();
         let centre_u = 0.5;
-        let centre_y = 0.0;
         let mut positions = Vec::with_capacity(rows * AROUND + 2);
         let mut colors = Vec::with_capacity(positions.capacity());
         let x_of = |u: f32| (u - 0.5) * l;
         // Bottom pole.
-        positions.push(Point3::new(x_of(centre_u), centre_y, self.bottom(centre_u)));
+        positions.push(Point3::new(x_of(centre_u), 0.0, self.bottom(centre_u)));
         colors.push(self.sole_color);
         for row in 1..rows {
             for &(u0, y0) in &outline {
                 let (u, y, z, region) = if row <= CAP_RINGS {
-                    // Sole bottom: rings from the centre outwards.
+                    // Underside: rings from the centre outwards.
                     let rho = row as f32 / CAP_RINGS as f32;
                     let u = centre_u + rho * (u0 - centre_u);
                     (u, rho * y0, self.bottom(u), Region::Sole)
                 } else if row <= CAP_RINGS + WALL_ROWS {
-                    // Side wall, tapering inward a little towards its top.
+                    // Side wall from the ground to the rim.
                     let s = (row - CAP_RINGS) as f32 / WALL_ROWS as f32;
-                    let taper = 1.0 - 0.12 * s * s;
-                    let z = self.bottom(u0) + s * self.wall(u0);
-                    let region = if z - self.bottom(u0) < self.sole {
+                    let z = self.bottom(u0) + s * (self.rim(u0) - self.bottom(u0));
+                    let region = if z < self.insole(u0) {
                         Region::Sole
                     } else {
                         Region::Side
                     };
-                    (u0, y0 * taper, z, region)
+                    (u0, y0 * self.taper(u0, s), z, region)
                 } else {
-                    // Top: rings inwards to the centre, a dome over the instep with the collar
-                    // opening dipping to the insole.
+                    // Top: rings inwards to the centre.
                     let rho = 1.0 - (row - CAP_RINGS - WALL_ROWS) as f32 / CAP_RINGS as f32;
                     let u = centre_u + rho * (u0 - centre_u);
-                    let yy = rho * y0 * 0.88;
-                    let rim = self.bottom(u) + self.wall(u);
-                    let dome = self.instep
-                        * (1.0 - rho * rho)
-                        * smoothstep(0.2, 0.55, u)
-                        * (1.0 - smoothstep(0.75, 0.98, u));
-                    let half = self.half_width(u).max(1e-3) * half_max;
-                    let across = (yy.abs() / half).min(1.0);
-                    let in_opening = (1.0
-                        - smoothstep(self.opening_end - 0.04, self.opening_end + 0.02, u))
-                        * (1.0 - smoothstep(self.opening_width - 0.08, self.opening_width, across))
-                        * smoothstep(0.04, 0.1, u);
-                    let insole = self.bottom(u) + self.sole;
-                    let z = rim + dome;
-                    let z = z + (insole - z) * in_opening;
-                    let region = if in_opening > 0.5 {
-                        Region::Inside
-                    } else {
-                        Region::Top
-                    };
-                    (u, yy, z, region)
+                    let y = rho * y0 * self.taper(u0, 1.0);
+                    let half = self.half_width(u).max(1e-3) * half_max * self.taper(u, 1.0);
+                    let (z, inside) = self.top(u, (y.abs() / half).min(1.0));
+                    (u, y, z, if inside { Region::Inside } else { Region::Top })
                 };
                 positions.push(Point3::new(x_of(u), y, z));
                 colors.push(self.paint(u, y / half_max, z - self.bottom(u), region, seed));
             }
         }
         // Top pole.
-        let top_u = centre_u;
-        let rim =
-            self.bottom(top_u) + self.wall(top_u) + self.instep * smoothstep(0.2, 0.55, top_u);
-        positions.push(Point3::new(x_of(top_u), centre_y, rim));
-        colors.push(self.upper);
+        let (z, inside) = self.top(centre_u, 0.0);
+        positions.push(Point3::new(x_of(centre_u), 0.0, z));
+        colors.push(if inside {
+            self.paint(centre_u, 0.0, z, Region::Inside, seed)
+        } else {
+            self.upper
+        });
         let top = (positions.len() - 1) as u32;
 
         let ring = |row: usize, k: usize| (1 + (row - 1) * AROUND + k % AROUND) as u32;
@@ -370,7 +392,15 @@ impl ShoeParams {
     /// half-width), `h` height above the sole's bottom.
     fn paint(&self, u: f32, v: f32, h: f32, region: Region, seed: u32) -> [f32; 3] {
         let base = match region {
+            // The lowest third of a thick sole is the darker, treaded outsole.
+            Region::Sole if h < 0.35 * self.sole && self.sole > 0.02 => {
+                return mix(self.sole_color, [0.08, 0.08, 0.08], 0.6);
+            }
             Region::Sole => return self.sole_color,
+            // Open shoes show a light footbed, closed ones a dark lining.
+            Region::Inside if matches!(self.style, Style::Sandal | Style::Flat | Style::Heel) => {
+                return mix(self.sole_color, [0.75, 0.6, 0.45], 0.6);
+            }
             Region::Inside => return mix(self.upper, [0.05, 0.05, 0.05], 0.7),
             Region::Side | Region::Top => self.upper,
         };

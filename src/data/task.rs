@@ -1,0 +1,843 @@
+//! The task sampler of Section III-B: one keypoint on one shoe, seen in several random views.
+//!
+//! A task picks a shoe and a point on its surface (area-weighted), optionally moved off the
+//! surface by `N(0, σ²)` per axis. Each view places the shoe in front of the camera so that it
+//! spans 20–60 % of the image width, with an orientation drawn around the task's own
+//! (`q ~ N(q_τ, 0.2²)`, normalised) and a random roll about the optical axis, and keeps the view
+//! only if the keypoint projects into the image (it may be hidden). Targets are the Gaussian
+//! heatmap at the projected point, the shoe's mask, the point itself and its visibility. The
+//! paper's augmentation pads each image by 8 pixels and crops it back at a random offset.
+
+use nalgebra::{Isometry3, Point2, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
+use rand::rngs::Xoshiro256PlusPlus;
+use rand::{RngExt, SeedableRng};
+
+use super::mesh::{Appearance, Mesh, MeshError};
+use super::raster::{Frame, Light};
+use crate::geometry::{Camera, Intrinsics};
+use crate::heatmap::{TARGET_SIGMA, gaussian_target};
+
+/// What lies behind the shoe.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Background {
+    /// Black, as in the paper.
+    Black,
+    /// A random plain colour, gradient, noise or stripe pattern per view.
+    Random,
+    /// Random crops of these images (display RGB, any size).
+    Images(Vec<BackgroundImage>),
+}
+
+/// An image to crop backgrounds from.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BackgroundImage {
+    /// Width in pixels.
+    pub width: usize,
+    /// Height in pixels.
+    pub height: usize,
+    /// Display RGB in `[0, 1]`, row-major.
+    pub pixels: Vec<[f32; 3]>,
+}
+
+/// Everything the sampler draws from; the defaults are the paper's.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TaskConfig {
+    /// Image width (paper: 160).
+    pub width: usize,
+    /// Image height (paper: 120).
+    pub height: usize,
+    /// Horizontal field of view, degrees.
+    pub fov_deg: f64,
+    /// Views whose annotations condition the task (paper: L = 3).
+    pub conditioning_views: usize,
+    /// Novel views to detect in (paper: 1).
+    pub validation_views: usize,
+    /// Target heatmap σ in pixels (paper: 5).
+    pub sigma: f32,
+    /// Range of the shoe's rendered width as a fraction of the image width (paper: 0.2–0.6).
+    pub size_fraction: (f64, f64),
+    /// σ of the per-view quaternion noise around the task's orientation (paper: 0.2).
+    pub orientation_sigma: f64,
+    /// σ (metres, per axis) of the keypoint's offset from the surface; `None` keeps it on the
+    /// surface (the paper's off-surface experiment uses 0.05).
+    pub off_surface_sigma: Option<f64>,
+    /// Padding of the pad-and-crop augmentation, pixels (paper: 8; 0 disables).
+    pub pad: usize,
+    /// Background of each view.
+    pub background: Background,
+    /// Up to this many distractor objects per view, which may occlude the shoe.
+    pub max_distractors: usize,
+}
+
+impl Default for TaskConfig {
+    fn default() -> Self {
+        Self {
+            width: 160,
+            height: 120,
+            fov_deg: 60.0,
+            conditioning_views: 3,
+            validation_views: 1,
+            sigma: TARGET_SIGMA,
+            size_fraction: (0.2, 0.6),
+            orientation_sigma: 0.2,
+            off_surface_sigma: None,
+            pad: 8,
+            background: Background::Black,
+            max_distractors: 0,
+        }
+    }
+}
+
+/// Why a sampler cannot be built or a task cannot be drawn.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum TaskError {
+    /// No shoes to sample from.
+    #[error("the task sampler needs at least one mesh")]
+    NoMeshes,
+    /// A mesh is malformed.
+    #[error("mesh {index}: {source}")]
+    Mesh {
+        /// Index of the mesh.
+        index: usize,
+        /// What is wrong.
+        source: MeshError,
+    },
+    /// A mesh has no area to sample points from.
+    #[error("mesh {index} has zero surface area")]
+    NoArea {
+        /// Index of the mesh.
+        index: usize,
+    },
+    /// A config value is out of range.
+    #[error("invalid task config: {0}")]
+    Config(&'static str),
+    /// No valid view was found in many tries (the keypoint kept leaving the image).
+    #[error("no view with the keypoint in the image after {tries} tries")]
+    NoView {
+        /// Tries made.
+        tries: usize,
+    },
+}
+
+/// One rendered view of a task, with its targets.
+#[derive(Debug, Clone, PartialEq)]
+pub struct View {
+    /// RGB in `[0, 1]`, planar `[3, H, W]`.
+    pub image: Vec<f32>,
+    /// Gaussian target heatmap at `point`, `[H, W]`, peak 1.
+    pub heatmap: Vec<f32>,
+    /// The shoe's segmentation mask, `[H, W]`, 1 on the shoe.
+    pub mask: Vec<f32>,
+    /// The keypoint's projection, pixels.
+    pub point: Point2<f64>,
+    /// Whether the keypoint is unoccluded in this view.
+    pub visible: bool,
+    /// The camera of this (cropped) image; its pose is the world frame's identity.
+    pub camera: Camera,
+    /// Where the shoe is: object to world (= camera) coordinates.
+    pub world_from_object: Isometry3<f64>,
+}
+
+/// One task: a keypoint and the views that show it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Task {
+    /// Index of the mesh in the sampler.
+    pub mesh: usize,
+    /// The keypoint in the object frame.
+    pub keypoint: Point3<f64>,
+    /// The surface point it was drawn around (equal to `keypoint` for on-surface tasks).
+    pub surface_point: Point3<f64>,
+    /// `conditioning_views` views, then `validation_views` views.
+    pub views: Vec<View>,
+}
+
+struct Shoe {
+    mesh: Mesh,
+    /// Cumulative triangle areas, for area-weighted sampling.
+    area_cdf: Vec<f64>,
+}
+
+/// Draws tasks from a set of meshes; deterministic given a task seed.
+pub struct TaskSampler {
+    config: TaskConfig,
+    shoes: Vec<Shoe>,
+}
+
+impl TaskSampler {
+    /// A sampler over `meshes`, checking them and the config.
+    pub fn new(config: TaskConfig, meshes: Vec<Mesh>) -> Result<Self, TaskError> {
+        if meshes.is_empty() {
+            return Err(TaskError::NoMeshes);
+        }
+        if config.width < 8 || config.height < 8 {
+            return Err(TaskError::Config("images must be at least 8×8"));
+        }
+        if config.conditioning_views + config.validation_views == 0 {
+            return Err(TaskError::Config("a task needs at least one view"));
+        }
+        let (lo, hi) = config.size_fraction;
+        if !(lo > 0.0 && lo <= hi && hi < 2.0) {
+            return Err(TaskError::Config(
+                "size_fraction must satisfy 0 < lo ≤ hi < 2",
+            ));
+        }
+        if !(config.fov_deg > 1.0 && config.fov_deg < 170.0) {
+            return Err(TaskError::Config("fov_deg must lie in (1, 170)"));
+        }
+        if config.max_distractors > 8 {
+            return Err(TaskError::Config("at most 8 distractors"));
+        }
+        let shoes = meshes
+            .into_iter()
+            .enumerate()
+            .map(|(index, mesh)| {
+                mesh.validate()
+                    .map_err(|source| TaskError::Mesh { index, source })?;
+                let mut total = 0.0;
+                let area_cdf = mesh
+                    .triangles
+                    .iter()
+                    .map(|t| {
+                        let [a, b, c] = t.map(|i| mesh.positions[i as usize].coords.cast::<f64>());
+                        total += 0.5 * (b - a).cross(&(c - a)).norm();
+                        total
+                    })
+                    .collect::<Vec<f64>>();
+                if total.is_nan() || total <= 0.0 {
+                    return Err(TaskError::NoArea { index });
+                }
+                Ok(Shoe { mesh, area_cdf })
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Self { config, shoes })
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &TaskConfig {
+        &self.config
+    }
+
+    /// The camera every view is rendered with before cropping: at the world origin, looking
+    /// along +z.
+    pub fn camera(&self) -> Camera {
+        let (w, h) = (self.config.width as f64, self.config.height as f64);
+        let f = 0.5 * w / (0.5 * self.config.fov_deg.to_radians()).tan();
+        let k = Intrinsics {
+            fx: f,
+            fy: f,
+            cx: 0.5 * w - 0.5,
+            cy: 0.5 * h - 0.5,
+        };
+        Camera::new(k, w as u32, h as u32, Isometry3::identity()).expect("checked config")
+    }
+
+    /// Draws the tasks numbered `seeds`, in parallel on all cores; the result is the same as
+    /// drawing them one by one.
+    pub fn sample_many(&self, seeds: std::ops::Range<u64>) -> Result<Vec<Task>, TaskError> {
+        use rayon::prelude::*;
+        seeds
+            .into_par_iter()
+            .map(|seed| self.sample(seed))
+            .collect()
+    }
+
+    /// Draws task number `seed`.
+    pub fn sample(&self, seed: u64) -> Result<Task, TaskError> {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
+        let mesh = rng.random_range(0..self.shoes.len());
+        let shoe = &self.shoes[mesh];
+        let surface_point = sample_surface(shoe, &mut rng);
+        let keypoint = match self.config.off_surface_sigma {
+            Some(sigma) => surface_point + Vector3::from_fn(|_, _| normal(&mut rng) * sigma),
+            None => surface_point,
+        };
+        let q_task = random_quaternion(&mut rng);
+        let count = self.config.conditioning_views + self.config.validation_views;
+        let views = (0..count)
+            .map(|_| self.view(shoe, &keypoint, &q_task, &mut rng))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Task {
+            mesh,
+            keypoint,
+            surface_point,
+            views,
+        })
+    }
+
+    fn view(
+        &self,
+        shoe: &Shoe,
+        keypoint: &Point3<f64>,
+        q_task: &Quaternion<f64>,
+        rng: &mut Xoshiro256PlusPlus,
+    ) -> Result<View, TaskError> {
+        const TRIES: usize = 200;
+        let camera = self.camera();
+        let (w, h) = (self.config.width, self.config.height);
+        for _ in 0..TRIES {
+            let Some(pose) = self.place(shoe, q_task, &camera, rng) else {
+                continue;
+            };
+            let pad = self.config.pad as i64;
+            let (dx, dy) = if pad > 0 {
+                (rng.random_range(-pad..=pad), rng.random_range(-pad..=pad))
+            } else {
+                (0, 0)
+            };
+            // Shifting the image by (dx, dy) is the crop of the padded image at (pad − dx, pad − dy).
+            let shifted = camera
+                .cropped(-dx, -dy, w as u32, h as u32)
+                .expect("same intrinsics, same size");
+            let world_point = pose * keypoint;
+            let Some(projection) = shifted.project(&world_point) else {
+                continue;
+            };
+            if projection.is_behind() || !shifted.contains(&projection.pixel) {
+                continue;
+            }
+            let mut frame = match &self.config.background {
+                Background::Black => Frame::new(w, h, [0.0; 3]),
+                background => {
+                    Frame::with_background(w, h, background_pixels(background, w, h, rng))
+                        .expect("background made at frame size")
+                }
+            };
+            let light = random_light(rng);
+            frame
+                .draw(&shoe.mesh, &pose, &camera, &light, 1)
+                .expect("validated mesh, matching camera");
+            let shoe_depth = pose.translation.vector.z;
+            for d in 0..rng.random_range(0..=self.config.max_distractors) {
+                let (mesh, at) = distractor(&camera, shoe_depth, rng);
+                frame
+                    .draw(&mesh, &at, &camera, &light, 2 + d as u8)
+                    .expect("generated mesh, matching camera");
+            }
+            // Visibility uses the unshifted render, where the point projects without the shift.
+            let visible = frame.is_visible(&camera, &world_point, 0.005);
+            let mask = frame.mask(1);
+            let (image, mask) = shift(&frame.rgb, &mask, w, h, dx, dy);
+            let heatmap = gaussian_target(
+                w,
+                h,
+                projection.pixel.x as f32,
+                projection.pixel.y as f32,
+                self.config.sigma,
+            );
+            return Ok(View {
+                image,
+                heatmap,
+                mask,
+                point: projection.pixel,
+                visible,
+                camera: shifted,
+                world_from_object: pose,
+            });
+        }
+        Err(TaskError::NoView { tries: TRIES })
+    }
+
+    /// A random pose whose rendered width is within the configured fraction of the image.
+    fn place(
+        &self,
+        shoe: &Shoe,
+        q_task: &Quaternion<f64>,
+        camera: &Camera,
+        rng: &mut Xoshiro256PlusPlus,
+    ) -> Option<Isometry3<f64>> {
+        let sigma = self.config.orientation_sigma;
+        let noisy = q_task
+            + Quaternion::from_vector(nalgebra::Vector4::from_fn(|_, _| normal(rng) * sigma));
+        let q = UnitQuaternion::try_new(noisy, 1e-9)?;
+        let roll = UnitQuaternion::from_axis_angle(
+            &Vector3::z_axis(),
+            rng.random_range(0.0..std::f64::consts::TAU),
+        );
+        let rotation = roll * q;
+        // Centre the mesh's bounding box on the origin before rotating.
+        let (lo, hi) = shoe.mesh.bounds();
+        let centre = (lo.coords + hi.coords).cast::<f64>() / 2.0;
+        let rotated: Vec<Vector3<f64>> = shoe
+            .mesh
+            .positions
+            .iter()
+            .map(|p| rotation * (p.coords.cast::<f64>() - centre))
+            .collect();
+        let (min_x, max_x) = rotated
+            .iter()
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+                (a.min(v.x), b.max(v.x))
+            });
+        let (lo_f, hi_f) = self.config.size_fraction;
+        let fraction = rng.random_range(lo_f..=hi_f);
+        let (fx, w) = (camera.intrinsics.fx, f64::from(camera.width));
+        // Width on screen ≈ fx · extent / depth.
+        let depth = fx * (max_x - min_x) / (fraction * w);
+        // The shoe's centre lands in the middle 60 % of the image, so most of it stays in view.
+        let px = w * rng.random_range(0.2..0.8);
+        let py = f64::from(camera.height) * rng.random_range(0.2..0.8);
+        let k = camera.intrinsics;
+        let t = Vector3::new(
+            (px - k.cx) * depth / k.fx,
+            (py - k.cy) * depth / k.fy,
+            depth,
+        );
+        let pose = Isometry3::from_parts(Translation3::from(t - rotation * centre), rotation);
+        // Measure the real rendered width (perspective varies across the shoe).
+        let (mut left, mut right) = (f64::INFINITY, f64::NEG_INFINITY);
+        for v in &rotated {
+            let p = v + t;
+            if p.z <= 1e-3 {
+                return None;
+            }
+            let x = k.fx * p.x / p.z + k.cx;
+            left = left.min(x);
+            right = right.max(x);
+        }
+        let measured = (right - left) / w;
+        (lo_f..=hi_f).contains(&measured).then_some(pose)
+    }
+}
+
+/// A standard normal sample (Box–Muller).
+fn normal(rng: &mut Xoshiro256PlusPlus) -> f64 {
+    let u1: f64 = rng.random_range(f64::EPSILON..1.0);
+    let u2: f64 = rng.random_range(0.0..1.0);
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
+/// A uniformly random rotation: a normalised 4D Gaussian.
+fn random_quaternion(rng: &mut Xoshiro256PlusPlus) -> Quaternion<f64> {
+    loop {
+        let q = Quaternion::new(normal(rng), normal(rng), normal(rng), normal(rng));
+        if q.norm() > 1e-6 {
+            return q.normalize();
+        }
+    }
+}
+
+/// An area-weighted random point on the mesh surface.
+fn sample_surface(shoe: &Shoe, rng: &mut Xoshiro256PlusPlus) -> Point3<f64> {
+    let total = *shoe.area_cdf.last().expect("non-empty mesh");
+    let r = rng.random_range(0.0..total);
+    let index = shoe
+        .area_cdf
+        .partition_point(|&c| c <= r)
+        .min(shoe.area_cdf.len() - 1);
+    let [a, b, c] =
+        shoe.mesh.triangles[index].map(|i| shoe.mesh.positions[i as usize].cast::<f64>());
+    // Uniform on the triangle: reflect the unit square's upper half.
+    let (mut s, mut t) = (rng.random_range(0.0..1.0), rng.random_range(0.0..1.0));
+    if s + t > 1.0 {
+        s = 1.0 - s;
+        t = 1.0 - t;
+    }
+    a + (b - a) * s + (c - a) * t
+}
+
+/// A light from the camera's side of the scene with random strength.
+fn random_light(rng: &mut Xoshiro256PlusPlus) -> Light {
+    let direction = Vector3::new(
+        rng.random_range(-1.0..1.0),
+        rng.random_range(-1.0..0.5),
+        rng.random_range(-1.0..-0.2),
+    );
+    Light {
+        direction,
+        ambient: rng.random_range(0.25..0.5),
+        diffuse: rng.random_range(0.5..0.9),
+    }
+}
+
+/// Background pixels for one view.
+fn background_pixels(
+    background: &Background,
+    w: usize,
+    h: usize,
+    rng: &mut Xoshiro256PlusPlus,
+) -> Vec<[f32; 3]> {
+    let mut colour = || {
+        [
+            rng.random_range(0.0..1.0f32),
+            rng.random_range(0.0..1.0f32),
+            rng.random_range(0.0..1.0f32),
+        ]
+    };
+    match background {
+        Background::Black => vec![[0.0; 3]; w * h],
+        Background::Random => {
+            let (a, b) = (colour(), colour());
+            let kind = rng.random_range(0..4);
+            let angle: f32 = rng.random_range(0.0..std::f32::consts::TAU);
+            let period: f32 = rng.random_range(4.0..40.0);
+            let noise_seed: u32 = rng.random();
+            (0..w * h)
+                .map(|i| {
+                    let (x, y) = ((i % w) as f32, (i / w) as f32);
+                    let along = x * angle.cos() + y * angle.sin();
+                    let t = match kind {
+                        0 => 0.0,
+                        1 => (along / (w.max(h) as f32)).clamp(-1.0, 1.0) * 0.5 + 0.5,
+                        2 => f32::from(u8::from((along / period).rem_euclid(2.0) < 1.0)),
+                        _ => value_noise(x / period, y / period, noise_seed),
+                    };
+                    std::array::from_fn(|k| a[k] * (1.0 - t) + b[k] * t)
+                })
+                .collect()
+        }
+        Background::Images(images) => {
+            let img = &images[rng.random_range(0..images.len())];
+            // A random crop at a random scale, resampled to nearest pixels.
+            let scale = rng.random_range(0.5..1.0f64);
+            let cw = (img.width as f64 * scale).max(1.0);
+            let ch = (img.height as f64 * scale).max(1.0);
+            let x0 = rng.random_range(0.0..=(img.width as f64 - cw));
+            let y0 = rng.random_range(0.0..=(img.height as f64 - ch));
+            (0..w * h)
+                .map(|i| {
+                    let sx = (x0 + ((i % w) as f64 + 0.5) * cw / w as f64) as usize;
+                    let sy = (y0 + ((i / w) as f64 + 0.5) * ch / h as f64) as usize;
+                    img.pixels[sy.min(img.height - 1) * img.width + sx.min(img.width - 1)]
+                })
+                .collect()
+        }
+    }
+}
+
+/// Smooth value noise in `[0, 1]` on an integer lattice.
+fn value_noise(x: f32, y: f32, seed: u32) -> f32 {
+    let lattice = |i: i32, j: i32| {
+        let mut h =
+            (i as u32).wrapping_mul(0x8DA6_B343) ^ (j as u32).wrapping_mul(0xD816_3841) ^ seed;
+        h ^= h >> 13;
+        h = h.wrapping_mul(0x85EB_CA6B);
+        h ^= h >> 16;
+        (h & 0xFFFF) as f32 / 65535.0
+    };
+    let (i, j) = (x.floor() as i32, y.floor() as i32);
+    let (fx, fy) = (x - x.floor(), y - y.floor());
+    let (sx, sy) = (fx * fx * (3.0 - 2.0 * fx), fy * fy * (3.0 - 2.0 * fy));
+    let top = lattice(i, j) * (1.0 - sx) + lattice(i + 1, j) * sx;
+    let bottom = lattice(i, j + 1) * (1.0 - sx) + lattice(i + 1, j + 1) * sx;
+    top * (1.0 - sy) + bottom * sy
+}
+
+/// A random box between the camera and the shoe, near the shoe's line of sight.
+fn distractor(
+    camera: &Camera,
+    shoe_depth: f64,
+    rng: &mut Xoshiro256PlusPlus,
+) -> (Mesh, Isometry3<f64>) {
+    let size = Vector3::from_fn(|_, _| rng.random_range(0.03..0.15));
+    let colour = [
+        rng.random_range(0.0..1.0f32),
+        rng.random_range(0.0..1.0f32),
+        rng.random_range(0.0..1.0f32),
+    ];
+    let depth = shoe_depth * rng.random_range(0.5..1.1);
+    let k = camera.intrinsics;
+    let px = rng.random_range(0.0..f64::from(camera.width));
+    let py = rng.random_range(0.0..f64::from(camera.height));
+    let t = Vector3::new(
+        (px - k.cx) * depth / k.fx,
+        (py - k.cy) * depth / k.fy,
+        depth,
+    );
+    let rotation = UnitQuaternion::from_quaternion(random_quaternion(rng));
+    (
+        box_mesh(size, colour),
+        Isometry3::from_parts(Translation3::from(t), rotation),
+    )
+}
+
+/// A closed box centred on the origin.
+fn box_mesh(size: Vector3<f64>, colour: [f32; 3]) -> Mesh {
+    let h = (size / 2.0).cast::<f32>();
+    let positions = (0..8)
+        .map(|i| {
+            Point3::new(
+                if i & 1 == 0 { -h.x } else { h.x },
+                if i & 2 == 0 { -h.y } else { h.y },
+                if i & 4 == 0 { -h.z } else { h.z },
+            )
+        })
+        .collect();
+    let triangles = vec![
+        [0, 2, 3],
+        [0, 3, 1],
+        [4, 5, 7],
+        [4, 7, 6],
+        [0, 1, 5],
+        [0, 5, 4],
+        [2, 6, 7],
+        [2, 7, 3],
+        [0, 4, 6],
+        [0, 6, 2],
+        [1, 3, 7],
+        [1, 7, 5],
+    ];
+    Mesh {
+        positions,
+        triangles,
+        appearance: Appearance::Flat(colour),
+    }
+}
+
+/// Shifts a rendered image and mask by `(dx, dy)` pixels, filling with zeros: the pad-and-crop
+/// augmentation. Returns the image planar `[3, H, W]` and the mask `[H, W]`.
+fn shift(
+    rgb: &[[f32; 3]],
+    mask: &[f32],
+    w: usize,
+    h: usize,
+    dx: i64,
+    dy: i64,
+) -> (Vec<f32>, Vec<f32>) {
+    let mut image = vec![0.0; 3 * w * h];
+    let mut shifted_mask = vec![0.0; w * h];
+    for y in 0..h {
+        let sy = y as i64 - dy;
+        if !(0..h as i64).contains(&sy) {
+            continue;
+        }
+        for x in 0..w {
+            let sx = x as i64 - dx;
+            if !(0..w as i64).contains(&sx) {
+                continue;
+            }
+            let src = sy as usize * w + sx as usize;
+            let dst = y * w + x;
+            for c in 0..3 {
+                image[c * w * h + dst] = rgb[src][c];
+            }
+            shifted_mask[dst] = mask[src];
+        }
+    }
+    (image, shifted_mask)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::shoe::Split;
+
+    fn sampler(config: TaskConfig) -> TaskSampler {
+        let meshes = (0..4).map(|i| Split::Train.shoe(i).1).collect();
+        TaskSampler::new(config, meshes).unwrap()
+    }
+
+    #[test]
+    fn views_satisfy_the_papers_constraints() {
+        let s = sampler(TaskConfig {
+            pad: 0,
+            ..TaskConfig::default()
+        });
+        let cam = s.camera();
+        for seed in 0..12 {
+            let task = s.sample(seed).unwrap();
+            assert_eq!(task.views.len(), 4);
+            for v in &task.views {
+                // Keypoint in the field of view.
+                assert!(v.camera.contains(&v.point), "{:?}", v.point);
+                // Rendered width of the shoe within 20–60 % of the image width.
+                let mesh = &s.shoes[task.mesh].mesh;
+                let xs: Vec<f64> = mesh
+                    .positions
+                    .iter()
+                    .map(|p| {
+                        cam.project(&(v.world_from_object * p.cast::<f64>()))
+                            .unwrap()
+                            .pixel
+                            .x
+                    })
+                    .collect();
+                let width = xs.iter().cloned().fold(f64::NEG_INFINITY, f64::max)
+                    - xs.iter().cloned().fold(f64::INFINITY, f64::min);
+                assert!((0.2 * 160.0..=0.6 * 160.0).contains(&width), "{width}");
+                // The target heatmap peaks at the projected point.
+                let peak = v
+                    .heatmap
+                    .iter()
+                    .enumerate()
+                    .max_by(|a, b| a.1.total_cmp(b.1))
+                    .unwrap()
+                    .0;
+                let (px, py) = ((peak % 160) as f64, (peak / 160) as f64);
+                assert!((px - v.point.x).abs() <= 0.5 && (py - v.point.y).abs() <= 0.5);
+                // And the projection is the camera's.
+                let p = v
+                    .camera
+                    .project(&(v.world_from_object * task.keypoint))
+                    .unwrap()
+                    .pixel;
+                assert!((p - v.point).norm() < 1e-9);
+            }
+        }
+    }
+
+    #[test]
+    fn mask_covers_the_projected_vertices_and_visibility_is_consistent() {
+        let s = sampler(TaskConfig {
+            pad: 0,
+            ..TaskConfig::default()
+        });
+        for seed in 0..6 {
+            let task = s.sample(seed).unwrap();
+            let mesh = &s.shoes[task.mesh].mesh;
+            for v in &task.views {
+                let (mut inside, mut covered) = (0, 0);
+                for p in &mesh.positions {
+                    let q = v
+                        .camera
+                        .project(&(v.world_from_object * p.cast::<f64>()))
+                        .unwrap()
+                        .pixel;
+                    let (x, y) = (q.x.round(), q.y.round());
+                    if x < 0.0 || y < 0.0 || x > 159.0 || y > 119.0 {
+                        continue;
+                    }
+                    inside += 1;
+                    // A vertex on the silhouette may fall on a pixel centre just outside a
+                    // triangle: look at its 3×3 neighbourhood.
+                    let hit = (-1..=1).any(|oy: i64| {
+                        (-1..=1).any(|ox: i64| {
+                            let (xx, yy) = (
+                                (x as i64 + ox).clamp(0, 159) as usize,
+                                (y as i64 + oy).clamp(0, 119) as usize,
+                            );
+                            v.mask[yy * 160 + xx] > 0.0
+                        })
+                    });
+                    covered += usize::from(hit);
+                }
+                assert_eq!(covered, inside, "seed {seed}");
+                if v.visible {
+                    // A visible surface point lies on the shoe (or on its silhouette's edge).
+                    let (x, y) = (v.point.x.round() as i64, v.point.y.round() as i64);
+                    let near = (-1..=1).any(|oy| {
+                        (-1..=1).any(|ox| {
+                            let (xx, yy) = (
+                                (x + ox).clamp(0, 159) as usize,
+                                (y + oy).clamp(0, 119) as usize,
+                            );
+                            v.mask[yy * 160 + xx] == 1.0
+                        })
+                    });
+                    assert!(near, "seed {seed}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn pad_and_crop_keeps_image_heatmap_and_mask_aligned() {
+        let plain = sampler(TaskConfig {
+            pad: 0,
+            ..TaskConfig::default()
+        });
+        let padded = sampler(TaskConfig::default());
+        for seed in 0..8 {
+            let a = plain.sample(seed).unwrap();
+            let b = padded.sample(seed).unwrap();
+            // Same draw of shoe and point; the views differ, so compare each view with itself:
+            // the mask's shift equals the camera's principal-point shift.
+            assert_eq!(a.mesh, b.mesh);
+            for v in &b.views {
+                let dx = (v.camera.intrinsics.cx - 79.5).round() as i64;
+                let dy = (v.camera.intrinsics.cy - 59.5).round() as i64;
+                assert!(dx.abs() <= 8 && dy.abs() <= 8);
+                // Re-render the unshifted view and shift it: must equal what the sampler made.
+                let cam = padded.camera();
+                let mut frame = Frame::new(160, 120, [0.0; 3]);
+                let light = Light {
+                    direction: Vector3::z(),
+                    ambient: 1.0,
+                    diffuse: 0.0,
+                };
+                frame
+                    .draw(
+                        &padded.shoes[b.mesh].mesh,
+                        &v.world_from_object,
+                        &cam,
+                        &light,
+                        1,
+                    )
+                    .unwrap();
+                let (_, mask) = shift(&frame.rgb, &frame.mask(1), 160, 120, dx, dy);
+                assert_eq!(mask, v.mask, "seed {seed}");
+                // The image moved with the mask: lit shoe pixels wherever the mask is set.
+                let lit = |i: usize| (0..3).any(|c| v.image[c * 160 * 120 + i] > 0.0);
+                assert!((0..160 * 120).filter(|&i| v.mask[i] > 0.0).all(lit));
+                let peak = v
+                    .heatmap
+                    .iter()
+                    .enumerate()
+                    .max_by(|x, y| x.1.total_cmp(y.1))
+                    .unwrap()
+                    .0;
+                assert!(((peak % 160) as f64 - v.point.x).abs() <= 0.5);
+            }
+        }
+    }
+
+    #[test]
+    fn off_surface_points_move_by_sigma_and_seeds_repeat() {
+        let s = sampler(TaskConfig {
+            off_surface_sigma: Some(0.05),
+            ..TaskConfig::default()
+        });
+        let offsets: Vec<f64> = (0..40)
+            .map(|i| {
+                let t = s.sample(i).unwrap();
+                (t.keypoint - t.surface_point).norm()
+            })
+            .collect();
+        // |N(0, σ²I₃)| has mean σ·2√(2/π) ≈ 0.08 m for σ = 0.05.
+        let mean = offsets.iter().sum::<f64>() / offsets.len() as f64;
+        assert!((0.055..0.11).contains(&mean), "{mean}");
+        assert_eq!(s.sample(7).unwrap(), s.sample(7).unwrap());
+        assert_eq!(s.sample_many(5..8).unwrap()[2], s.sample(7).unwrap());
+    }
+
+    #[test]
+    fn backgrounds_and_distractors_render() {
+        let img = BackgroundImage {
+            width: 4,
+            height: 3,
+            pixels: vec![[0.2, 0.4, 0.6]; 12],
+        };
+        for background in [Background::Random, Background::Images(vec![img])] {
+            let s = sampler(TaskConfig {
+                background,
+                max_distractors: 2,
+                ..TaskConfig::default()
+            });
+            let t = s.sample(3).unwrap();
+            let non_black = t.views[0].image.iter().filter(|&&v| v > 0.0).count();
+            assert!(non_black > 3 * 160 * 120 / 2, "{non_black}");
+        }
+    }
+
+    #[test]
+    fn bad_configs_and_meshes_are_errors() {
+        assert!(matches!(
+            TaskSampler::new(TaskConfig::default(), vec![]),
+            Err(TaskError::NoMeshes)
+        ));
+        let mut bad = Split::Train.shoe(0).1;
+        bad.positions[0].x = f32::NAN;
+        assert!(matches!(
+            TaskSampler::new(TaskConfig::default(), vec![bad]),
+            Err(TaskError::Mesh { index: 0, .. })
+        ));
+        let mesh = Split::Train.shoe(0).1;
+        let config = TaskConfig {
+            size_fraction: (0.7, 0.2),
+            ..TaskConfig::default()
+        };
+        assert!(matches!(
+            TaskSampler::new(config, vec![mesh]),
+            Err(TaskError::Config(_))
+        ));
+    }
+}
