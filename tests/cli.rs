@@ -246,3 +246,98 @@ fn bad_input_exits_non_zero_with_one_line() {
         );
     }
 }
+
+fn tack(args: &[&std::ffi::OsStr]) -> (bool, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_tack"))
+        .args(args)
+        .output()
+        .unwrap();
+    (out.status.success(), String::from_utf8(out.stderr).unwrap())
+}
+
+#[test]
+fn data_preview_write_and_render() {
+    let dir = tempfile::tempdir().unwrap();
+    let os = |s: &str| std::ffi::OsString::from(s);
+    let grid = dir.path().join("grid.png");
+    let (ok, err) = tack(&[
+        &os("data"),
+        &os("preview"),
+        &os("--out"),
+        grid.as_os_str(),
+        &os("--tasks"),
+        &os("2"),
+        &os("--split"),
+        &os("eval"),
+        &os("--background"),
+        &os("random"),
+    ]);
+    assert!(ok, "{err}");
+    // 2 tasks × (4 views × image and mask) of 160×120 with 2 px gaps, scaled 2×.
+    assert_eq!(
+        image::image_dimensions(&grid).unwrap(),
+        (2 * 8 * 162, 2 * 2 * 122)
+    );
+
+    let set = dir.path().join("set");
+    let (ok, err) = tack(&[
+        &os("data"),
+        &os("write"),
+        &os("--out"),
+        set.as_os_str(),
+        &os("--tasks"),
+        &os("3"),
+        &os("--shard-size"),
+        &os("2"),
+        &os("--split"),
+        &os("eval"),
+    ]);
+    assert!(ok, "{err}");
+    let stored = tack::data::dataset::Dataset::open(&set).unwrap();
+    assert_eq!(stored.len(), 3);
+    assert!(stored.manifest().description.contains("eval"));
+    assert_eq!(stored.task(2).unwrap().views.len(), 4);
+
+    let mesh = dir.path().join("tri.ply");
+    std::fs::write(&mesh, "ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\nelement face 4\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n0.3 0 0\n0 0.1 0\n0 0 0.1\n3 0 2 1\n3 0 1 3\n3 0 3 2\n3 1 2 3\n").unwrap();
+    let png = dir.path().join("render.png");
+    let (ok, err) = tack(&[
+        &os("render"),
+        &os("--mesh"),
+        mesh.as_os_str(),
+        &os("--out"),
+        png.as_os_str(),
+    ]);
+    assert!(ok, "{err}");
+    assert_eq!(image::image_dimensions(&png).unwrap(), (320, 240));
+
+    for args in [
+        vec![
+            os("render"),
+            os("--mesh"),
+            dir.path().join("none.obj").into_os_string(),
+            os("--out"),
+            png.clone().into_os_string(),
+        ],
+        vec![
+            os("data"),
+            os("preview"),
+            os("--out"),
+            grid.clone().into_os_string(),
+            os("--split"),
+            os("test"),
+        ],
+        vec![
+            os("data"),
+            os("preview"),
+            os("--out"),
+            grid.clone().into_os_string(),
+            os("--meshes"),
+            dir.path().join("nothing").into_os_string(),
+        ],
+    ] {
+        let refs: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_os_str()).collect();
+        let (ok, err) = tack(&refs);
+        assert!(!ok && err.lines().count() == 1, "{err}");
+    }
+}

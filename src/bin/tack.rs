@@ -5,11 +5,12 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
-use clap::{Parser, Subcommand};
+use clap::{Args, Parser, Subcommand};
 use nalgebra::Point2;
 use serde::{Deserialize, Serialize};
 
-use tack::data::load::load_mesh;
+use tack::data::dataset::write_dataset;
+use tack::data::load::{load_background_images, load_mesh, load_mesh_dir};
 use tack::data::preview::{task_grid, view_image};
 use tack::data::shoe::Split;
 use tack::data::task::{Background, TaskConfig, TaskSampler};
@@ -83,21 +84,29 @@ enum DataCommand {
         /// Seed of the first task.
         #[arg(long, default_value_t = 0)]
         seed: u64,
-        /// Shoes to draw from: train or eval.
-        #[arg(long, default_value = "train")]
-        split: String,
         /// Number of tasks (rows).
         #[arg(long, default_value_t = 6)]
         tasks: u64,
-        /// Background: black (the paper) or random.
-        #[arg(long, default_value = "black")]
-        background: String,
-        /// Up to this many occluding distractor objects per view.
-        #[arg(long, default_value_t = 0)]
-        distractors: usize,
-        /// Move keypoints off the surface by N(0, σ²) per axis, metres.
+        #[command(flatten)]
+        source: SourceArgs,
+    },
+    /// Write a fixed set of tasks to a folder (manifest.json + shards), for reproducible
+    /// evaluation.
+    Write {
+        /// Output folder.
         #[arg(long)]
-        off_surface: Option<f64>,
+        out: PathBuf,
+        /// Seed of the first task.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Number of tasks.
+        #[arg(long, default_value_t = 500)]
+        tasks: usize,
+        /// Tasks per shard file.
+        #[arg(long, default_value_t = 256)]
+        shard_size: usize,
+        #[command(flatten)]
+        source: SourceArgs,
     },
     /// Measure how many frames per second the task generator makes at 160×120.
     Bench {
@@ -105,6 +114,75 @@ enum DataCommand {
         #[arg(long, default_value_t = 64)]
         tasks: u64,
     },
+}
+
+/// Where tasks come from and how they look.
+#[derive(Args)]
+struct SourceArgs {
+    /// Procedural shoes to draw from: train or eval.
+    #[arg(long, default_value = "train")]
+    split: String,
+    /// Draw from real meshes instead: a folder with one sub-folder or mesh file per object.
+    #[arg(long)]
+    meshes: Option<PathBuf>,
+    /// Background: black (the paper) or random; --backgrounds overrides both.
+    #[arg(long, default_value = "black")]
+    background: String,
+    /// Crop backgrounds from the images (PNG, JPEG, WebP) in this folder.
+    #[arg(long)]
+    backgrounds: Option<PathBuf>,
+    /// Up to this many occluding distractor objects per view.
+    #[arg(long, default_value_t = 0)]
+    distractors: usize,
+    /// Move keypoints off the surface by N(0, σ²) per axis, metres.
+    #[arg(long)]
+    off_surface: Option<f64>,
+}
+
+impl SourceArgs {
+    /// The sampler these options describe, and a one-line description of it.
+    fn sampler(&self) -> Result<(TaskSampler, String)> {
+        let background = match (&self.backgrounds, self.background.as_str()) {
+            (Some(dir), _) => Background::Images(load_background_images(dir)?),
+            (None, "black") => Background::Black,
+            (None, "random") => Background::Random,
+            (None, other) => bail!("--background must be black or random, not {other:?}"),
+        };
+        let config = TaskConfig {
+            background,
+            max_distractors: self.distractors,
+            off_surface_sigma: self.off_surface,
+            ..TaskConfig::default()
+        };
+        let (meshes, from) = match &self.meshes {
+            Some(dir) => {
+                let loaded = load_mesh_dir(dir)?;
+                for (_, m) in &loaded {
+                    for warning in &m.warnings {
+                        eprintln!("tack: warning: {warning}");
+                    }
+                }
+                let from = format!("{} meshes from {}", loaded.len(), dir.display());
+                (loaded.into_iter().map(|(_, m)| m.mesh).collect(), from)
+            }
+            None => {
+                let split = Split::from_name(&self.split).with_context(|| {
+                    format!("--split must be train or eval, not {:?}", self.split)
+                })?;
+                let meshes = (0..split.len()).map(|i| split.shoe(i).1).collect();
+                (meshes, format!("procedural {} split", self.split))
+            }
+        };
+        let description = format!(
+            "{from}; background {}; distractors ≤ {}; off-surface σ {:?}",
+            self.backgrounds
+                .as_ref()
+                .map_or(self.background.clone(), |d| d.display().to_string()),
+            self.distractors,
+            self.off_surface
+        );
+        Ok((TaskSampler::new(config, meshes)?, description))
+    }
 }
 
 #[derive(Deserialize)]
@@ -149,20 +227,16 @@ fn main() -> ExitCode {
             DataCommand::Preview {
                 out,
                 seed,
-                split,
                 tasks,
-                background,
-                distractors,
-                off_surface,
-            } => preview(
-                &out,
+                source,
+            } => preview(&out, seed, tasks, &source),
+            DataCommand::Write {
+                out,
                 seed,
-                &split,
                 tasks,
-                &background,
-                distractors,
-                off_surface,
-            ),
+                shard_size,
+                source,
+            } => write(&out, seed, tasks, shard_size, &source),
             DataCommand::Bench { tasks } => bench(tasks),
         },
     };
@@ -250,11 +324,6 @@ fn triangulate(
     Ok(())
 }
 
-fn split_sampler(split: Split, config: TaskConfig) -> Result<TaskSampler> {
-    let meshes = (0..split.len()).map(|i| split.shoe(i).1).collect();
-    Ok(TaskSampler::new(config, meshes)?)
-}
-
 fn render(
     mesh: &std::path::Path,
     out: &std::path::Path,
@@ -283,33 +352,11 @@ fn render(
     Ok(())
 }
 
-#[allow(clippy::too_many_arguments)]
-fn preview(
-    out: &std::path::Path,
-    seed: u64,
-    split: &str,
-    tasks: u64,
-    background: &str,
-    distractors: usize,
-    off_surface: Option<f64>,
-) -> Result<()> {
-    let split = Split::from_name(split)
-        .with_context(|| format!("--split must be train or eval, not {split:?}"))?;
-    let background = match background {
-        "black" => Background::Black,
-        "random" => Background::Random,
-        other => bail!("--background must be black or random, not {other:?}"),
-    };
+fn preview(out: &std::path::Path, seed: u64, tasks: u64, source: &SourceArgs) -> Result<()> {
     if !(1..=64).contains(&tasks) {
         bail!("--tasks must be 1 to 64");
     }
-    let config = TaskConfig {
-        background,
-        max_distractors: distractors,
-        off_surface_sigma: off_surface,
-        ..TaskConfig::default()
-    };
-    let sampler = split_sampler(split, config)?;
+    let (sampler, _) = source.sampler()?;
     let drawn = sampler.sample_many(seed..seed + tasks)?;
     task_grid(&drawn, 2)
         .save(out)
@@ -318,11 +365,48 @@ fn preview(
     Ok(())
 }
 
+fn write(
+    out: &std::path::Path,
+    seed: u64,
+    tasks: usize,
+    shard_size: usize,
+    source: &SourceArgs,
+) -> Result<()> {
+    if tasks == 0 || shard_size == 0 {
+        bail!("--tasks and --shard-size must be positive");
+    }
+    let (sampler, description) = source.sampler()?;
+    let bar = indicatif::ProgressBar::new(tasks as u64).with_style(
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} tasks, {per_sec}, ETA {eta}")
+            .expect("valid template"),
+    );
+    let manifest = write_dataset(
+        out,
+        &sampler,
+        seed,
+        tasks,
+        shard_size,
+        &description,
+        |done| bar.set_position(done as u64),
+    )?;
+    bar.finish();
+    eprintln!(
+        "tack: wrote {} tasks of {} views to {}",
+        manifest.tasks,
+        manifest.views,
+        out.display()
+    );
+    Ok(())
+}
+
 fn bench(tasks: u64) -> Result<()> {
     if tasks == 0 {
         bail!("--tasks must be positive");
     }
-    let sampler = split_sampler(Split::Train, TaskConfig::default())?;
+    let meshes = (0..Split::Train.len())
+        .map(|i| Split::Train.shoe(i).1)
+        .collect();
+    let sampler = TaskSampler::new(TaskConfig::default(), meshes)?;
     let views = tasks * sampler.config().conditioning_views as u64
         + tasks * sampler.config().validation_views as u64;
     // Warm up caches and the thread pool.

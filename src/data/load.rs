@@ -520,6 +520,91 @@ pub fn load_mesh(path: &std::path::Path) -> Result<LoadedMesh, MeshLoadError> {
     parse_mesh(&shown, &bytes, format, &resolve)
 }
 
+/// Loads every object of a folder: each sub-folder (any layout, e.g. Google Scanned Objects) or
+/// mesh file directly inside it is one object, in name order. Returns each object's name with
+/// its mesh.
+#[cfg(not(target_arch = "wasm32"))]
+pub fn load_mesh_dir(dir: &std::path::Path) -> Result<Vec<(String, LoadedMesh)>, MeshLoadError> {
+    let shown = dir.display().to_string();
+    let entries = std::fs::read_dir(dir).map_err(|e| MeshLoadError::Io {
+        file: shown.clone(),
+        message: e.to_string(),
+    })?;
+    let mut objects: Vec<std::path::PathBuf> = entries
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.is_dir() || MeshFormat::from_name(&p.display().to_string()).is_some())
+        .collect();
+    objects.sort();
+    if objects.is_empty() {
+        return Err(MeshLoadError::Io {
+            file: shown,
+            message: "no object folders or mesh files inside".into(),
+        });
+    }
+    objects
+        .iter()
+        .map(|p| {
+            let name = p
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            load_mesh(p).map(|m| (name, m))
+        })
+        .collect()
+}
+
+/// Loads the images of a folder (PNG, JPEG, WebP) as backgrounds, shrunk to at most 640 pixels
+/// wide to keep memory small.
+#[cfg(not(target_arch = "wasm32"))]
+pub fn load_background_images(
+    dir: &std::path::Path,
+) -> Result<Vec<super::task::BackgroundImage>, MeshLoadError> {
+    let io = |file: &std::path::Path, message: String| MeshLoadError::Io {
+        file: file.display().to_string(),
+        message,
+    };
+    let mut paths: Vec<std::path::PathBuf> = std::fs::read_dir(dir)
+        .map_err(|e| io(dir, e.to_string()))?
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| {
+            let ext = p
+                .extension()
+                .map(|e| e.to_string_lossy().to_ascii_lowercase());
+            matches!(ext.as_deref(), Some("png" | "jpg" | "jpeg" | "webp"))
+        })
+        .collect();
+    paths.sort();
+    if paths.is_empty() {
+        return Err(io(dir, "no PNG, JPEG or WebP images inside".into()));
+    }
+    paths
+        .iter()
+        .map(|p| {
+            let img = image::open(p).map_err(|e| io(p, e.to_string()))?;
+            let img = if img.width() > 640 {
+                img.resize(
+                    640,
+                    640 * img.height() / img.width(),
+                    image::imageops::FilterType::Triangle,
+                )
+            } else {
+                img
+            };
+            let rgb = img.to_rgb8();
+            Ok(super::task::BackgroundImage {
+                width: rgb.width() as usize,
+                height: rgb.height() as usize,
+                pixels: rgb
+                    .pixels()
+                    .map(|px| px.0.map(|c| f32::from(c) / 255.0))
+                    .collect(),
+            })
+        })
+        .collect()
+}
+
 /// The mesh file a path names: the path itself, or the best candidate inside a folder.
 #[cfg(not(target_arch = "wasm32"))]
 fn find_mesh_file(path: &std::path::Path) -> Result<std::path::PathBuf, MeshLoadError> {
