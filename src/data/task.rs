@@ -399,6 +399,49 @@ impl TaskSampler {
     }
 }
 
+/// Batches of tasks made ahead of time on a worker thread (each batch in parallel with rayon),
+/// so a training loop takes a ready batch instead of waiting for the renderer. Batch `b` holds
+/// tasks `first_seed + b·batch_size …`, the same tasks whatever the timing.
+pub struct TaskStream {
+    receiver: std::sync::mpsc::Receiver<Result<Vec<Task>, TaskError>>,
+    _worker: std::thread::JoinHandle<()>,
+}
+
+impl TaskStream {
+    /// Starts making batches of `batch_size` tasks from seed `first_seed` on, keeping up to
+    /// `ahead` batches ready.
+    pub fn new(
+        sampler: std::sync::Arc<TaskSampler>,
+        first_seed: u64,
+        batch_size: usize,
+        ahead: usize,
+    ) -> Self {
+        let (sender, receiver) = std::sync::mpsc::sync_channel(ahead.max(1));
+        let worker = std::thread::spawn(move || {
+            let mut seed = first_seed;
+            loop {
+                let batch = sampler.sample_many(seed..seed + batch_size as u64);
+                seed += batch_size as u64;
+                // The receiver is gone: training stopped, so stop too.
+                if sender.send(batch).is_err() {
+                    return;
+                }
+            }
+        });
+        Self {
+            receiver,
+            _worker: worker,
+        }
+    }
+
+    /// The next batch, waiting for it if it is not ready yet.
+    pub fn next_batch(&self) -> Result<Vec<Task>, TaskError> {
+        self.receiver
+            .recv()
+            .expect("the worker only stops when the stream is dropped")
+    }
+}
+
 /// A standard normal sample (Box–Muller).
 fn normal(rng: &mut Xoshiro256PlusPlus) -> f64 {
     let u1: f64 = rng.random_range(f64::EPSILON..1.0);
@@ -797,6 +840,17 @@ mod tests {
         assert!((0.055..0.11).contains(&mean), "{mean}");
         assert_eq!(s.sample(7).unwrap(), s.sample(7).unwrap());
         assert_eq!(s.sample_many(5..8).unwrap()[2], s.sample(7).unwrap());
+    }
+
+    #[test]
+    fn the_stream_delivers_the_same_tasks_in_order() {
+        let s = std::sync::Arc::new(sampler(TaskConfig::default()));
+        let stream = TaskStream::new(s.clone(), 100, 3, 2);
+        let first = stream.next_batch().unwrap();
+        let second = stream.next_batch().unwrap();
+        assert_eq!(first, s.sample_many(100..103).unwrap());
+        assert_eq!(second[0], s.sample(103).unwrap());
+        drop(stream);
     }
 
     #[test]
