@@ -16,3 +16,4 @@ pub mod geometry;
 pub mod heatmap;
 pub mod io;
 pub mod model;
+pub mod train;

@@ -1,0 +1,3 @@
+//! Training: the paper's loss terms over batches of tasks.
+
+pub mod loss;
