@@ -111,6 +111,9 @@ pub enum TaskError {
     /// A config value is out of range.
     #[error("invalid task config: {0}")]
     Config(&'static str),
+    /// The worker thread of a [`TaskStream`] stopped (it panicked).
+    #[error("the task generator thread stopped")]
+    WorkerStopped,
     /// No valid view was found in many tries (the keypoint kept leaving the image).
     #[error("no view with the keypoint in the image after {tries} tries")]
     NoView {
@@ -436,9 +439,7 @@ impl TaskStream {
 
     /// The next batch, waiting for it if it is not ready yet.
     pub fn next_batch(&self) -> Result<Vec<Task>, TaskError> {
-        self.receiver
-            .recv()
-            .expect("the worker only stops when the stream is dropped")
+        self.receiver.recv().map_err(|_| TaskError::WorkerStopped)?
     }
 }
 
