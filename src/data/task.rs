@@ -158,6 +158,8 @@ struct Shoe {
     mesh: Mesh,
     /// Cumulative triangle areas, for area-weighted sampling.
     area_cdf: Vec<f64>,
+    /// Centre of the mesh's bounding box, which placement puts at the chosen position.
+    centre: Vector3<f64>,
 }
 
 /// Draws tasks from a set of meshes; deterministic given a task seed.
@@ -209,7 +211,13 @@ impl TaskSampler {
                 if total.is_nan() || total <= 0.0 {
                     return Err(TaskError::NoArea { index });
                 }
-                Ok(Shoe { mesh, area_cdf })
+                let (lo, hi) = mesh.bounds();
+                let centre = (lo.coords + hi.coords).cast::<f64>() / 2.0;
+                Ok(Shoe {
+                    mesh,
+                    area_cdf,
+                    centre,
+                })
             })
             .collect::<Result<Vec<_>, _>>()?;
         Ok(Self { config, shoes })
@@ -358,8 +366,7 @@ impl TaskSampler {
         );
         let rotation = roll * q;
         // Centre the mesh's bounding box on the origin before rotating.
-        let (lo, hi) = shoe.mesh.bounds();
-        let centre = (lo.coords + hi.coords).cast::<f64>() / 2.0;
+        let centre = shoe.centre;
         let rotated: Vec<Vector3<f64>> = shoe
             .mesh
             .positions
