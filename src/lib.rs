@@ -12,8 +12,11 @@
 #![deny(missing_docs)]
 
 pub mod data;
+#[cfg(not(target_arch = "wasm32"))]
+pub mod eval;
 pub mod geometry;
 pub mod heatmap;
 pub mod io;
 pub mod model;
+#[cfg(not(target_arch = "wasm32"))]
 pub mod train;

@@ -6,7 +6,7 @@
 //! 4-view task takes 307 kB. Records have a fixed size, so task `i` is one seek away. Shards are
 //! written to a temporary name and renamed, so an interrupted write leaves no torn shard.
 
-use std::io::{Read, Seek, SeekFrom, Write};
+use std::io::{Read, Seek, SeekFrom};
 use std::path::{Path, PathBuf};
 
 use nalgebra::{Isometry3, Point2, Point3, Quaternion, Translation3, UnitQuaternion};
@@ -141,13 +141,9 @@ pub fn write_dataset(
     Ok(manifest)
 }
 
-/// Writes to `path.tmp`, syncs, and renames over `path`.
+/// [`write_atomically`], with the dataset's error.
 fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), DatasetError> {
-    let tmp = path.with_extension("tmp");
-    let mut file = std::fs::File::create(&tmp).map_err(io(&tmp))?;
-    file.write_all(bytes).map_err(io(&tmp))?;
-    file.sync_all().map_err(io(&tmp))?;
-    std::fs::rename(&tmp, path).map_err(io(path))
+    crate::io::atomic::write_atomically(path, bytes).map_err(io(path))
 }
 
 fn encode_task(task: &Task, out: &mut Vec<u8>) {

@@ -9,4 +9,6 @@ pub mod mesh;
 pub mod preview;
 pub mod raster;
 pub mod shoe;
+#[cfg(not(target_arch = "wasm32"))]
+pub mod source;
 pub mod task;

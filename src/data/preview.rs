@@ -68,8 +68,8 @@ pub fn task_grid(tasks: &[Task], scale: u32) -> RgbImage {
     )
 }
 
-/// A 7-pixel cross with a dark outline, so it shows on any background.
-fn draw_cross(img: &mut RgbImage, x: f64, y: f64, colour: [u8; 3]) {
+/// Draws a 7-pixel cross with a dark outline at `(x, y)`, so it shows on any background.
+pub fn draw_cross(img: &mut RgbImage, x: f64, y: f64, colour: [u8; 3]) {
     let (cx, cy) = (x.round() as i64, y.round() as i64);
     let mut put = |px: i64, py: i64, c: [u8; 3]| {
         if px >= 0 && py >= 0 && (px as u32) < img.width() && (py as u32) < img.height() {

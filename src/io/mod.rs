@@ -5,7 +5,9 @@
 //! Parsing works on text so that the browser can use it; [`load_calibration`] (native only) adds
 //! the file system: a path to a file or folder, its format recognised from the content.
 
+pub mod atomic;
 mod colmap;
+pub mod container;
 mod tack_json;
 mod transforms;
 

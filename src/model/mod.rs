@@ -8,6 +8,8 @@ pub mod blocks;
 pub mod condition;
 pub mod decoder;
 pub mod encoder;
+pub mod input;
+pub mod weights;
 
 use burn::config::Config;
 use burn::module::Module;
@@ -74,6 +76,13 @@ impl TackConfig {
             .with_base_channels(16)
             .with_stages(4)
             .with_max_channels(128)
+    }
+
+    /// The compact network at half the paper's resolution (80×60): a quarter of the pixels, so
+    /// training on a 2-core CPU and inference in a browser stay fast. Images of any size are
+    /// letterboxed to it ([`input::Letterbox`]); errors are reported in 160×120 pixels.
+    pub fn small() -> Self {
+        Self::compact().with_width(80).with_height(60)
     }
 
     /// Checks that the config builds a usable model.
@@ -210,11 +219,12 @@ impl Tack {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use burn::tensor::Distribution;
 
-    fn tiny(conditioning: Conditioning) -> TackConfig {
+    /// A 20×15 network of a few hundred parameters, for tests across the crate.
+    pub(crate) fn tiny_config() -> TackConfig {
         TackConfig::new()
             .with_width(20)
             .with_height(15)
@@ -222,7 +232,10 @@ mod tests {
             .with_stages(2)
             .with_max_channels(8)
             .with_mlp_hidden(8)
-            .with_conditioning(conditioning)
+    }
+
+    fn tiny(conditioning: Conditioning) -> TackConfig {
+        tiny_config().with_conditioning(conditioning)
     }
 
     #[test]

@@ -13,11 +13,13 @@ use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor, TensorData};
 
 use crate::data::task::Task;
-use crate::heatmap::kl_divergence;
+use crate::heatmap::{gaussian_target, kl_divergence};
 use crate::model::Tack;
+use crate::model::input::Letterbox;
 
 /// Which terms the loss includes, with their weights.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct LossWeights {
     /// Weight of `L_adapt` (paper: 1; 0 trains autoencoder-only).
     pub adapt: f32,
@@ -55,30 +57,54 @@ pub struct Batch {
 }
 
 impl Batch {
-    /// Stacks tasks (all with the same view count and image size) into tensors on `device`.
+    /// Stacks tasks (all with the same view count and image size) into tensors on `device`, at
+    /// the model's input size: images and masks are resized through a [`Letterbox`] and each
+    /// target is redrawn at the mapped keypoint with `sigma` (pixels of the task's images) scaled
+    /// alike, so a model at 80×60 learns the paper's σ = 5 of a 160×120 image.
     ///
     /// # Panics
     /// If the tasks differ in view count or image size, or `conditioning` exceeds the views —
     /// the sampler never makes such batches.
-    pub fn from_tasks(tasks: &[Task], conditioning: usize, device: &Device) -> Self {
+    pub fn from_tasks(
+        tasks: &[Task],
+        conditioning: usize,
+        input: (usize, usize),
+        sigma: f32,
+        device: &Device,
+    ) -> Self {
         let views = tasks[0].views.len();
         assert!(conditioning <= views, "more conditioning views than views");
-        let (w, h) = (
+        let source = (
             tasks[0].views[0].camera.width as usize,
             tasks[0].views[0].camera.height as usize,
         );
+        let letterbox = Letterbox::fit(source, input);
+        let (w, h) = input;
         let n = tasks.len() * views;
         let (mut images, mut targets, mut masks) = (
             Vec::with_capacity(n * 3 * w * h),
             Vec::with_capacity(n * w * h),
             Vec::with_capacity(n * w * h),
         );
+        let model_sigma = sigma * letterbox.scale().0 as f32;
         for task in tasks {
             assert_eq!(task.views.len(), views, "tasks differ in view count");
             for v in &task.views {
-                images.extend_from_slice(&v.image);
-                targets.extend_from_slice(&v.heatmap);
-                masks.extend_from_slice(&v.mask);
+                assert_eq!(
+                    (v.camera.width as usize, v.camera.height as usize),
+                    source,
+                    "tasks differ in image size"
+                );
+                if source == input {
+                    images.extend_from_slice(&v.image);
+                    targets.extend_from_slice(&v.heatmap);
+                    masks.extend_from_slice(&v.mask);
+                } else {
+                    let p = letterbox.to_model(v.point);
+                    images.extend(letterbox.rgb(&v.image));
+                    targets.extend(gaussian_target(w, h, p.x as f32, p.y as f32, model_sigma));
+                    masks.extend(letterbox.gray(&v.mask));
+                }
             }
         }
         Self {
@@ -203,7 +229,7 @@ mod tests {
         };
         let sampler = TaskSampler::new(config, vec![Split::Train.shoe(0).1]).unwrap();
         let tasks = sampler.sample_many(0..2).unwrap();
-        let batch = Batch::from_tasks(&tasks, 3, &dev);
+        let batch = Batch::from_tasks(&tasks, 3, (32, 24), 5.0, &dev);
         let model = TackConfig::new()
             .with_width(32)
             .with_height(24)
@@ -217,7 +243,7 @@ mod tests {
         let mut adapt = 0.0;
         let mut autoenc = 0.0;
         for task in &tasks {
-            let one = Batch::from_tasks(std::slice::from_ref(task), 3, &dev);
+            let one = Batch::from_tasks(std::slice::from_ref(task), 3, (32, 24), 5.0, &dev);
             let c = model.task_embedding(
                 one.images.clone().narrow(0, 0, 3),
                 one.targets.clone().narrow(0, 0, 3),

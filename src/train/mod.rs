@@ -1,3 +1,211 @@
-//! Training: the paper's loss terms over batches of tasks.
+//! Training (native only): the paper's loss terms, Adam with a decaying learning rate, and runs
+//! that checkpoint atomically and resume exactly.
+//!
+//! A run is a folder:
+//! - `config.json` — the [`TrainConfig`], written once; `--resume` reads it back;
+//! - `checkpoints/step-NNNNNNNN.ckpt` — model, optimiser state and step (the last few kept);
+//! - `latest.tack` — the newest weights in the shipped format, for `tack eval` mid-run;
+//! - `metrics.jsonl` — one [`metrics::StepMetrics`] per step;
+//! - `curves.png` — the loss curves, redrawn at every checkpoint.
+//!
+//! Everything a step depends on is a function of the step number: batch `s` holds tasks
+//! `data_seed + s·batch …` (the sampler is deterministic per task seed), and the learning rate
+//! is [`TrainConfig::learning_rate`]`(s)`. So a checkpoint needs no RNG state beyond the step,
+//! and a resumed run computes the same steps as an uninterrupted one.
 
+pub mod checkpoint;
 pub mod loss;
+pub mod metrics;
+pub mod plot;
+pub mod run;
+
+use serde::{Deserialize, Serialize};
+
+use crate::data::source::DataSource;
+use crate::model::TackConfig;
+pub use loss::LossWeights;
+
+/// Everything that defines a training run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// The network to train.
+    pub model: TackConfig,
+    /// The tasks it trains on.
+    #[serde(default)]
+    pub data: DataSource,
+    /// Optimiser steps in the whole run (the learning-rate schedule spans them).
+    pub steps: u64,
+    /// Tasks per step (paper: 32).
+    #[serde(default = "default_batch")]
+    pub batch_tasks: usize,
+    /// Learning rate at step 0 (paper: 1e-4).
+    #[serde(default = "default_lr_start")]
+    pub lr_start: f64,
+    /// Learning rate at the last step (paper: 1e-5).
+    #[serde(default = "default_lr_end")]
+    pub lr_end: f64,
+    /// Seed of the model's initial parameters.
+    #[serde(default)]
+    pub init_seed: u64,
+    /// Seed of the first training task; batch `s` uses tasks from `data_seed + s·batch_tasks`.
+    #[serde(default)]
+    pub data_seed: u64,
+    /// Write a checkpoint every this many steps.
+    #[serde(default = "default_checkpoint_every")]
+    pub checkpoint_every: u64,
+    /// Checkpoints kept on disk (older ones are deleted).
+    #[serde(default = "default_keep")]
+    pub keep_checkpoints: usize,
+    /// Which loss terms to train, with their weights.
+    #[serde(default)]
+    pub loss: LossWeights,
+    /// Train on only this many tasks, cycled (seeds `data_seed …`): the overfitting check that
+    /// tells a broken pipeline from a slow one. `None` (the default) draws new tasks every step.
+    #[serde(default)]
+    pub task_pool: Option<u64>,
+}
+
+fn default_batch() -> usize {
+    32
+}
+fn default_lr_start() -> f64 {
+    1e-4
+}
+fn default_lr_end() -> f64 {
+    1e-5
+}
+fn default_checkpoint_every() -> u64 {
+    100
+}
+fn default_keep() -> usize {
+    3
+}
+
+/// A training config that cannot run.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("invalid training config: {0}")]
+pub struct ConfigError(pub String);
+
+impl TrainConfig {
+    /// A run of `steps` steps of the paper's optimisation for `model` on the default data.
+    pub fn new(model: TackConfig, steps: u64) -> Self {
+        Self {
+            model,
+            data: DataSource::default(),
+            steps,
+            batch_tasks: default_batch(),
+            lr_start: default_lr_start(),
+            lr_end: default_lr_end(),
+            init_seed: 0,
+            data_seed: 0,
+            checkpoint_every: default_checkpoint_every(),
+            keep_checkpoints: default_keep(),
+            loss: LossWeights::default(),
+            task_pool: None,
+        }
+    }
+
+    /// Checks ranges that would otherwise fail deep inside a run.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let bad = |m: String| Err(ConfigError(m));
+        self.model
+            .validate()
+            .map_err(|e| ConfigError(e.to_string()))?;
+        if self.steps == 0 {
+            return bad("steps must be positive".into());
+        }
+        if !(1..=4096).contains(&self.batch_tasks) {
+            return bad(format!(
+                "batch_tasks must be 1 to 4096, not {}",
+                self.batch_tasks
+            ));
+        }
+        let lr_ok = |lr: f64| lr.is_finite() && lr > 0.0 && lr < 1.0;
+        if !lr_ok(self.lr_start) || !lr_ok(self.lr_end) {
+            return bad(format!(
+                "learning rates must lie in (0, 1): lr_start {}, lr_end {}",
+                self.lr_start, self.lr_end
+            ));
+        }
+        if self.checkpoint_every == 0 || self.keep_checkpoints == 0 {
+            return bad("checkpoint_every and keep_checkpoints must be positive".into());
+        }
+        if self.data.conditioning_views == 0 {
+            return bad("data.conditioning_views must be positive".into());
+        }
+        let w = self.loss;
+        if [w.adapt, w.autoenc, w.segmentation]
+            .iter()
+            .any(|x| !x.is_finite() || *x < 0.0)
+            || w.adapt + w.autoenc == 0.0
+        {
+            return bad("loss weights must be non-negative with adapt or autoenc on".into());
+        }
+        if self.task_pool == Some(0) {
+            return bad("task_pool must be positive".into());
+        }
+        if w.adapt > 0.0 && self.data.validation_views == 0 {
+            return bad("the adapt loss needs data.validation_views > 0".into());
+        }
+        Ok(())
+    }
+
+    /// The learning rate of step `step`: log-linear from `lr_start` at step 0 to `lr_end` at the
+    /// last step (`steps − 1`), i.e. the same factor every step.
+    pub fn learning_rate(&self, step: u64) -> f64 {
+        let last = self.steps.saturating_sub(1).max(1) as f64;
+        let t = (step as f64 / last).clamp(0.0, 1.0);
+        self.lr_start * (self.lr_end / self.lr_start).powf(t)
+    }
+
+    /// Seed of the first task of batch `step`.
+    pub fn first_task(&self, step: u64) -> u64 {
+        self.data_seed + step * self.batch_tasks as u64
+    }
+
+    /// Seeds of the tasks of batch `step`.
+    pub fn batch_seeds(&self, step: u64) -> Vec<u64> {
+        (0..self.batch_tasks as u64)
+            .map(|j| {
+                let k = step * self.batch_tasks as u64 + j;
+                self.data_seed + self.task_pool.map_or(k, |pool| k % pool)
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn learning_rate_decays_from_start_to_end() {
+        let c = TrainConfig::new(TackConfig::compact(), 101);
+        assert!((c.learning_rate(0) - 1e-4).abs() < 1e-18);
+        assert!((c.learning_rate(100) - 1e-5).abs() < 1e-18);
+        // Halfway in steps is halfway in log: √(1e-4 · 1e-5).
+        assert!((c.learning_rate(50) - (1e-9f64).sqrt()).abs() < 1e-15);
+        assert!(c.learning_rate(30) > c.learning_rate(31));
+    }
+
+    #[test]
+    fn configs_round_trip_and_bad_ones_are_named() {
+        let c = TrainConfig::new(TackConfig::compact(), 10);
+        let text = serde_json::to_string(&c).unwrap();
+        assert_eq!(serde_json::from_str::<TrainConfig>(&text).unwrap(), c);
+        let mut bad = c.clone();
+        bad.lr_start = 0.0;
+        assert!(
+            bad.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("learning rates")
+        );
+        let mut bad = c.clone();
+        bad.loss.adapt = 0.0;
+        bad.loss.autoenc = 0.0;
+        assert!(bad.validate().is_err());
+        assert!(c.validate().is_ok());
+    }
+}

@@ -10,12 +10,17 @@ use nalgebra::Point2;
 use serde::{Deserialize, Serialize};
 
 use tack::data::dataset::write_dataset;
-use tack::data::load::{load_background_images, load_mesh, load_mesh_dir};
+use tack::data::load::load_mesh;
 use tack::data::preview::{task_grid, view_image};
 use tack::data::shoe::Split;
-use tack::data::task::{Background, TaskConfig, TaskSampler};
+use tack::data::source::DataSource;
+use tack::data::task::{TaskConfig, TaskSampler};
 use tack::geometry::{Camera, TriangulationConfig, triangulate_points};
 use tack::io::load_calibration;
+
+mod backend;
+mod eval;
+mod train;
 
 #[derive(Parser)]
 #[command(
@@ -66,6 +71,10 @@ enum Command {
         #[arg(long, default_value_t = 240)]
         height: usize,
     },
+    /// Train a model (start a run in a folder, or resume it), checkpointing as it goes.
+    Train(Box<train::TrainArgs>),
+    /// Measure a weights file: RMS pixel error in task adaptation and autoencoding.
+    Eval(Box<eval::EvalArgs>),
     /// Synthetic training data.
     Data {
         #[command(subcommand)]
@@ -118,7 +127,7 @@ enum DataCommand {
 
 /// Where tasks come from and how they look.
 #[derive(Args)]
-struct SourceArgs {
+pub(crate) struct SourceArgs {
     /// Procedural shoes to draw from: train or eval.
     #[arg(long, default_value = "train")]
     split: String,
@@ -140,49 +149,37 @@ struct SourceArgs {
 }
 
 impl SourceArgs {
+    /// Whether any option differs from the default data.
+    fn given(&self) -> bool {
+        self.source() != DataSource::default()
+    }
+
+    /// The data these options describe.
+    fn source(&self) -> DataSource {
+        DataSource {
+            split: self.split.clone(),
+            meshes: self.meshes.clone(),
+            background: self.background.clone(),
+            backgrounds: self.backgrounds.clone(),
+            distractors: self.distractors,
+            off_surface: self.off_surface,
+            ..DataSource::default()
+        }
+    }
+
     /// The sampler these options describe, and a one-line description of it.
     fn sampler(&self) -> Result<(TaskSampler, String)> {
-        let background = match (&self.backgrounds, self.background.as_str()) {
-            (Some(dir), _) => Background::Images(load_background_images(dir)?),
-            (None, "black") => Background::Black,
-            (None, "random") => Background::Random,
-            (None, other) => bail!("--background must be black or random, not {other:?}"),
-        };
-        let config = TaskConfig {
-            background,
-            max_distractors: self.distractors,
-            off_surface_sigma: self.off_surface,
-            ..TaskConfig::default()
-        };
-        let (meshes, from) = match &self.meshes {
-            Some(dir) => {
-                let loaded = load_mesh_dir(dir)?;
-                for (_, m) in &loaded {
-                    for warning in &m.warnings {
-                        eprintln!("tack: warning: {warning}");
-                    }
-                }
-                let from = format!("{} meshes from {}", loaded.len(), dir.display());
-                (loaded.into_iter().map(|(_, m)| m.mesh).collect(), from)
-            }
-            None => {
-                let split = Split::from_name(&self.split).with_context(|| {
-                    format!("--split must be train or eval, not {:?}", self.split)
-                })?;
-                let meshes = (0..split.len()).map(|i| split.shoe(i).1).collect();
-                (meshes, format!("procedural {} split", self.split))
-            }
-        };
-        let description = format!(
-            "{from}; background {}; distractors ≤ {}; off-surface σ {:?}",
-            self.backgrounds
-                .as_ref()
-                .map_or(self.background.clone(), |d| d.display().to_string()),
-            self.distractors,
-            self.off_surface
-        );
-        Ok((TaskSampler::new(config, meshes)?, description))
+        sampler_of(&self.source())
     }
+}
+
+/// Builds a source's sampler, printing the loader's warnings.
+fn sampler_of(source: &DataSource) -> Result<(TaskSampler, String)> {
+    let sampled = source.sampler()?;
+    for warning in &sampled.warnings {
+        eprintln!("tack: warning: {warning}");
+    }
+    Ok((sampled.sampler, sampled.description))
 }
 
 #[derive(Deserialize)]
@@ -223,6 +220,8 @@ fn main() -> ExitCode {
             width,
             height,
         } => render(&mesh, &out, seed, width, height),
+        Command::Train(args) => train::run(&args),
+        Command::Eval(args) => eval::run(&args),
         Command::Data { command } => match command {
             DataCommand::Preview {
                 out,

@@ -1,0 +1,227 @@
+//! `tack train`: start or resume a training run, with a progress bar.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use burn::module::Module as _;
+use clap::Args;
+
+use tack::model::TackConfig;
+use tack::train::run::{Start, read_config, train};
+use tack::train::{LossWeights, TrainConfig};
+
+use crate::SourceArgs;
+use crate::backend::{BackendArg, device};
+
+/// Options of `tack train`. Unset options keep the value of `--config` (or its default).
+#[derive(Args)]
+pub struct TrainArgs {
+    /// Run folder (config.json, checkpoints/, metrics.jsonl, curves.png, latest.tack).
+    #[arg(long)]
+    out: PathBuf,
+    /// Continue the run in --out from its newest checkpoint (its config.json rules; other
+    /// options are refused).
+    #[arg(long)]
+    resume: bool,
+    /// Start from this training config (JSON, as written to config.json).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Model preset: paper (base 32, 5 stages, 160×120), compact (base 16, 4 stages, cap 128,
+    /// 160×120) or small (base 16, 4 stages, cap 128, 80×60).
+    #[arg(long)]
+    preset: Option<String>,
+    /// Model input width.
+    #[arg(long)]
+    width: Option<usize>,
+    /// Model input height.
+    #[arg(long)]
+    height: Option<usize>,
+    /// Channels of the first level.
+    #[arg(long)]
+    base_channels: Option<usize>,
+    /// Down/up-sampling stages.
+    #[arg(long)]
+    stages: Option<usize>,
+    /// Cap on channels per level.
+    #[arg(long)]
+    max_channels: Option<usize>,
+    /// Optimiser steps of the whole run.
+    #[arg(long)]
+    steps: Option<u64>,
+    /// Tasks per step (paper: 32).
+    #[arg(long)]
+    batch: Option<usize>,
+    /// Learning rate at the first step (paper: 1e-4).
+    #[arg(long)]
+    lr_start: Option<f64>,
+    /// Learning rate at the last step (paper: 1e-5).
+    #[arg(long)]
+    lr_end: Option<f64>,
+    /// Checkpoint every N steps.
+    #[arg(long)]
+    checkpoint_every: Option<u64>,
+    /// Checkpoints to keep.
+    #[arg(long)]
+    keep: Option<usize>,
+    /// Seed of the initial parameters.
+    #[arg(long)]
+    init_seed: Option<u64>,
+    /// Seed of the first training task.
+    #[arg(long)]
+    data_seed: Option<u64>,
+    /// Loss terms: adapt+autoenc (paper), adapt or autoenc.
+    #[arg(long)]
+    losses: Option<String>,
+    /// Stop after this many steps of the run are done (resume later to finish).
+    #[arg(long)]
+    stop_at: Option<u64>,
+    /// Compute backend.
+    #[arg(long, value_enum, default_value_t = BackendArg::Flex)]
+    backend: BackendArg,
+    #[command(flatten)]
+    source: SourceArgs,
+}
+
+impl TrainArgs {
+    /// Whether any option that shapes the config was given.
+    fn shapes_config(&self) -> bool {
+        self.config.is_some()
+            || self.preset.is_some()
+            || self.width.is_some()
+            || self.height.is_some()
+            || self.base_channels.is_some()
+            || self.stages.is_some()
+            || self.max_channels.is_some()
+            || self.steps.is_some()
+            || self.batch.is_some()
+            || self.lr_start.is_some()
+            || self.lr_end.is_some()
+            || self.checkpoint_every.is_some()
+            || self.keep.is_some()
+            || self.init_seed.is_some()
+            || self.data_seed.is_some()
+            || self.losses.is_some()
+            || self.source.given()
+    }
+
+    /// The config: `--config` or the compact preset, with the given options applied.
+    fn config(&self) -> Result<TrainConfig> {
+        let mut c = match &self.config {
+            Some(path) => {
+                let text = std::fs::read_to_string(path)
+                    .with_context(|| format!("{}: cannot read", path.display()))?;
+                serde_json::from_str(&text)
+                    .with_context(|| format!("{}: not a training config", path.display()))?
+            }
+            None => TrainConfig::new(TackConfig::small(), 20_000),
+        };
+        if let Some(p) = &self.preset {
+            c.model = match p.as_str() {
+                "paper" => TackConfig::paper(),
+                "compact" => TackConfig::compact(),
+                "small" => TackConfig::small(),
+                other => bail!("--preset must be paper, compact or small, not {other:?}"),
+            };
+        }
+        let m = &mut c.model;
+        m.width = self.width.unwrap_or(m.width);
+        m.height = self.height.unwrap_or(m.height);
+        m.base_channels = self.base_channels.unwrap_or(m.base_channels);
+        m.stages = self.stages.unwrap_or(m.stages);
+        m.max_channels = self.max_channels.unwrap_or(m.max_channels);
+        c.steps = self.steps.unwrap_or(c.steps);
+        c.batch_tasks = self.batch.unwrap_or(c.batch_tasks);
+        c.lr_start = self.lr_start.unwrap_or(c.lr_start);
+        c.lr_end = self.lr_end.unwrap_or(c.lr_end);
+        c.checkpoint_every = self.checkpoint_every.unwrap_or(c.checkpoint_every);
+        c.keep_checkpoints = self.keep.unwrap_or(c.keep_checkpoints);
+        c.init_seed = self.init_seed.unwrap_or(c.init_seed);
+        c.data_seed = self.data_seed.unwrap_or(c.data_seed);
+        if let Some(l) = &self.losses {
+            let d = LossWeights::default();
+            c.loss = match l.as_str() {
+                "adapt+autoenc" => d,
+                "adapt" => LossWeights { autoenc: 0.0, ..d },
+                "autoenc" => LossWeights { adapt: 0.0, ..d },
+                other => bail!("--losses must be adapt+autoenc, adapt or autoenc, not {other:?}"),
+            };
+        }
+        if self.source.given() || self.config.is_none() {
+            let views = (c.data.conditioning_views, c.data.validation_views);
+            c.data = self.source.source();
+            (c.data.conditioning_views, c.data.validation_views) = views;
+        }
+        c.validate()?;
+        Ok(c)
+    }
+}
+
+/// Runs `tack train`.
+pub fn run(args: &TrainArgs) -> Result<()> {
+    let start = if args.resume {
+        if args.shapes_config() {
+            bail!(
+                "--resume continues the run's own config.json; drop the other options (except --stop-at and --backend)"
+            );
+        }
+        Start::Resume
+    } else {
+        Start::New(Box::new(args.config()?))
+    };
+    let config = match &start {
+        Start::New(c) => (**c).clone(),
+        Start::Resume => read_config(&args.out)?,
+    };
+    let end = args.stop_at.map_or(config.steps, |s| s.min(config.steps));
+    let params = config
+        .model
+        .init(&burn::tensor::Device::flex())?
+        .num_params();
+    eprintln!(
+        "tack: training {}×{} base {} stages {} cap {} ({params} parameters), batch {} tasks, steps → {end} of {}; data: {}",
+        config.model.width,
+        config.model.height,
+        config.model.base_channels,
+        config.model.stages,
+        config.model.max_channels,
+        config.batch_tasks,
+        config.steps,
+        config.data.split
+    );
+    let bar = indicatif::ProgressBar::new(end).with_style(
+        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}  ETA {eta}")
+            .expect("valid template"),
+    );
+    let mut first = true;
+    let outcome = train(
+        &args.out,
+        start,
+        &device(args.backend)?,
+        args.stop_at,
+        &mut |m, _| {
+            if first {
+                bar.set_position(m.step);
+                bar.reset_eta();
+                first = false;
+            }
+            bar.set_position(m.step + 1);
+            bar.set_message(format!(
+                "adapt {:.3} autoenc {:.3} seg {:.3} lr {:.1e} {:.2} tasks/s",
+                m.adapt, m.autoenc, m.segmentation, m.lr, m.tasks_per_s
+            ));
+        },
+    )?;
+    bar.finish();
+    let s = &outcome.state;
+    eprintln!(
+        "tack: run {} at step {}/{} ({} tasks, {:.0} s in total, {:.0} s now); weights in {}",
+        args.out.display(),
+        s.step,
+        s.config.steps,
+        s.tasks,
+        s.elapsed_s,
+        outcome.session_s,
+        args.out.join("latest.tack").display()
+    );
+    Ok(())
+}

@@ -1,0 +1,177 @@
+//! The `.tack` weights file: a model's [`TackConfig`] and its parameters in one checked file.
+//!
+//! The same bytes load natively and in wasm (fetched or `include_bytes!`), so the format is a
+//! plain byte layout, a [`crate::io::container`] with two sections: a JSON header
+//! `{"config": TackConfig, "meta": WeightsMeta}` and Burn's burnpack bytes of the module record.
+//! The container's checksum catches truncation and damage before Burn sees the parameters; the
+//! config in the header builds the module the parameters must fit, so a file for another
+//! architecture fails with a shape message instead of loading garbage.
+
+use burn::module::Module;
+use burn::tensor::{Bytes, Device};
+use serde::{Deserialize, Serialize};
+
+use super::{ModelError, Tack, TackConfig};
+use crate::io::container::{ContainerError, Format};
+
+/// Identity of `.tack` weights files.
+pub const FORMAT: Format = Format {
+    kind: "tack weights",
+    magic: *b"TACKWTS\n",
+    version: 1,
+};
+
+/// Free-form facts about how the weights were made, carried along for the model card.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct WeightsMeta {
+    /// Training steps behind these weights.
+    #[serde(default)]
+    pub steps: u64,
+    /// Tasks seen in training.
+    #[serde(default)]
+    pub tasks: u64,
+    /// Anything else worth knowing (data, run name).
+    #[serde(default)]
+    pub note: String,
+}
+
+#[derive(Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Header {
+    config: TackConfig,
+    #[serde(default)]
+    meta: WeightsMeta,
+}
+
+/// Why a weights file cannot be read or written.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum WeightsError {
+    /// Not a weights file, or a damaged one.
+    #[error(transparent)]
+    Container(#[from] ContainerError),
+    /// The JSON header is malformed.
+    #[error("tack weights header is malformed: {0}")]
+    Header(String),
+    /// The config cannot build a model.
+    #[error(transparent)]
+    Config(#[from] ModelError),
+    /// The parameters do not fit the config's model (another architecture), or Burn rejected them.
+    #[error("tack weights do not fit the model in their header: {0}")]
+    Params(String),
+}
+
+/// Serialises `model` with the `config` that built it.
+pub fn to_bytes(
+    model: &Tack,
+    config: &TackConfig,
+    meta: &WeightsMeta,
+) -> Result<Vec<u8>, WeightsError> {
+    let header = serde_json::to_vec(&Header {
+        config: config.clone(),
+        meta: meta.clone(),
+    })
+    .map_err(|e| WeightsError::Header(e.to_string()))?;
+    let params = model
+        .clone()
+        .into_record()
+        .into_bytes()
+        .map_err(|e| WeightsError::Params(e.to_string()))?;
+    Ok(FORMAT.write(&[&header, &params]))
+}
+
+/// Reads the header only: the config and meta, without building the model.
+pub fn read_header(bytes: &[u8]) -> Result<(TackConfig, WeightsMeta), WeightsError> {
+    let (header, _) = split(bytes)?;
+    Ok((header.config, header.meta))
+}
+
+/// Builds the model described by `bytes` on `device` and loads its parameters.
+pub fn from_bytes(
+    bytes: &[u8],
+    device: &Device,
+) -> Result<(Tack, TackConfig, WeightsMeta), WeightsError> {
+    let (header, params) = split(bytes)?;
+    let model = header.config.init(device)?;
+    let record = burn::store::ModuleRecord::from_bytes(Bytes::from_bytes_vec(params.to_vec()))
+        .map_err(|e| WeightsError::Params(e.to_string()))?;
+    let model = model
+        .try_load_record(record)
+        .map_err(|e| WeightsError::Params(e.to_string()))?;
+    Ok((model, header.config, header.meta))
+}
+
+fn split(bytes: &[u8]) -> Result<(Header, &[u8]), WeightsError> {
+    let sections = FORMAT.read(bytes, 2)?;
+    let header: Header =
+        serde_json::from_slice(sections[0]).map_err(|e| WeightsError::Header(e.to_string()))?;
+    Ok((header, sections[1]))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::{Distribution, Tensor};
+
+    use crate::model::tests::tiny_config as tiny;
+
+    #[test]
+    fn round_trip_keeps_config_and_outputs() {
+        let dev = Device::flex();
+        let config = tiny();
+        let model = config.init(&dev).unwrap();
+        let meta = WeightsMeta {
+            steps: 7,
+            tasks: 28,
+            note: "test".into(),
+        };
+        let bytes = to_bytes(&model, &config, &meta).unwrap();
+        let (loaded, c2, m2) = from_bytes(&bytes, &dev).unwrap();
+        assert_eq!(c2, config);
+        assert_eq!(m2, meta);
+        let images = Tensor::<4>::random([2, 3, 15, 20], Distribution::Uniform(0.0, 1.0), &dev);
+        let targets = Tensor::<4>::random([2, 1, 15, 20], Distribution::Uniform(0.0, 1.0), &dev);
+        let a = model.encode(images.clone(), targets.clone()).into_data();
+        let b = loaded.encode(images, targets).into_data();
+        assert_eq!(a, b);
+    }
+
+    #[test]
+    fn damaged_files_are_rejected_with_a_reason() {
+        let dev = Device::flex();
+        let config = tiny();
+        let model = config.init(&dev).unwrap();
+        let bytes = to_bytes(&model, &config, &WeightsMeta::default()).unwrap();
+        let err = |b: &[u8]| from_bytes(b, &dev).expect_err("must fail").to_string();
+        assert_eq!(err(b"hello"), "not a tack weights file");
+        assert!(err(&bytes[..bytes.len() / 2]).contains("truncated"));
+        let mut flipped = bytes.clone();
+        let mid = bytes.len() / 2;
+        flipped[mid] ^= 0x40;
+        assert!(err(&flipped).contains("corrupt"));
+        // A well-framed file whose header is not ours.
+        let junk = FORMAT.write(&[b"{\"config\": 3}", b""]);
+        assert!(err(&junk).contains("header is malformed"));
+    }
+
+    #[test]
+    fn parameters_of_another_architecture_are_rejected() {
+        // Splice a bigger model's parameters under the tiny config's header.
+        let dev = Device::flex();
+        let small = tiny();
+        let big = tiny().with_base_channels(6).with_max_channels(12);
+        let big_bytes = to_bytes(&big.init(&dev).unwrap(), &big, &WeightsMeta::default()).unwrap();
+        let big_params = big.init(&dev).unwrap().into_record().into_bytes().unwrap();
+        let header = serde_json::to_vec(&Header {
+            config: small,
+            meta: WeightsMeta::default(),
+        })
+        .unwrap();
+        let spliced = FORMAT.write(&[&header, &big_params]);
+        let msg = from_bytes(&spliced, &dev)
+            .expect_err("must fail")
+            .to_string();
+        assert!(msg.contains("do not fit"), "{msg}");
+        // The honest file loads.
+        assert!(from_bytes(&big_bytes, &dev).is_ok());
+    }
+}

@@ -1,0 +1,105 @@
+//! The run's metrics log: one JSON object per step in `metrics.jsonl`, appended as training goes.
+
+use std::io::Write;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::io::atomic::write_atomically;
+
+/// What one step measured.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StepMetrics {
+    /// Step index (0-based).
+    pub step: u64,
+    /// Learning rate used.
+    pub lr: f64,
+    /// `L_adapt` of the batch.
+    pub adapt: f32,
+    /// `L_auto-enc` of the batch.
+    pub autoenc: f32,
+    /// Segmentation loss of the batch.
+    pub segmentation: f32,
+    /// The weighted total that was minimised.
+    pub total: f32,
+    /// Tasks per second over this step (data wait included).
+    pub tasks_per_s: f64,
+    /// Training wall time up to the end of this step, seconds.
+    pub elapsed_s: f64,
+}
+
+/// Appends one line.
+pub fn append(path: &Path, m: &StepMetrics) -> std::io::Result<()> {
+    let mut file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)?;
+    let mut line = serde_json::to_string(m).map_err(std::io::Error::other)?;
+    line.push('\n');
+    file.write_all(line.as_bytes())
+}
+
+/// Reads the log; a torn last line (the process was killed mid-write) is skipped.
+pub fn read(path: &Path) -> std::io::Result<Vec<StepMetrics>> {
+    if !path.exists() {
+        return Ok(Vec::new());
+    }
+    let text = std::fs::read_to_string(path)?;
+    Ok(text
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect())
+}
+
+/// Drops the entries of steps at or after `step` — the steps a resumed run will redo — so the log
+/// holds each step once.
+pub fn truncate_from(path: &Path, step: u64) -> std::io::Result<()> {
+    let kept: Vec<StepMetrics> = read(path)?.into_iter().filter(|m| m.step < step).collect();
+    let mut text = String::new();
+    for m in &kept {
+        text.push_str(&serde_json::to_string(m).map_err(std::io::Error::other)?);
+        text.push('\n');
+    }
+    write_atomically(path, text.as_bytes())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn m(step: u64) -> StepMetrics {
+        StepMetrics {
+            step,
+            lr: 1e-4,
+            adapt: 1.0,
+            autoenc: 2.0,
+            segmentation: 0.5,
+            total: 3.05,
+            tasks_per_s: 4.0,
+            elapsed_s: step as f64,
+        }
+    }
+
+    #[test]
+    fn append_read_truncate() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("metrics.jsonl");
+        for s in 0..5 {
+            append(&path, &m(s)).unwrap();
+        }
+        // A torn line from a killed process.
+        std::fs::OpenOptions::new()
+            .append(true)
+            .open(&path)
+            .unwrap()
+            .write_all(b"{\"step\":5,")
+            .unwrap();
+        assert_eq!(read(&path).unwrap().len(), 5);
+        truncate_from(&path, 3).unwrap();
+        let left = read(&path).unwrap();
+        assert_eq!(
+            left.iter().map(|m| m.step).collect::<Vec<_>>(),
+            vec![0, 1, 2]
+        );
+    }
+}

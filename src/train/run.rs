@@ -1,0 +1,517 @@
+//! The training loop over a run folder (layout in [`super`]): start, checkpoint, resume.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor};
+
+use super::TrainConfig;
+use super::checkpoint::{self, CheckpointError, RunState};
+use super::loss::{Batch, losses};
+use super::metrics::{self, StepMetrics};
+use super::plot::plot_curves;
+use crate::data::source::SourceError;
+use crate::data::task::{Task, TaskError, TaskSampler, TaskStream};
+use crate::io::atomic::write_atomically;
+use crate::model::Tack;
+use crate::model::weights::{self, WeightsMeta};
+
+/// Batches the task generator keeps ready ahead of the optimiser.
+const PREFETCH: usize = 2;
+
+/// Why a run cannot start or continue.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// The config is unusable.
+    #[error(transparent)]
+    Config(#[from] super::ConfigError),
+    /// A new run would overwrite an existing one, or a resumed one does not exist.
+    #[error("{0}")]
+    RunFolder(String),
+    /// The data cannot be made.
+    #[error(transparent)]
+    Data(#[from] SourceError),
+    /// The generator failed mid-run.
+    #[error(transparent)]
+    Task(#[from] TaskError),
+    /// A checkpoint could not be written or read.
+    #[error(transparent)]
+    Checkpoint(#[from] CheckpointError),
+    /// The loss became NaN or infinite; the last checkpoint is intact.
+    #[error("the loss is not finite at step {step} ({total}); the last checkpoint is untouched")]
+    Diverged {
+        /// Step that diverged.
+        step: u64,
+        /// Its loss.
+        total: f32,
+    },
+    /// Writing the log, weights or plot failed.
+    #[error("{path}: {message}")]
+    Output {
+        /// File.
+        path: PathBuf,
+        /// What went wrong.
+        message: String,
+    },
+}
+
+/// How to open a run folder.
+#[derive(Debug, Clone)]
+pub enum Start {
+    /// Create a new run with this config; the folder must not hold one.
+    New(Box<TrainConfig>),
+    /// Continue the run in the folder from its newest checkpoint.
+    Resume,
+}
+
+/// What a call to [`train`] did.
+#[derive(Debug, Clone)]
+pub struct Outcome {
+    /// State at the end (after the final checkpoint).
+    pub state: RunState,
+    /// Step the call started from.
+    pub started_at: u64,
+    /// Wall time of this call's steps, seconds.
+    pub session_s: f64,
+}
+
+/// Adam as in the paper (no weight decay), with PyTorch's ε.
+fn optimizer() -> ModuleOptimizer {
+    AdamConfig::new().with_epsilon(1e-8).init()
+}
+
+/// The run's config file.
+fn config_path(run: &Path) -> PathBuf {
+    run.join("config.json")
+}
+
+/// Reads a run's config.
+pub fn read_config(run: &Path) -> Result<TrainConfig, TrainError> {
+    let path = config_path(run);
+    let text = std::fs::read_to_string(&path).map_err(|e| {
+        TrainError::RunFolder(format!("{}: no run to resume ({e})", path.display()))
+    })?;
+    serde_json::from_str(&text).map_err(|e| TrainError::Output {
+        path,
+        message: format!("not a training config: {e}"),
+    })
+}
+
+/// Trains the run in `run` on `device` (autodiff is added here) until its last step, or until
+/// `stop_at` steps are done if that comes first. `on_step` sees every step's metrics.
+///
+/// Killing the process loses at most the steps since the last checkpoint; [`Start::Resume`]
+/// then continues as if nothing happened.
+pub fn train(
+    run: &Path,
+    start: Start,
+    device: &Device,
+    stop_at: Option<u64>,
+    on_step: &mut dyn FnMut(&StepMetrics, &TrainConfig),
+) -> Result<Outcome, TrainError> {
+    let output = |path: &Path, e: &dyn std::fmt::Display| TrainError::Output {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    };
+    let device = device.clone().autodiff();
+    let checkpoints = run.join("checkpoints");
+    let metrics_path = run.join("metrics.jsonl");
+    let (config, mut model, mut optim, mut state) = match start {
+        Start::New(config) => {
+            let config = *config;
+            config.validate()?;
+            if config_path(run).exists() {
+                return Err(TrainError::RunFolder(format!(
+                    "{} already holds a run; resume it or choose another folder",
+                    run.display()
+                )));
+            }
+            std::fs::create_dir_all(run).map_err(|e| output(run, &e))?;
+            let text = serde_json::to_string_pretty(&config).map_err(|e| output(run, &e))?;
+            write_atomically(&config_path(run), text.as_bytes())
+                .map_err(|e| output(&config_path(run), &e))?;
+            let _ = std::fs::remove_file(&metrics_path);
+            let (model, optim, state) = fresh(&config, &device)?;
+            (config, model, optim, state)
+        }
+        Start::Resume => {
+            let config = read_config(run)?;
+            config.validate()?;
+            match checkpoint::list(&checkpoints)?.last() {
+                Some((_, path)) => {
+                    let ck = checkpoint::load(path, &device, optimizer())?;
+                    if ck.state.config != config {
+                        return Err(TrainError::RunFolder(format!(
+                            "{}: checkpoint was made by another config than {}",
+                            path.display(),
+                            config_path(run).display()
+                        )));
+                    }
+                    (config, ck.model, ck.optimizer, ck.state)
+                }
+                // Killed before the first checkpoint: start over.
+                None => {
+                    let (model, optim, state) = fresh(&config, &device)?;
+                    (config, model, optim, state)
+                }
+            }
+        }
+    };
+    metrics::truncate_from(&metrics_path, state.step).map_err(|e| output(&metrics_path, &e))?;
+    let end = stop_at.map_or(config.steps, |s| s.min(config.steps));
+    let started_at = state.step;
+    let session = Instant::now();
+    let base_elapsed = state.elapsed_s;
+    if state.step < end {
+        let sampled = config.data.sampler()?;
+        let sigma = sampled.sampler.config().sigma;
+        let mut source = Tasks::new(sampled.sampler, &config, state.step)?;
+        let input = (config.model.width, config.model.height);
+        while state.step < end {
+            let step = state.step;
+            let t0 = Instant::now();
+            let tasks = source.batch(&config, step)?;
+            let lr = config.learning_rate(step);
+            let batch = Batch::from_tasks(
+                &tasks,
+                config.data.conditioning_views,
+                input,
+                sigma,
+                &device,
+            );
+            let l = losses(&model, &batch, &config.loss);
+            let [adapt, autoenc, segmentation, total] =
+                [&l.adapt, &l.autoenc, &l.segmentation, &l.total].map(scalar);
+            if !total.is_finite() {
+                return Err(TrainError::Diverged { step, total });
+            }
+            let grads = GradientsParams::from_grads(l.total.backward(), &model);
+            model = optim.step(lr, model, grads);
+            state.step += 1;
+            state.tasks += tasks.len() as u64;
+            state.elapsed_s = base_elapsed + session.elapsed().as_secs_f64();
+            let m = StepMetrics {
+                step,
+                lr,
+                adapt,
+                autoenc,
+                segmentation,
+                total,
+                tasks_per_s: tasks.len() as f64 / t0.elapsed().as_secs_f64(),
+                elapsed_s: state.elapsed_s,
+            };
+            metrics::append(&metrics_path, &m).map_err(|e| output(&metrics_path, &e))?;
+            on_step(&m, &config);
+            if state.step % config.checkpoint_every == 0 || state.step == end {
+                save_all(run, &state, &model, &optim)?;
+            }
+        }
+    }
+    Ok(Outcome {
+        state,
+        started_at,
+        session_s: session.elapsed().as_secs_f64(),
+    })
+}
+
+/// Where batches come from: the generator's worker thread, or a small pool rendered once.
+enum Tasks {
+    Stream(TaskStream),
+    Pool(Vec<Task>),
+}
+
+impl Tasks {
+    fn new(sampler: TaskSampler, config: &TrainConfig, step: u64) -> Result<Self, TrainError> {
+        Ok(match config.task_pool {
+            Some(pool) => {
+                Tasks::Pool(sampler.sample_many(config.data_seed..config.data_seed + pool)?)
+            }
+            None => Tasks::Stream(TaskStream::new(
+                Arc::new(sampler),
+                config.first_task(step),
+                config.batch_tasks,
+                PREFETCH,
+            )),
+        })
+    }
+
+    /// The tasks of batch `step` (the stream yields them in order, starting at the resume step).
+    fn batch(&mut self, config: &TrainConfig, step: u64) -> Result<Vec<Task>, TrainError> {
+        Ok(match self {
+            Tasks::Stream(stream) => stream.next_batch()?,
+            Tasks::Pool(pool) => config
+                .batch_seeds(step)
+                .into_iter()
+                .map(|seed| pool[(seed - config.data_seed) as usize].clone())
+                .collect(),
+        })
+    }
+}
+
+/// A new model (seeded), a fresh optimiser and step 0.
+fn fresh(
+    config: &TrainConfig,
+    device: &Device,
+) -> Result<(Tack, ModuleOptimizer, RunState), TrainError> {
+    device.seed(config.init_seed);
+    let model = config
+        .model
+        .init(device)
+        .map_err(|e| super::ConfigError(e.to_string()))?;
+    let state = RunState {
+        step: 0,
+        tasks: 0,
+        elapsed_s: 0.0,
+        config: config.clone(),
+    };
+    Ok((model, optimizer(), state))
+}
+
+/// Checkpoint, `latest.tack` and `curves.png`.
+fn save_all(
+    run: &Path,
+    state: &RunState,
+    model: &Tack,
+    optim: &ModuleOptimizer,
+) -> Result<(), TrainError> {
+    checkpoint::save(
+        &run.join("checkpoints"),
+        state,
+        model,
+        optim,
+        state.config.keep_checkpoints,
+    )?;
+    let latest = run.join("latest.tack");
+    let meta = WeightsMeta {
+        steps: state.step,
+        tasks: state.tasks,
+        note: format!("run {}", run.display()),
+    };
+    let bytes = weights::to_bytes(&model.valid(), &state.config.model, &meta).map_err(|e| {
+        TrainError::Output {
+            path: latest.clone(),
+            message: e.to_string(),
+        }
+    })?;
+    write_atomically(&latest, &bytes).map_err(|e| TrainError::Output {
+        path: latest.clone(),
+        message: e.to_string(),
+    })?;
+    let metrics_path = run.join("metrics.jsonl");
+    let curves = run.join("curves.png");
+    let all = metrics::read(&metrics_path).map_err(|e| TrainError::Output {
+        path: metrics_path,
+        message: e.to_string(),
+    })?;
+    let title = run
+        .file_name()
+        .map_or("run".into(), |n| n.to_string_lossy().into_owned());
+    plot_curves(&all, &title, &curves).map_err(|message| TrainError::Output {
+        path: curves,
+        message,
+    })
+}
+
+fn scalar(t: &Tensor<1>) -> f32 {
+    t.clone()
+        .into_data()
+        .try_to_vec::<f32>()
+        .map_or(f32::NAN, |v| v[0])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::source::DataSource;
+    use crate::eval::detect_task;
+    use crate::model::TackConfig;
+    use burn::tensor::{Tensor, TensorData};
+
+    /// A model small enough to train in a test: 40×30 input from the 160×120 tasks.
+    fn tiny_config(steps: u64) -> TrainConfig {
+        let model = TackConfig::new()
+            .with_width(40)
+            .with_height(30)
+            .with_base_channels(8)
+            .with_stages(2)
+            .with_max_channels(16)
+            .with_mlp_hidden(16);
+        TrainConfig {
+            data: DataSource {
+                split: "eval".into(),
+                ..DataSource::default()
+            },
+            batch_tasks: 2,
+            checkpoint_every: 2,
+            keep_checkpoints: 2,
+            ..TrainConfig::new(model, steps)
+        }
+    }
+
+    /// Heatmap logits of `model` on fixed inputs (no global RNG: tests run in parallel).
+    fn outputs(model: &Tack) -> Vec<f32> {
+        let dev = Device::flex();
+        let wave = |n: usize, f: f32| -> Vec<f32> {
+            (0..n).map(|i| 0.5 + 0.5 * (i as f32 * f).sin()).collect()
+        };
+        let images = Tensor::<4>::from_data(
+            TensorData::new(wave(2 * 3 * 30 * 40, 0.37), [2, 3, 30, 40]),
+            &dev,
+        );
+        let targets = Tensor::<4>::from_data(
+            TensorData::new(wave(2 * 30 * 40, 0.11), [2, 1, 30, 40]),
+            &dev,
+        );
+        let c = model.encode(images.clone(), targets);
+        model
+            .decode(c, images)
+            .heatmap
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap()
+    }
+
+    fn load(run: &Path) -> Tack {
+        let bytes = std::fs::read(run.join("latest.tack")).unwrap();
+        weights::from_bytes(&bytes, &Device::flex()).unwrap().0
+    }
+
+    #[test]
+    fn resumed_runs_match_uninterrupted_ones() {
+        // Parameter init draws from Burn's global RNG, which parallel tests share, so both runs
+        // start from one checkpoint: `a` then trains steps 1–4 in one go, `b` stops after step 2
+        // and resumes in a new call.
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+        let config = tiny_config(4);
+        let dev = Device::flex();
+        train(
+            &a,
+            Start::New(Box::new(config.clone())),
+            &dev,
+            Some(1),
+            &mut |_, _| {},
+        )
+        .unwrap();
+        std::fs::create_dir_all(b.join("checkpoints")).unwrap();
+        for f in [
+            "config.json",
+            "metrics.jsonl",
+            "checkpoints/step-00000001.ckpt",
+        ] {
+            std::fs::copy(a.join(f), b.join(f)).unwrap();
+        }
+        train(&a, Start::Resume, &dev, None, &mut |_, _| {}).unwrap();
+        let half = train(&b, Start::Resume, &dev, Some(2), &mut |_, _| {}).unwrap();
+        assert_eq!(half.state.step, 2);
+        let rest = train(&b, Start::Resume, &dev, None, &mut |_, _| {}).unwrap();
+        assert_eq!(
+            (rest.started_at, rest.state.step, rest.state.tasks),
+            (2, 4, 8)
+        );
+        assert_eq!(outputs(&load(&a)), outputs(&load(&b)));
+        // Each step is logged once.
+        let logged: Vec<u64> = metrics::read(&b.join("metrics.jsonl"))
+            .unwrap()
+            .iter()
+            .map(|m| m.step)
+            .collect();
+        assert_eq!(logged, vec![0, 1, 2, 3]);
+        assert!(b.join("curves.png").exists());
+        // Only the newest checkpoints are kept.
+        let kept: Vec<u64> = checkpoint::list(&b.join("checkpoints"))
+            .unwrap()
+            .iter()
+            .map(|(s, _)| *s)
+            .collect();
+        assert_eq!(kept, vec![2, 4]);
+    }
+
+    #[test]
+    fn runs_refuse_to_overwrite_and_name_bad_checkpoints() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = dir.path().join("r");
+        let dev = Device::flex();
+        let err = train(&run, Start::Resume, &dev, None, &mut |_, _| {}).unwrap_err();
+        assert!(err.to_string().contains("no run to resume"), "{err}");
+        train(
+            &run,
+            Start::New(Box::new(tiny_config(2))),
+            &dev,
+            None,
+            &mut |_, _| {},
+        )
+        .unwrap();
+        let err = train(
+            &run,
+            Start::New(Box::new(tiny_config(2))),
+            &dev,
+            None,
+            &mut |_, _| {},
+        )
+        .unwrap_err();
+        assert!(err.to_string().contains("already holds a run"), "{err}");
+        // A damaged newest checkpoint is reported, not trained over.
+        let (_, newest) = checkpoint::list(&run.join("checkpoints"))
+            .unwrap()
+            .pop()
+            .unwrap();
+        let mut bytes = std::fs::read(&newest).unwrap();
+        let mid = bytes.len() / 2;
+        bytes[mid] ^= 0xff;
+        std::fs::write(&newest, &bytes).unwrap();
+        let err = train(&run, Start::Resume, &dev, None, &mut |_, _| {}).unwrap_err();
+        assert!(err.to_string().contains("corrupt"), "{err}");
+    }
+
+    #[test]
+    fn training_overfits_a_handful_of_tasks() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = dir.path().join("overfit");
+        let config = TrainConfig {
+            task_pool: Some(4),
+            batch_tasks: 4,
+            lr_start: 2e-3,
+            lr_end: 5e-4,
+            checkpoint_every: 1000,
+            ..tiny_config(150)
+        };
+        let dev = Device::flex();
+        let sampler = config.data.sampler().unwrap().sampler;
+        let pool = sampler.sample_many(0..4).unwrap();
+        let error = |model: &Tack| {
+            let mut sq = 0.0;
+            let mut n = 0;
+            for task in &pool {
+                let dets = detect_task(model, &config.model, task, 3, 5.0, &dev);
+                for (view, d) in task.views.iter().zip(dets) {
+                    sq += (d.point - view.point).norm_squared();
+                    n += 1;
+                }
+            }
+            (sq / n as f64).sqrt()
+        };
+        dev.seed(config.init_seed);
+        let before = error(&config.model.init(&dev).unwrap());
+        let mut losses = Vec::new();
+        train(
+            &run,
+            Start::New(Box::new(config.clone())),
+            &dev,
+            None,
+            &mut |m, _| losses.push(m.total),
+        )
+        .unwrap();
+        let after = error(&load(&run));
+        let head: f32 = losses[..10].iter().sum::<f32>() / 10.0;
+        let tail: f32 = losses[losses.len() - 10..].iter().sum::<f32>() / 10.0;
+        assert!(tail < 0.6 * head, "loss {head} → {tail}");
+        assert!(
+            after < 0.4 * before,
+            "RMS on the training tasks {before:.1} px → {after:.1} px"
+        );
+    }
+}
