@@ -1,5 +1,5 @@
-//! Forward time of encoder and decoder, batch 1, flex CPU backend: the paper's network and the
-//! compact one proposed for shipping. `cargo bench --bench forward`.
+//! Forward time of encoder and decoder, batch 1, flex CPU backend: the shipped network (small), the
+//! compact one and the paper's. `cargo bench --bench forward`.
 
 use burn::tensor::{Device, Distribution, Tensor};
 use criterion::{Criterion, criterion_group, criterion_main};
@@ -10,6 +10,7 @@ fn forward(c: &mut Criterion) {
     let mut group = c.benchmark_group("forward");
     group.sample_size(10);
     for (name, config) in [
+        ("small", TackConfig::small()),
         ("compact", TackConfig::compact()),
         ("paper", TackConfig::paper()),
     ] {

@@ -88,20 +88,32 @@ pub struct Report {
     pub adapt_occluded: ErrorStats,
     /// Autoencoder setting, all annotated views.
     pub autoenc: ErrorStats,
+    /// Novel views decoded with another task's embedding (the previous task's): the error of
+    /// a detector that ignores which point it was shown. A useful model is far below it.
+    pub other_embedding: ErrorStats,
     /// Image size the errors are measured in.
     pub frame: (usize, usize),
 }
 
-/// Detects every view of `task`: the embedding of its first `annotations` views, decoded on all
-/// views. Runs on `device` without gradients.
-pub fn detect_task(
+/// A task prepared for the model: its views at the model's input size and its embedding.
+pub struct EmbeddedTask {
+    /// The views as tensors (conditioning views first).
+    pub batch: Batch,
+    /// `[1, K]`: the mean embedding of the first `annotations` views.
+    pub embedding: Tensor<2>,
+    letterbox: Letterbox,
+}
+
+/// Embeds the first `annotations` views of `task` (targets drawn with `sigma`, in the task's
+/// pixels).
+pub fn embed_task(
     model: &Tack,
     config: &TackConfig,
     task: &Task,
     annotations: usize,
     sigma: f32,
     device: &Device,
-) -> Vec<Detection> {
+) -> EmbeddedTask {
     let input = (config.width, config.height);
     let batch = Batch::from_tasks(
         std::slice::from_ref(task),
@@ -110,30 +122,54 @@ pub fn detect_task(
         sigma,
         device,
     );
-    let views = task.views.len();
-    let [_, _, h, w] = batch.images.dims();
-    let c = model.task_embedding(
+    let embedding = model.task_embedding(
         batch.images.clone().narrow(0, 0, annotations),
         batch.targets.clone().narrow(0, 0, annotations),
     );
-    let logits = model.decode(c, batch.images).heatmap;
+    let source = (
+        task.views[0].camera.width as usize,
+        task.views[0].camera.height as usize,
+    );
+    EmbeddedTask {
+        batch,
+        embedding,
+        letterbox: Letterbox::fit(source, input),
+    }
+}
+
+/// Detects `embedding`'s point in every view of `task`.
+pub fn detect_views(model: &Tack, task: &EmbeddedTask, embedding: Tensor<2>) -> Vec<Detection> {
+    let [views, _, h, w] = task.batch.images.dims();
+    let logits = model.decode(embedding, task.batch.images.clone()).heatmap;
     let points = soft_argmax(logits.clone())
         .into_data()
         .try_to_vec::<f32>()
         .unwrap_or_default();
     let probs: Tensor<2> = log_spatial_softmax(logits).exp();
     let probs = probs.into_data().try_to_vec::<f32>().unwrap_or_default();
-    let source = (
-        task.views[0].camera.width as usize,
-        task.views[0].camera.height as usize,
-    );
-    let lb = Letterbox::fit(source, input);
     (0..views)
         .map(|v| Detection {
-            point: lb.to_source(Point2::new(points[2 * v] as f64, points[2 * v + 1] as f64)),
+            point: task
+                .letterbox
+                .to_source(Point2::new(points[2 * v] as f64, points[2 * v + 1] as f64)),
             probabilities: probs[v * w * h..(v + 1) * w * h].to_vec(),
         })
         .collect()
+}
+
+/// Detects every view of `task`: the embedding of its first `annotations` views, decoded on all
+/// views.
+pub fn detect_task(
+    model: &Tack,
+    config: &TackConfig,
+    task: &Task,
+    annotations: usize,
+    sigma: f32,
+    device: &Device,
+) -> Vec<Detection> {
+    let embedded = embed_task(model, config, task, annotations, sigma, device);
+    let embedding = embedded.embedding.clone();
+    detect_views(model, &embedded, embedding)
 }
 
 /// Evaluates `model` on tasks `EVAL_SEED + first ..` of `sampler` (whose tasks carry
@@ -150,6 +186,8 @@ pub fn evaluate(
     let sigma = sampler.config().sigma;
     let (mut adapt, mut visible, mut occluded, mut autoenc) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut other = Vec::new();
+    let mut previous: Option<Tensor<2>> = None;
     // Render in parallel chunks while the model runs on one task at a time.
     const CHUNK: usize = 16;
     let mut done = 0;
@@ -157,7 +195,8 @@ pub fn evaluate(
         let n = CHUNK.min(tasks - done);
         let seeds = EVAL_SEED + done as u64..EVAL_SEED + (done + n) as u64;
         for task in sampler.sample_many(seeds)? {
-            let detections = detect_task(model, config, &task, annotations, sigma, device);
+            let embedded = embed_task(model, config, &task, annotations, sigma, device);
+            let detections = detect_views(model, &embedded, embedded.embedding.clone());
             for (v, (view, d)) in task.views.iter().zip(&detections).enumerate() {
                 let dist = (d.point - view.point).norm();
                 if v < annotations {
@@ -169,6 +208,14 @@ pub fn evaluate(
                     } else {
                         occluded.push(dist)
                     }
+                }
+            }
+            // The same views decoded with the previous task's embedding: what the detector
+            // finds when told about another point — the floor a useful embedding must beat.
+            if let Some(prev) = previous.replace(embedded.embedding.clone()) {
+                let wrong = detect_views(model, &embedded, prev);
+                for (view, d) in task.views.iter().zip(&wrong).skip(annotations) {
+                    other.push((d.point - view.point).norm());
                 }
             }
             on_task(done, &task, &detections);
@@ -186,6 +233,7 @@ pub fn evaluate(
         adapt_visible: ErrorStats::of(visible),
         adapt_occluded: ErrorStats::of(occluded),
         autoenc,
+        other_embedding: ErrorStats::of(other),
         frame: (sampler.config().width, sampler.config().height),
     })
 }

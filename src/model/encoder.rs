@@ -83,3 +83,63 @@ impl Encoder {
         self.mlp_out.forward(relu(self.mlp_hidden.forward(pooled)))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::TensorData;
+
+    #[test]
+    fn spatial_max_passes_gradient_to_the_maximum_only() {
+        let dev = Device::flex().autodiff();
+        let x = Tensor::<4>::from_data(
+            TensorData::new(
+                vec![1.0f32, 5.0, 2.0, 3.0, -1.0, 0.5, 4.0, 0.0],
+                [1, 2, 2, 2],
+            ),
+            &dev,
+        )
+        .require_grad();
+        let y = x.clone().max_dims(&[2, 3]).mul_scalar(2.0).sum();
+        let grads = y.backward();
+        let g = x
+            .grad(&grads)
+            .unwrap()
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        assert_eq!(g, vec![0.0, 2.0, 0.0, 0.0, 0.0, 0.0, 2.0, 0.0]);
+    }
+
+    #[test]
+    fn the_target_channel_changes_the_embedding_and_gets_gradient() {
+        let dev = Device::flex().autodiff();
+        let enc = EncoderConfig::new(4, 2, 8, 4, 8).init(&dev);
+        let wave =
+            |n: usize, f: f32| -> Vec<f32> { (0..n).map(|i| (i as f32 * f).sin()).collect() };
+        let images = Tensor::<4>::from_data(
+            TensorData::new(wave(3 * 16 * 16, 0.3), [1, 3, 16, 16]),
+            &dev,
+        );
+        let mut a = vec![0.0f32; 256];
+        a[3 * 16 + 4] = 1.0;
+        let mut b = vec![0.0f32; 256];
+        b[12 * 16 + 11] = 1.0;
+        let ta = Tensor::<4>::from_data(TensorData::new(a, [1, 1, 16, 16]), &dev);
+        let tb = Tensor::<4>::from_data(TensorData::new(b, [1, 1, 16, 16]), &dev);
+        let ca = enc.forward(images.clone(), ta);
+        let cb = enc.forward(images, tb);
+        let diff: f32 = (ca.clone() - cb).abs().sum().into_scalar();
+        assert!(diff > 1e-6, "the embedding ignores the target: {diff}");
+        let grads = ca.sum().backward();
+        let g: f32 = enc
+            .stem
+            .weight
+            .grad(&grads)
+            .unwrap()
+            .abs()
+            .sum()
+            .into_scalar();
+        assert!(g > 0.0);
+    }
+}

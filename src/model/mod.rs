@@ -78,11 +78,16 @@ impl TackConfig {
             .with_max_channels(128)
     }
 
-    /// The compact network at half the paper's resolution (80×60): a quarter of the pixels, so
-    /// training on a 2-core CPU and inference in a browser stay fast. Images of any size are
-    /// letterboxed to it ([`input::Letterbox`]); errors are reported in 160×120 pixels.
+    /// The shipped size: base 8, 4 stages, channels capped at 128, at half the paper's
+    /// resolution (80×60). A quarter of the pixels and a quarter of the channel work of the
+    /// compact net, so it trains at ~6 tasks/s on a 2-core CPU and runs quickly in a browser.
+    /// Images of any size are letterboxed to it ([`input::Letterbox`]); errors are still
+    /// reported in 160×120 pixels.
     pub fn small() -> Self {
-        Self::compact().with_width(80).with_height(60)
+        Self::compact()
+            .with_base_channels(8)
+            .with_width(80)
+            .with_height(60)
     }
 
     /// Checks that the config builds a usable model.

@@ -128,6 +128,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         row("  point visible", &report.adapt_visible);
         row("  point occluded", &report.adapt_occluded);
         row("autoencoder", &report.autoenc);
+        row("another task's embedding", &report.other_embedding);
     }
     eprintln!("tack: wrote {}", figure.display());
     Ok(())

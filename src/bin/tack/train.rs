@@ -27,7 +27,7 @@ pub struct TrainArgs {
     #[arg(long)]
     config: Option<PathBuf>,
     /// Model preset: paper (base 32, 5 stages, 160×120), compact (base 16, 4 stages, cap 128,
-    /// 160×120) or small (base 16, 4 stages, cap 128, 80×60).
+    /// 160×120) or small (the default: base 8, 4 stages, cap 128, 80×60).
     #[arg(long)]
     preset: Option<String>,
     /// Model input width.
