@@ -276,3 +276,210 @@ mod tests {
         assert!((scalar(only_adapt.total) - scalar(l.adapt)).abs() < 1e-5);
     }
 }
+
+#[cfg(test)]
+mod gradient_tests {
+    use super::{Batch, LossWeights, losses};
+    use burn::tensor::{Device, Tensor, TensorData};
+
+    #[test]
+    fn embedding_expansion_sums_gradients_over_views() {
+        // c: [2 tasks, 2], repeated for 3 views each, times fixed weights.
+        let dev = Device::flex().autodiff();
+        let c = Tensor::<2>::from_data(TensorData::new(vec![1.0f32, 2.0, 3.0, 4.0], [2, 2]), &dev)
+            .require_grad();
+        let w: Vec<f32> = (0..12).map(|i| i as f32).collect();
+        let w = Tensor::<2>::from_data(TensorData::new(w, [6, 2]), &dev);
+        let y = (c
+            .clone()
+            .reshape([2, 1, 2])
+            .expand([2, 3, 2])
+            .reshape([6, 2])
+            * w)
+            .sum();
+        let grads = y.backward();
+        let g = c
+            .grad(&grads)
+            .unwrap()
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        // Task 0 gets rows 0–2 of w: (0+2+4, 1+3+5); task 1 rows 3–5: (6+8+10, 7+9+11).
+        assert_eq!(g, vec![6.0, 9.0, 24.0, 27.0]);
+    }
+
+    #[test]
+    fn mean_then_expand_passes_gradient_to_every_encoding() {
+        let dev = Device::flex().autodiff();
+        let e = Tensor::<2>::from_data(
+            TensorData::new((0..12).map(|i| i as f32).collect::<Vec<_>>(), [6, 2]),
+            &dev,
+        )
+        .require_grad();
+        let y = e
+            .clone()
+            .reshape([2, 3, 2])
+            .mean_dim(1)
+            .expand([2, 4, 2])
+            .reshape([8, 2])
+            .sum();
+        let grads = y.backward();
+        let g = e
+            .grad(&grads)
+            .unwrap()
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        // Each encoding contributes 1/3 to its task's mean, which is used 4 times.
+        for v in g {
+            assert!((v - 4.0 / 3.0).abs() < 1e-6, "{v}");
+        }
+    }
+
+    #[test]
+    fn film_broadcast_sums_gradients_over_pixels() {
+        let dev = Device::flex().autodiff();
+        let x = Tensor::<4>::from_data(
+            TensorData::new((1..=8).map(|i| i as f32).collect::<Vec<_>>(), [1, 2, 2, 2]),
+            &dev,
+        );
+        let gamma = Tensor::<2>::from_data(TensorData::new(vec![0.5f32, -1.0], [1, 2]), &dev)
+            .require_grad();
+        let beta =
+            Tensor::<2>::from_data(TensorData::new(vec![0.0f32, 0.0], [1, 2]), &dev).require_grad();
+        let y =
+            (x * gamma.clone().reshape([1, 2, 1, 1]) + beta.clone().reshape([1, 2, 1, 1])).sum();
+        let grads = y.backward();
+        let gg = gamma
+            .grad(&grads)
+            .unwrap()
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        let gb = beta
+            .grad(&grads)
+            .unwrap()
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        assert_eq!(gg, vec![1.0 + 2.0 + 3.0 + 4.0, 5.0 + 6.0 + 7.0 + 8.0]);
+        assert_eq!(gb, vec![4.0, 4.0]);
+    }
+
+    /// The conditional pathway learns at all: two coloured squares per image, the task's point on
+    /// the red one or the green one. Only the embedding says which, so a decoder that ignores it
+    /// cannot beat "between the two".
+    #[test]
+    fn the_decoder_learns_to_follow_the_embedding() {
+        use crate::heatmap::{gaussian_target, soft_argmax};
+        use crate::model::TackConfig;
+        use burn::optim::{AdamConfig, GradientsParams};
+        use rand::{RngExt, SeedableRng};
+        let dev = Device::flex().autodiff();
+        let (w, h, views) = (24usize, 24usize, 4usize);
+        let mut rng = rand::rngs::Xoshiro256PlusPlus::seed_from_u64(7);
+        // One batch: `tasks` tasks, each view with a red and a green 4×4 square.
+        let make = |tasks: usize, rng: &mut rand::rngs::Xoshiro256PlusPlus| {
+            let (mut images, mut targets, mut points) = (Vec::new(), Vec::new(), Vec::new());
+            for _ in 0..tasks {
+                let red: bool = rng.random_bool(0.5);
+                for _ in 0..views {
+                    let mut img = vec![0.0f32; 3 * w * h];
+                    let place = |rng: &mut rand::rngs::Xoshiro256PlusPlus| {
+                        (rng.random_range(2..w - 6), rng.random_range(2..h - 6))
+                    };
+                    let a = place(rng);
+                    let mut b = place(rng);
+                    while a.0.abs_diff(b.0) < 6 && a.1.abs_diff(b.1) < 6 {
+                        b = place(rng);
+                    }
+                    for (corner, channel) in [(a, 0), (b, 1)] {
+                        for y in corner.1..corner.1 + 4 {
+                            for x in corner.0..corner.0 + 4 {
+                                img[channel * w * h + y * w + x] = 1.0;
+                            }
+                        }
+                    }
+                    let c = if red { a } else { b };
+                    let (px, py) = (c.0 as f32 + 1.5, c.1 as f32 + 1.5);
+                    images.extend(img);
+                    targets.extend(gaussian_target(w, h, px, py, 1.5));
+                    points.push((px, py));
+                }
+            }
+            let n = tasks * views;
+            let batch = Batch {
+                tasks,
+                conditioning: 3,
+                validation: 1,
+                images: Tensor::from_data(TensorData::new(images, [n, 3, h, w]), &dev),
+                targets: Tensor::from_data(TensorData::new(targets, [n, 1, h, w]), &dev),
+                masks: Tensor::zeros([n, 1, h, w], &dev),
+            };
+            (batch, points)
+        };
+        let config = TackConfig::new()
+            .with_width(w)
+            .with_height(h)
+            .with_base_channels(8)
+            .with_stages(2)
+            .with_max_channels(16)
+            .with_mlp_hidden(16);
+        let mut model = config.init(&dev).unwrap();
+        let mut optim = AdamConfig::new().with_epsilon(1e-8).init();
+        let weights = LossWeights {
+            segmentation: 0.0,
+            ..LossWeights::default()
+        };
+        for _ in 0..150 {
+            let (batch, _) = make(8, &mut rng);
+            let l = losses(&model, &batch, &weights);
+            let grads = GradientsParams::from_grads(l.total.backward(), &model);
+            model = optim.step(1e-3, model, grads);
+        }
+        // Adaptation error on new tasks, with each task's own embedding and with a flipped one.
+        let (batch, points) = make(32, &mut rng);
+        let enc = model.encode(
+            batch
+                .images
+                .clone()
+                .reshape([32, 4, 3, h, w])
+                .narrow(1, 0, 3)
+                .reshape([96, 3, h, w]),
+            batch
+                .targets
+                .clone()
+                .reshape([32, 4, 1, h, w])
+                .narrow(1, 0, 3)
+                .reshape([96, 1, h, w]),
+        );
+        let c = enc.reshape([32, 3, 4]).mean_dim(1).reshape([32, 4]);
+        let novel = batch
+            .images
+            .reshape([32, 4, 3, h, w])
+            .narrow(1, 3, 1)
+            .reshape([32, 3, h, w]);
+        let rms = |c: Tensor<2>| {
+            let p = soft_argmax(model.decode(c, novel.clone()).heatmap)
+                .into_data()
+                .try_to_vec::<f32>()
+                .unwrap();
+            let sq: f32 = (0..32)
+                .map(|t| {
+                    let (x, y) = points[t * 4 + 3];
+                    (p[2 * t] - x).powi(2) + (p[2 * t + 1] - y).powi(2)
+                })
+                .sum();
+            (sq / 32.0).sqrt()
+        };
+        let own = rms(c.clone());
+        let shifted = rms(Tensor::cat(
+            vec![c.clone().narrow(0, 1, 31), c.narrow(0, 0, 1)],
+            0,
+        ));
+        assert!(
+            own < 3.0 && own < 0.5 * shifted,
+            "own embedding {own:.2} px, another task's {shifted:.2} px"
+        );
+    }
+}
