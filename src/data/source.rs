@@ -38,6 +38,12 @@ pub struct DataSource {
     /// Validation views per task (paper: 1).
     #[serde(default = "default_validation")]
     pub validation_views: usize,
+    /// σ of each view's quaternion noise around the task's orientation (paper: 0.2).
+    #[serde(default = "default_orientation_sigma")]
+    pub orientation_sigma: f64,
+    /// Largest in-plane rotation of a view, degrees (paper: 180).
+    #[serde(default = "default_max_roll")]
+    pub max_roll_deg: f64,
 }
 
 fn default_split() -> String {
@@ -52,6 +58,12 @@ fn default_conditioning() -> usize {
 fn default_validation() -> usize {
     1
 }
+fn default_orientation_sigma() -> f64 {
+    TaskConfig::default().orientation_sigma
+}
+fn default_max_roll() -> f64 {
+    TaskConfig::default().max_roll_deg
+}
 
 impl Default for DataSource {
     fn default() -> Self {
@@ -64,6 +76,8 @@ impl Default for DataSource {
             off_surface: None,
             conditioning_views: default_conditioning(),
             validation_views: default_validation(),
+            orientation_sigma: default_orientation_sigma(),
+            max_roll_deg: default_max_roll(),
         }
     }
 }
@@ -120,6 +134,8 @@ impl DataSource {
             off_surface_sigma: self.off_surface,
             conditioning_views: self.conditioning_views,
             validation_views: self.validation_views,
+            orientation_sigma: self.orientation_sigma,
+            max_roll_deg: self.max_roll_deg,
             ..TaskConfig::default()
         };
         let mut warnings = Vec::new();
@@ -143,13 +159,15 @@ impl DataSource {
             }
         };
         let description = format!(
-            "{from}; background {}; distractors ≤ {}; off-surface σ {}",
+            "{from}; background {}; distractors ≤ {}; off-surface σ {}; orientation σ {}; roll ≤ {}°",
             self.backgrounds
                 .as_ref()
                 .map_or(self.background.clone(), |d| d.display().to_string()),
             self.distractors,
             self.off_surface
                 .map_or("none (on the surface)".to_string(), |s| format!("{s} m")),
+            self.orientation_sigma,
+            self.max_roll_deg,
         );
         Ok(Sampled {
             sampler: TaskSampler::new(config, meshes)?,

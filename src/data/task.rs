@@ -58,6 +58,9 @@ pub struct TaskConfig {
     pub size_fraction: (f64, f64),
     /// σ of the per-view quaternion noise around the task's orientation (paper: 0.2).
     pub orientation_sigma: f64,
+    /// Largest in-plane rotation about the optical axis, degrees (paper: 180, any roll). Smaller
+    /// values make easier tasks, for a training curriculum.
+    pub max_roll_deg: f64,
     /// σ (metres, per axis) of the keypoint's offset from the surface; `None` keeps it on the
     /// surface (the paper's off-surface experiment uses 0.05).
     pub off_surface_sigma: Option<f64>,
@@ -80,6 +83,7 @@ impl Default for TaskConfig {
             sigma: TARGET_SIGMA,
             size_fraction: (0.2, 0.6),
             orientation_sigma: 0.2,
+            max_roll_deg: 180.0,
             off_surface_sigma: None,
             pad: 8,
             background: Background::Black,
@@ -188,6 +192,12 @@ impl TaskSampler {
         }
         if !(config.fov_deg > 1.0 && config.fov_deg < 170.0) {
             return Err(TaskError::Config("fov_deg must lie in (1, 170)"));
+        }
+        if !(config.orientation_sigma >= 0.0 && config.orientation_sigma <= 10.0) {
+            return Err(TaskError::Config("orientation_sigma must lie in [0, 10]"));
+        }
+        if !(config.max_roll_deg >= 0.0 && config.max_roll_deg <= 180.0) {
+            return Err(TaskError::Config("max_roll_deg must lie in [0, 180]"));
         }
         if config.max_distractors > 8 {
             return Err(TaskError::Config("at most 8 distractors"));
@@ -360,9 +370,10 @@ impl TaskSampler {
         let noisy = q_task
             + Quaternion::from_vector(nalgebra::Vector4::from_fn(|_, _| normal(rng) * sigma));
         let q = UnitQuaternion::try_new(noisy, 1e-9)?;
+        let max_roll = self.config.max_roll_deg.to_radians();
         let roll = UnitQuaternion::from_axis_angle(
             &Vector3::z_axis(),
-            rng.random_range(0.0..std::f64::consts::TAU),
+            rng.random_range(-max_roll..=max_roll),
         );
         let rotation = roll * q;
         // Centre the mesh's bounding box on the origin before rotating.
@@ -675,6 +686,50 @@ mod tests {
     fn sampler(config: TaskConfig) -> TaskSampler {
         let meshes = (0..4).map(|i| Split::Train.shoe(i).1).collect();
         TaskSampler::new(config, meshes).unwrap()
+    }
+
+    #[test]
+    fn orientation_noise_and_roll_can_be_narrowed_for_a_curriculum() {
+        let angle_spread = |config: TaskConfig| {
+            let s = sampler(config);
+            (0..6)
+                .map(|seed| {
+                    let task = s.sample(seed).unwrap();
+                    let first = task.views[0].world_from_object.rotation;
+                    task.views
+                        .iter()
+                        .map(|v| v.world_from_object.rotation.angle_to(&first))
+                        .fold(0.0f64, f64::max)
+                })
+                .fold(0.0f64, f64::max)
+        };
+        let fixed = TaskConfig {
+            orientation_sigma: 0.0,
+            max_roll_deg: 0.0,
+            ..TaskConfig::default()
+        };
+        assert!(
+            angle_spread(fixed) < 1e-9,
+            "all views share the task's rotation"
+        );
+        let rolled = TaskConfig {
+            orientation_sigma: 0.0,
+            max_roll_deg: 10.0,
+            ..TaskConfig::default()
+        };
+        let spread = angle_spread(rolled);
+        assert!(
+            spread > 1e-3 && spread <= 20f64.to_radians() + 1e-9,
+            "{spread}"
+        );
+        assert!(angle_spread(TaskConfig::default()) > 20f64.to_radians());
+        for bad in [-1.0, 181.0, f64::NAN] {
+            let config = TaskConfig {
+                max_roll_deg: bad,
+                ..TaskConfig::default()
+            };
+            assert!(TaskSampler::new(config, vec![Split::Train.shoe(0).1]).is_err());
+        }
     }
 
     #[test]

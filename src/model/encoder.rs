@@ -12,7 +12,7 @@ use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
-use super::blocks::{ResidualBlock, ResidualBlockConfig, channel_schedule, conv3x3};
+use super::blocks::{ResidualBlock, ResidualBlockConfig, channel_schedule, conv3x3, he_normal};
 
 /// Configuration of the [`Encoder`].
 #[derive(Config, Debug)]
@@ -60,7 +60,9 @@ impl EncoderConfig {
         Encoder {
             stem: conv3x3(4, self.base_channels, 1).init(device),
             stages,
-            mlp_hidden: LinearConfig::new(last, self.mlp_hidden).init(device),
+            mlp_hidden: LinearConfig::new(last, self.mlp_hidden)
+                .with_initializer(he_normal())
+                .init(device),
             mlp_out: LinearConfig::new(self.mlp_hidden, self.embedding_size).init(device),
         }
     }

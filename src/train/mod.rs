@@ -64,6 +64,11 @@ pub struct TrainConfig {
     /// tells a broken pipeline from a slow one. `None` (the default) draws new tasks every step.
     #[serde(default)]
     pub task_pool: Option<u64>,
+    /// Start from these weights (a `.tack` file of the same architecture) instead of a seeded
+    /// initialisation: the next stage of a curriculum, or fine-tuning. The optimiser starts
+    /// fresh.
+    #[serde(default)]
+    pub init_from: Option<std::path::PathBuf>,
 }
 
 fn default_batch() -> usize {
@@ -103,6 +108,7 @@ impl TrainConfig {
             keep_checkpoints: default_keep(),
             loss: LossWeights::default(),
             task_pool: None,
+            init_from: None,
         }
     }
 

@@ -16,8 +16,8 @@ use super::plot::plot_curves;
 use crate::data::source::SourceError;
 use crate::data::task::{Task, TaskError, TaskSampler, TaskStream};
 use crate::io::atomic::write_atomically;
-use crate::model::Tack;
 use crate::model::weights::{self, WeightsMeta};
+use crate::model::{Tack, TackConfig};
 
 /// Batches the task generator keeps ready ahead of the optimiser.
 const PREFETCH: usize = 2;
@@ -47,6 +47,14 @@ pub enum TrainError {
         step: u64,
         /// Its loss.
         total: f32,
+    },
+    /// The weights to start from cannot be used.
+    #[error("{path}: {message}")]
+    InitFrom {
+        /// The weights file.
+        path: PathBuf,
+        /// What is wrong with it.
+        message: String,
     },
     /// Writing the log, weights or plot failed.
     #[error("{path}: {message}")]
@@ -251,16 +259,19 @@ impl Tasks {
     }
 }
 
-/// A new model (seeded), a fresh optimiser and step 0.
+/// A new model (seeded, or read from `init_from`), a fresh optimiser and step 0.
 fn fresh(
     config: &TrainConfig,
     device: &Device,
 ) -> Result<(Tack, ModuleOptimizer, RunState), TrainError> {
     device.seed(config.init_seed);
-    let model = config
-        .model
-        .init(device)
-        .map_err(|e| super::ConfigError(e.to_string()))?;
+    let model = match &config.init_from {
+        None => config
+            .model
+            .init(device)
+            .map_err(|e| super::ConfigError(e.to_string()))?,
+        Some(path) => initial_weights(path, &config.model, device)?,
+    };
     let state = RunState {
         step: 0,
         tasks: 0,
@@ -268,6 +279,27 @@ fn fresh(
         config: config.clone(),
     };
     Ok((model, optimizer(), state))
+}
+
+/// The model stored in `path`, which must be of architecture `expected`.
+fn initial_weights(
+    path: &Path,
+    expected: &TackConfig,
+    device: &Device,
+) -> Result<Tack, TrainError> {
+    let refuse = |message: String| TrainError::InitFrom {
+        path: path.to_path_buf(),
+        message,
+    };
+    let bytes = std::fs::read(path).map_err(|e| refuse(format!("cannot read: {e}")))?;
+    let (model, config, _) =
+        weights::from_bytes(&bytes, device).map_err(|e| refuse(e.to_string()))?;
+    if &config != expected {
+        return Err(refuse(format!(
+            "the weights are for another architecture ({config:?}), the run's model is {expected:?}"
+        )));
+    }
+    Ok(model)
 }
 
 /// Checkpoint, `latest.tack` and `curves.png`.
@@ -428,6 +460,44 @@ mod tests {
             .map(|(s, _)| *s)
             .collect();
         assert_eq!(kept, vec![2, 4]);
+    }
+
+    #[test]
+    fn a_run_can_start_from_earlier_weights_of_the_same_architecture() {
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+        let dev = Device::flex();
+        train(
+            &a,
+            Start::New(Box::new(tiny_config(2))),
+            &dev,
+            None,
+            &mut |_, _| {},
+        )
+        .unwrap();
+        let earlier = a.join("latest.tack");
+        let config = tiny_config(2);
+        let start = initial_weights(&earlier, &config.model, &dev).unwrap();
+        assert_eq!(outputs(&start), outputs(&load(&a)));
+        let next = TrainConfig {
+            init_from: Some(earlier.clone()),
+            ..tiny_config(1)
+        };
+        train(&b, Start::New(Box::new(next)), &dev, None, &mut |_, _| {}).unwrap();
+        assert_ne!(
+            outputs(&load(&b)),
+            outputs(&start),
+            "it trained on from there"
+        );
+        let other = config.model.clone().with_base_channels(4);
+        let err = initial_weights(&earlier, &other, &dev)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("another architecture"), "{err}");
+        let err = initial_weights(&dir.path().join("none.tack"), &config.model, &dev)
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("cannot read"), "{err}");
     }
 
     #[test]

@@ -33,6 +33,12 @@ pub struct EvalArgs {
     /// Move keypoints off the surface by N(0, σ²) per axis, metres.
     #[arg(long)]
     off_surface: Option<f64>,
+    /// σ of each view's orientation noise (paper: 0.2); the shipped numbers use the default.
+    #[arg(long, default_value_t = DataSource::default().orientation_sigma)]
+    orientation_sigma: f64,
+    /// Largest in-plane rotation of a view, degrees (paper: 180).
+    #[arg(long, default_value_t = DataSource::default().max_roll_deg)]
+    max_roll: f64,
     /// Print one JSON object on stdout instead of the table.
     #[arg(long)]
     json: bool,
@@ -63,6 +69,8 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         off_surface: args.off_surface,
         conditioning_views: args.annotations,
         validation_views: 1,
+        orientation_sigma: args.orientation_sigma,
+        max_roll_deg: args.max_roll,
         ..DataSource::default()
     };
     let (sampler, description) = crate::sampler_of(&source)?;

@@ -69,6 +69,10 @@ pub struct TrainArgs {
     /// Seed of the first training task.
     #[arg(long)]
     data_seed: Option<u64>,
+    /// Start from these weights instead of a seeded initialisation (the next stage of a
+    /// curriculum, or fine-tuning); the model is theirs unless model options say otherwise.
+    #[arg(long)]
+    init: Option<PathBuf>,
     /// Loss terms: adapt+autoenc (paper), adapt or autoenc.
     #[arg(long)]
     losses: Option<String>,
@@ -101,6 +105,7 @@ impl TrainArgs {
             || self.init_seed.is_some()
             || self.data_seed.is_some()
             || self.losses.is_some()
+            || self.init.is_some()
             || self.source.given()
     }
 
@@ -115,6 +120,14 @@ impl TrainArgs {
             }
             None => TrainConfig::new(TackConfig::small(), 20_000),
         };
+        if let Some(path) = &self.init {
+            let bytes =
+                std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
+            let (config, _) = tack::model::weights::read_header(&bytes)
+                .with_context(|| format!("{}", path.display()))?;
+            c.model = config;
+            c.init_from = Some(path.clone());
+        }
         if let Some(p) = &self.preset {
             c.model = match p.as_str() {
                 "paper" => TackConfig::paper(),
