@@ -12,6 +12,7 @@
 #![deny(missing_docs)]
 
 pub mod data;
+pub mod detect;
 #[cfg(not(target_arch = "wasm32"))]
 pub mod eval;
 pub mod geometry;
@@ -20,3 +21,5 @@ pub mod io;
 pub mod model;
 #[cfg(not(target_arch = "wasm32"))]
 pub mod train;
+#[cfg(target_arch = "wasm32")]
+pub mod web;

@@ -341,3 +341,42 @@ fn data_preview_write_and_render() {
         assert!(!ok && err.lines().count() == 1, "{err}");
     }
 }
+
+/// The demo's bundled sample scenes are exactly what `tack samples` renders, so the page tests
+/// check the model against this project's own renderer, not against stale files.
+#[test]
+fn the_bundled_sample_scenes_are_reproducible() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_tack"))
+        .args(["samples", "--out"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let shipped = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("www/samples");
+    let mut files = vec!["index.json".to_string()];
+    for scene in 0..3 {
+        for f in [
+            "cameras.json",
+            "truth.json",
+            "view0.png",
+            "view1.png",
+            "view2.png",
+            "view3.png",
+        ] {
+            files.push(format!("scene{scene}/{f}"));
+        }
+    }
+    for f in files {
+        let made = std::fs::read(dir.path().join(&f)).unwrap();
+        let committed = std::fs::read(shipped.join(&f)).unwrap();
+        assert!(
+            made == committed,
+            "www/samples/{f} differs from `tack samples`"
+        );
+    }
+}

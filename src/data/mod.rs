@@ -8,6 +8,7 @@ pub mod load;
 pub mod mesh;
 pub mod preview;
 pub mod raster;
+pub mod scene;
 pub mod shoe;
 #[cfg(not(target_arch = "wasm32"))]
 pub mod source;

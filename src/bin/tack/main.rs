@@ -1,4 +1,7 @@
-//! The `tack` command-line tool.
+//! The `tack` command-line tool (native only: on wasm32 the crate is the browser library, and
+//! this binary compiles to nothing).
+#![cfg_attr(target_arch = "wasm32", no_main)]
+#![cfg(not(target_arch = "wasm32"))]
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -75,6 +78,16 @@ enum Command {
     Train(Box<train::TrainArgs>),
     /// Measure a weights file: RMS pixel error in task adaptation and autoencoding.
     Eval(Box<eval::EvalArgs>),
+    /// Write the demo's sample scenes: calibrated views of held-out shoes (PNG), their cameras
+    /// (tack JSON) and the keypoint's true 3D point and projections, with an index.json.
+    Samples {
+        /// Output folder (the page reads www/samples).
+        #[arg(long, default_value = "www/samples")]
+        out: PathBuf,
+        /// Number of scenes (one per evaluation shoe).
+        #[arg(long, default_value_t = 3)]
+        scenes: u64,
+    },
     /// Synthetic training data.
     Data {
         #[command(subcommand)]
@@ -146,6 +159,12 @@ pub(crate) struct SourceArgs {
     /// Move keypoints off the surface by N(0, σ²) per axis, metres.
     #[arg(long)]
     off_surface: Option<f64>,
+    /// σ of each view's orientation noise around the task's (paper: 0.2); smaller is easier.
+    #[arg(long, default_value_t = DataSource::default().orientation_sigma)]
+    orientation_sigma: f64,
+    /// Largest in-plane rotation of a view, degrees (paper: 180); smaller is easier.
+    #[arg(long, default_value_t = DataSource::default().max_roll_deg)]
+    max_roll: f64,
 }
 
 impl SourceArgs {
@@ -163,6 +182,8 @@ impl SourceArgs {
             backgrounds: self.backgrounds.clone(),
             distractors: self.distractors,
             off_surface: self.off_surface,
+            orientation_sigma: self.orientation_sigma,
+            max_roll_deg: self.max_roll,
             ..DataSource::default()
         }
     }
@@ -220,6 +241,7 @@ fn main() -> ExitCode {
             width,
             height,
         } => render(&mesh, &out, seed, width, height),
+        Command::Samples { out, scenes } => samples(&out, scenes),
         Command::Train(args) => train::run(&args),
         Command::Eval(args) => eval::run(&args),
         Command::Data { command } => match command {
@@ -246,6 +268,60 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+fn samples(out: &std::path::Path, scenes: u64) -> Result<()> {
+    use tack::data::scene::scene;
+    if !(1..=Split::Eval.len()).contains(&scenes) {
+        bail!("--scenes must be 1 to {}", Split::Eval.len());
+    }
+    let write = |path: PathBuf, bytes: &[u8]| {
+        tack::io::atomic::write_atomically(&path, bytes)
+            .with_context(|| format!("{}: cannot write", path.display()))
+    };
+    let mut index = Vec::new();
+    for i in 0..scenes {
+        let s = scene(i)?;
+        let name = format!("scene{i}");
+        let dir = out.join(&name);
+        std::fs::create_dir_all(&dir)
+            .with_context(|| format!("{}: cannot create", dir.display()))?;
+        let mut views = Vec::new();
+        for (k, v) in s.views.iter().enumerate() {
+            let file = format!("view{k}.png");
+            let (w, h) = (v.camera.width, v.camera.height);
+            let plane = (w * h) as usize;
+            let img = image::RgbImage::from_fn(w, h, |x, y| {
+                let p = (y * w + x) as usize;
+                image::Rgb(std::array::from_fn(|c| {
+                    (v.image[c * plane + p].clamp(0.0, 1.0) * 255.0).round() as u8
+                }))
+            });
+            let mut png = Vec::new();
+            img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
+            write(dir.join(&file), &png)?;
+            views.push(format!("{name}/{file}"));
+        }
+        write(
+            dir.join("cameras.json"),
+            tack::io::to_tack_json(&s.calibration).as_bytes(),
+        )?;
+        write(
+            dir.join("truth.json"),
+            serde_json::to_string_pretty(&s.truth)?.as_bytes(),
+        )?;
+        index.push(serde_json::json!({
+            "name": name,
+            "shoe": format!("evaluation shoe {i}"),
+            "views": views,
+            "cameras": format!("{name}/cameras.json"),
+            "truth": format!("{name}/truth.json"),
+        }));
+    }
+    let text = serde_json::to_string_pretty(&serde_json::json!({ "scenes": index }))?;
+    write(out.join("index.json"), text.as_bytes())?;
+    eprintln!("tack: wrote {scenes} scenes to {}", out.display());
+    Ok(())
 }
 
 fn triangulate(

@@ -1,0 +1,95 @@
+/** An image: ImageData-like RGBA pixels, or the bytes of a PNG, JPEG or WebP file. */
+export type ImageInput =
+  | ImageData
+  | { width: number; height: number; data: Uint8ClampedArray | Uint8Array }
+  | Uint8Array
+  | ArrayBuffer;
+
+/** One annotated point: pixel (x, y) of `image` (centre of the top-left pixel at 0, 0). */
+export interface Annotation { image: ImageInput; x: number; y: number; }
+
+/** The keypoint found in one image. */
+export interface Detection {
+  /** Soft-argmax in the image's pixels. */
+  x: number;
+  y: number;
+  /** Probability mass within 2σ of the point: near 1 for a sharp, single detection. */
+  score: number;
+  /** Probabilities scaled to peak 1, row-major, `width × height`, covering the whole image. */
+  heatmap: Float32Array;
+  width: number;
+  height: number;
+  imageWidth: number;
+  imageHeight: number;
+}
+
+/** A calibrated pinhole camera (OpenCV axes; world_from_camera row-major 4×4). */
+export interface CameraEntry {
+  name: string;
+  width: number;
+  height: number;
+  fx: number;
+  fy: number;
+  cx: number;
+  cy: number;
+  world_from_camera: number[][];
+}
+
+export interface Calibration { cameras: CameraEntry[]; warnings: string[]; }
+
+export interface Triangulation {
+  point: [number, number, number];
+  /** Indices of the cameras whose rays made the point. */
+  camerasUsed: number[];
+  /** The paper's detection score S of the chosen subset. */
+  score: number;
+  /** Per camera: the point reprojected into its image, null where unknown or behind. */
+  reprojected: ([number, number] | null)[];
+  reprojectionPx: (number | null)[];
+}
+
+export interface ModelInfo {
+  backend: 'webgpu' | 'cpu';
+  inputWidth: number;
+  inputHeight: number;
+  embeddingSize: number;
+  baseChannels: number;
+  stages: number;
+  steps: number;
+  tasks: number;
+  note: string;
+}
+
+export type Backend = 'auto' | 'webgpu' | 'cpu';
+
+export interface LoadOptions {
+  /** URL or bytes of a `.tack` weights file; default: the package's weights. */
+  weights?: string | URL | Uint8Array | ArrayBuffer;
+  backend?: Backend;
+  onProgress?: (progress: { loaded: number; total: number }) => void;
+  /** Where `tack_bg.wasm` is, if not beside the package's `pkg/tack.js`. */
+  wasmUrl?: string | URL;
+}
+
+export declare const DEFAULT_WEIGHTS_URL: URL;
+export declare function start(wasmUrl?: string | URL): Promise<unknown>;
+
+export declare class Tack {
+  static load(options?: LoadOptions): Promise<Tack>;
+  readonly backend: 'webgpu' | 'cpu';
+  info(): ModelInfo;
+  embed(annotations: Annotation[]): Promise<Float32Array>;
+  detect(embedding: Float32Array, image: ImageInput): Promise<Detection>;
+  free(): void;
+}
+
+export declare function parseCameras(
+  text: string,
+  format?: 'auto' | 'tack' | 'transforms' | 'colmap',
+  imagesText?: string,
+): Promise<Calibration>;
+
+export declare function triangulate(
+  detections: (Detection | null)[],
+  cameras: Calibration | CameraEntry[],
+): Promise<Triangulation>;

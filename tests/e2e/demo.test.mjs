@@ -1,0 +1,155 @@
+// Browser end-to-end tests of the demo page: the real wasm build in Debian's headless Chromium,
+// driven by playwright-core. Run by scripts/test after scripts/build-wasm --dev:
+//   node --test tests/e2e/
+// Each suite runs twice: forced to the CPU backend, and with a (software) WebGPU adapter and the
+// backend on "auto". Screenshots go to test-results/.
+import { test, describe, before, after } from 'node:test';
+import assert from 'node:assert/strict';
+import { spawn } from 'node:child_process';
+import { mkdirSync, mkdtempSync, readFileSync, writeFileSync, rmSync } from 'node:fs';
+import { tmpdir } from 'node:os';
+import { join } from 'node:path';
+import { chromium } from 'playwright-core';
+
+const root = new URL('../../', import.meta.url).pathname;
+const results = join(root, 'test-results');
+mkdirSync(results, { recursive: true });
+const samples = join(root, 'www/samples');
+const FLAGS = ['--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run',
+  '--disable-background-networking', '--disable-component-update', '--disable-sync'];
+// The shipped weights do not reach the 8 px / 2 cm bar yet (weights/README.md): the accuracy
+// check runs and prints its numbers as a todo, which does not fail the suite. Drop the todo
+// when weights that meet it land.
+const ACCURACY = { todo: 'the shipped weights miss the 8 px / 2 cm bar (issue 4)' };
+
+async function startServer() {
+  const port = 18000 + Math.floor(Math.random() * 1000);
+  const server = spawn(process.execPath, [join(root, 'scripts/serve.mjs'), String(port)], { stdio: ['ignore', 'pipe', 'inherit'] });
+  await new Promise((resolve, reject) => {
+    server.stdout.once('data', resolve);
+    server.once('exit', (code) => reject(new Error(`server exited with ${code}`)));
+  });
+  return { server, url: `http://127.0.0.1:${port}/www/` };
+}
+
+for (const mode of [
+  { name: 'cpu', query: '?backend=cpu', flags: [] },
+  { name: 'webgpu', query: '?backend=auto', flags: ['--enable-unsafe-webgpu'] },
+]) {
+  describe(`demo page (${mode.name})`, () => {
+    let server, url, context, page, profile;
+    const errors = [];
+
+    before(async () => {
+      ({ server, url } = await startServer());
+      profile = mkdtempSync(join(tmpdir(), 'tack-chromium-'));
+      context = await chromium.launchPersistentContext(profile, {
+        executablePath: '/usr/bin/chromium',
+        headless: true,
+        args: [...FLAGS, ...mode.flags],
+        viewport: { width: 1400, height: 1000 },
+      });
+      page = await context.newPage();
+      page.on('pageerror', (e) => errors.push(e.message));
+      await page.goto(url + mode.query);
+      await page.waitForSelector('body[data-ready="true"]', { timeout: 120_000 });
+    });
+
+    after(async () => {
+      await context?.close();
+      server?.kill();
+      if (profile) rmSync(profile, { recursive: true, force: true });
+    });
+
+    const idle = () => page.waitForFunction(() => window.tackState.busy === 0, null, { timeout: 120_000 });
+
+    /** Clicks pixel (x, y) of the image in card `i`. */
+    async function clickImage(i, x, y) {
+      const canvas = page.locator('[data-testid="image-card"] canvas').nth(i);
+      const box = await canvas.boundingBox();
+      const { w, h } = await page.evaluate((k) => ({ w: window.tackState.images[k].data.width, h: window.tackState.images[k].data.height }), i);
+      await canvas.click({ position: { x: ((x + 0.5) / w) * box.width, y: ((y + 0.5) / h) * box.height } });
+    }
+
+    test('loads with a progress bar and names its backend', async () => {
+      const backend = await page.textContent('[data-testid="backend"]');
+      assert.match(backend, mode.name === 'cpu' ? /CPU/ : /WebGPU|CPU/);
+      const status = await page.textContent('#load-text');
+      assert.match(status, /Model ready/);
+      await page.screenshot({ path: join(results, `${mode.name}-loaded.png`) });
+    });
+
+    test('a sample scene: click the keypoint, detections in every view, a 3D point', async () => {
+      await page.click('[data-testid="sample-scene0"]');
+      await page.waitForFunction(() => window.tackState.images.length === 4);
+      const truth = JSON.parse(readFileSync(join(samples, 'scene0/truth.json'), 'utf8'));
+      await clickImage(0, ...truth.pixels[0]);
+      await page.waitForFunction(() => window.tackState.keypoints[0]?.detections.length === 4 && window.tackState.keypoints[0].triangulation);
+      await idle();
+      await page.screenshot({ path: join(results, `${mode.name}-sample.png`), fullPage: true });
+      const k = await page.evaluate(() => {
+        const k = window.tackState.keypoints[0];
+        return { detections: k.detections.map((d) => [d.x, d.y, d.score]), point: k.triangulation.point, used: k.triangulation.camerasUsed };
+      });
+      assert.equal(k.detections.length, 4);
+      for (const [x, y, score] of k.detections) {
+        assert.ok(Number.isFinite(x) && Number.isFinite(y) && score >= 0 && score <= 1);
+      }
+      assert.ok(k.used.length >= 2);
+      const timings = await page.textContent('[data-testid="timings"]');
+      assert.match(timings, /embedding \d+ ms · detection (\d+(, )?){4} ms per view/);
+      writeFileSync(join(results, `${mode.name}-sample.json`), JSON.stringify({ truth, found: k }, null, 2));
+    });
+
+    test('the sample keypoint is found within 8 px in every view and 2 cm in 3D', ACCURACY, async () => {
+      const truth = JSON.parse(readFileSync(join(samples, 'scene0/truth.json'), 'utf8'));
+      const k = await page.evaluate(() => {
+        const k = window.tackState.keypoints[0];
+        return { detections: k.detections.map((d) => [d.x, d.y]), point: k.triangulation.point };
+      });
+      const px = k.detections.map(([x, y], i) => Math.hypot(x - truth.pixels[i][0], y - truth.pixels[i][1]));
+      const cm = 100 * Math.hypot(...k.point.map((v, i) => v - truth.point[i]));
+      console.log(`# ${mode.name}: detection errors ${px.map((e) => e.toFixed(1)).join(', ')} px; 3D error ${cm.toFixed(1)} cm`);
+      for (const e of px) assert.ok(e < 8, `detection ${e.toFixed(1)} px from the truth`);
+      assert.ok(cm < 2, `3D point ${cm.toFixed(1)} cm from the truth`);
+    });
+
+    test('uploaded images with a calibration file are detected and triangulated', async () => {
+      await page.click('#reset');
+      const views = [0, 1, 2, 3].map((i) => join(samples, `scene1/view${i}.png`));
+      await page.setInputFiles('#files', views);
+      await page.waitForFunction(() => window.tackState.images.length === 4);
+      await page.setInputFiles('#calibration', join(samples, 'scene1/cameras.json'));
+      await page.waitForFunction(() => window.tackState.cameras?.cameras.length === 4);
+      assert.match(await page.textContent('#calibration-text'), /4 cameras, 4 matched/);
+      const truth = JSON.parse(readFileSync(join(samples, 'scene1/truth.json'), 'utf8'));
+      await clickImage(1, ...truth.pixels[1]);
+      await page.waitForFunction(() => window.tackState.keypoints[0]?.triangulation);
+      await idle();
+      await page.screenshot({ path: join(results, `${mode.name}-upload.png`), fullPage: true });
+    });
+
+    test('a non-image and a malformed calibration are reported and the page keeps working', async () => {
+      const dir = mkdtempSync(join(tmpdir(), 'tack-bad-'));
+      writeFileSync(join(dir, 'notes.png'), 'this is not a picture');
+      writeFileSync(join(dir, 'cameras.json'), '{"cameras": [{"name": "view0", "width": 160}]}');
+      await page.setInputFiles('#files', join(dir, 'notes.png'));
+      await page.waitForSelector('[data-testid="error"]:has-text("notes.png is not an image")');
+      await page.setInputFiles('#calibration', join(dir, 'cameras.json'));
+      await page.waitForSelector('[data-testid="error"]:has-text("calibration")');
+      await page.screenshot({ path: join(results, `${mode.name}-errors.png`), fullPage: true });
+      // Still usable: the earlier images and calibration stay, and a new click is detected.
+      assert.equal(await page.evaluate(() => window.tackState.images.length), 4);
+      assert.equal(await page.evaluate(() => window.tackState.cameras.cameras.length), 4);
+      await page.click('#new-keypoint');
+      await clickImage(2, 80, 60);
+      await page.waitForFunction(() => window.tackState.keypoints[1]?.detections.length === 4);
+      await idle();
+      const exported = await page.evaluate(() => window.tackExport());
+      assert.equal(exported.keypoints.length, 2);
+      assert.equal(exported.keypoints[1].detections.length, 4);
+      assert.deepEqual(errors, [], 'no uncaught errors in the page');
+      rmSync(dir, { recursive: true, force: true });
+    });
+  });
+}

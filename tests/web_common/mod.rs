@@ -1,0 +1,238 @@
+//! The wasm API's tests, run both in Node (`tests/web_node.rs`) and in headless Chromium
+//! (`tests/web_browser.rs`): loading weights, embedding and detecting on a rendered sample,
+//! triangulating, and every bad input coming back as a JS `Error` that leaves the module usable.
+
+use js_sys::{Array, Float32Array, Reflect, Uint8Array};
+use tack::data::scene::{Scene, scene};
+use tack::io::to_tack_json;
+use tack::model::TackConfig;
+use tack::model::weights::{WeightsMeta, to_bytes};
+use tack::web::{Model, parse_cameras, triangulate};
+use wasm_bindgen::{JsCast, JsError, JsValue};
+
+/// A small random network's weights (the API does not care what the weights learned).
+pub fn weights() -> Vec<u8> {
+    let config = TackConfig::new()
+        .with_width(40)
+        .with_height(30)
+        .with_base_channels(4)
+        .with_stages(2)
+        .with_max_channels(8)
+        .with_mlp_hidden(8);
+    let model = config.init(&burn::tensor::Device::flex()).unwrap();
+    to_bytes(&model, &config, &WeightsMeta::default()).unwrap()
+}
+
+pub async fn model() -> Model {
+    Model::load(Uint8Array::from(weights().as_slice()), "cpu".into())
+        .await
+        .map_err(JsValue::from)
+        .unwrap()
+}
+
+/// The demo's first sample scene: 4 calibrated views of a held-out shoe at 160×120.
+pub fn sample() -> Scene {
+    scene(0).unwrap()
+}
+
+/// A view as `ImageData`-like `{width, height, data}`.
+pub fn image_data(task: &Scene, view: usize) -> JsValue {
+    let v = &task.views[view];
+    let (w, h) = (v.camera.width as usize, v.camera.height as usize);
+    let plane = w * h;
+    let rgba: Vec<u8> = (0..plane)
+        .flat_map(|k| {
+            let c = |i: usize| (v.image[i * plane + k] * 255.0).round() as u8;
+            [c(0), c(1), c(2), 255]
+        })
+        .collect();
+    let o = js_sys::Object::new();
+    set(&o, "width", (w as u32).into());
+    set(&o, "height", (h as u32).into());
+    set(
+        &o,
+        "data",
+        js_sys::Uint8ClampedArray::from(rgba.as_slice()).into(),
+    );
+    o.into()
+}
+
+pub fn set(o: &js_sys::Object, key: &str, value: JsValue) {
+    Reflect::set(o, &key.into(), &value).unwrap();
+}
+
+pub fn field(o: &JsValue, key: &str) -> JsValue {
+    Reflect::get(o, &key.into()).unwrap()
+}
+
+pub fn annotation(image: JsValue, x: f64, y: f64) -> JsValue {
+    let o = js_sys::Object::new();
+    set(&o, "image", image);
+    set(&o, "x", x.into());
+    set(&o, "y", y.into());
+    o.into()
+}
+
+/// The message of a JS error.
+pub fn message(e: JsError) -> String {
+    JsValue::from(e)
+        .unchecked_into::<js_sys::Error>()
+        .message()
+        .into()
+}
+
+pub async fn embed_and_detect_on_a_sample() {
+    let model = model().await;
+    assert_eq!(model.backend(), "cpu");
+    let task = sample();
+    let v0 = &task.views[0];
+    let list = Array::of1(&annotation(image_data(&task, 0), v0.point.x, v0.point.y));
+    let embedding = model
+        .embed(list.into())
+        .await
+        .map_err(JsValue::from)
+        .unwrap();
+    assert_eq!(embedding.length(), 4);
+    let d = model
+        .detect(embedding, image_data(&task, 1))
+        .await
+        .map_err(JsValue::from)
+        .unwrap();
+    let (x, y) = (
+        field(&d, "x").as_f64().unwrap(),
+        field(&d, "y").as_f64().unwrap(),
+    );
+    assert!(
+        (-0.5..=159.5).contains(&x) && (-0.5..=119.5).contains(&y),
+        "{x} {y}"
+    );
+    let (w, h) = (
+        field(&d, "width").as_f64().unwrap(),
+        field(&d, "height").as_f64().unwrap(),
+    );
+    assert_eq!((w, h), (40.0, 30.0));
+    assert_eq!(field(&d, "imageWidth").as_f64(), Some(160.0));
+    let heatmap: Float32Array = field(&d, "heatmap").dyn_into().unwrap();
+    assert_eq!(heatmap.length(), 1200);
+    let score = field(&d, "score").as_f64().unwrap();
+    assert!((0.0..=1.0 + 1e-9).contains(&score));
+}
+
+/// The sample's cameras as `parseCameras` returns them.
+pub fn sample_cameras(scene: &Scene) -> JsValue {
+    let text = to_tack_json(&scene.calibration);
+    parse_cameras(&text, "auto", None)
+        .map_err(JsValue::from)
+        .unwrap()
+}
+
+/// A detection object whose heatmap is a Gaussian at `x, y` of a 160×120 image, at 40×30.
+pub fn gaussian_detection(x: f64, y: f64) -> JsValue {
+    let (w, h) = (40usize, 30usize);
+    let (mx, my) = ((x + 0.5) / 4.0 - 0.5, (y + 0.5) / 4.0 - 0.5);
+    let map: Vec<f32> = (0..w * h)
+        .map(|k| {
+            let (dx, dy) = ((k % w) as f64 - mx, (k / w) as f64 - my);
+            (-(dx * dx + dy * dy) / 2.0).exp() as f32
+        })
+        .collect();
+    let o = js_sys::Object::new();
+    set(&o, "x", x.into());
+    set(&o, "y", y.into());
+    set(&o, "heatmap", Float32Array::from(map.as_slice()).into());
+    set(&o, "width", 40.into());
+    set(&o, "height", 30.into());
+    set(&o, "imageWidth", 160.into());
+    set(&o, "imageHeight", 120.into());
+    o.into()
+}
+
+pub fn triangulates_the_sample_keypoint() {
+    let task = sample();
+    let cameras = sample_cameras(&task);
+    let detections = Array::new();
+    for (i, v) in task.views.iter().enumerate() {
+        // View 2 is wrong by 30 px: the robust selection must drop it.
+        let dx = if i == 2 { 30.0 } else { 0.0 };
+        detections.push(&gaussian_detection(v.point.x + dx, v.point.y));
+    }
+    let t = triangulate(detections.into(), cameras)
+        .map_err(JsValue::from)
+        .unwrap();
+    let point: Vec<f64> = Array::from(&field(&t, "point"))
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let truth = task.truth.point;
+    let err = ((point[0] - truth[0]).powi(2)
+        + (point[1] - truth[1]).powi(2)
+        + (point[2] - truth[2]).powi(2))
+    .sqrt();
+    assert!(err < 5e-3, "3D error {err} m");
+    let used: Vec<f64> = Array::from(&field(&t, "camerasUsed"))
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert!(used.len() >= 2 && !used.contains(&2.0), "{used:?}");
+}
+
+pub async fn bad_input_is_an_error_and_the_module_lives_on() {
+    let model = model().await;
+    let task = sample();
+    let garbage = Uint8Array::from(&b"not weights"[..]);
+    let e = Model::load(garbage, "cpu".into()).await.err().unwrap();
+    assert!(message(e).starts_with("weights:"));
+    let e = Model::load(Uint8Array::from(weights().as_slice()), "quantum".into())
+        .await
+        .err()
+        .unwrap();
+    assert!(message(e).contains("backend must be"));
+    let e = model.embed(JsValue::from(3)).await.err().unwrap();
+    assert!(message(e).contains("must be an array"));
+    let outside = Array::of1(&annotation(image_data(&task, 0), 500.0, 10.0));
+    let e = model.embed(outside.into()).await.err().unwrap();
+    assert!(
+        message(e).contains("outside the 160×120 image"),
+        "{}",
+        "outside"
+    );
+    let not_image = Array::of1(&annotation(
+        Uint8Array::from(&b"GIF89a..."[..]).into(),
+        1.0,
+        1.0,
+    ));
+    let e = model.embed(not_image.into()).await.err().unwrap();
+    assert!(message(e).contains("not a readable PNG, JPEG or WebP image"));
+    let e = model.embed(Array::new().into()).await.err().unwrap();
+    assert!(message(e).contains("at least one annotation"));
+    let e = model
+        .detect(Float32Array::new_with_length(3), image_data(&task, 0))
+        .await
+        .err()
+        .unwrap();
+    assert!(message(e).contains("has 3 values"));
+    let e = parse_cameras("{\"cameras\": [{\"name\": 1}]}", "auto", None)
+        .err()
+        .unwrap();
+    assert!(message(e).contains("calibration"));
+    let e = parse_cameras("hello", "auto", None).err().unwrap();
+    assert!(message(e).contains("not tack JSON"));
+    let e = triangulate(Array::of1(&JsValue::NULL).into(), sample_cameras(&task))
+        .err()
+        .unwrap();
+    assert!(message(e).contains("1 detections for 4 cameras"));
+    let only_one = Array::of4(
+        &gaussian_detection(10.0, 10.0),
+        &JsValue::NULL,
+        &JsValue::NULL,
+        &JsValue::NULL,
+    );
+    let e = triangulate(only_one.into(), sample_cameras(&task))
+        .err()
+        .unwrap();
+    assert!(message(e).contains("at least 2"));
+    // Still alive: a good call works after all of that.
+    let v0 = &task.views[0];
+    let list = Array::of1(&annotation(image_data(&task, 0), v0.point.x, v0.point.y));
+    assert!(model.embed(list.into()).await.is_ok());
+}

@@ -1,0 +1,21 @@
+//! The wasm API in Node (`cargo test --target wasm32-unknown-unknown --test web_node`).
+#![cfg(target_arch = "wasm32")]
+
+mod web_common;
+
+use wasm_bindgen_test::wasm_bindgen_test;
+
+#[wasm_bindgen_test]
+async fn embed_and_detect_on_a_sample() {
+    web_common::embed_and_detect_on_a_sample().await;
+}
+
+#[wasm_bindgen_test]
+fn triangulates_the_sample_keypoint() {
+    web_common::triangulates_the_sample_keypoint();
+}
+
+#[wasm_bindgen_test]
+async fn bad_input_is_an_error_and_the_module_lives_on() {
+    web_common::bad_input_is_an_error_and_the_module_lives_on().await;
+}

@@ -1,0 +1,467 @@
+// The demo page: images (samples or uploads), clicked annotations, detections from the model
+// in a Web Worker, and the triangulated 3D points. The state lives in `state` (also
+// `window.tackState`, which the browser tests read).
+import { View3d } from './view3d.js';
+
+const COLOURS = ['#ff8a3d', '#3ddc84', '#d36bff', '#ffd23d', '#3dd6ff', '#ff5ca8'];
+const ANNOTATION = '#4d8dff';
+const DETECTION = '#ff4040';
+
+const state = {
+  images: [], // {name, data: ImageData, camera: index into cameras or -1}
+  cameras: null, // parseCameras result
+  keypoints: [], // {colour, annotations: [{image, x, y}], embedding, detections: [], triangulation}
+  active: -1,
+  backend: null,
+  ready: false,
+  busy: 0,
+  timings: { embedMs: null, detectMs: [] },
+  scene: null, // sample scene name, or null for uploads
+};
+window.tackState = state;
+
+const $ = (id) => document.getElementById(id);
+const view3d = new View3d($('view3d'));
+
+// ---- worker ---------------------------------------------------------------------------------
+
+const worker = new Worker(new URL('worker.js', import.meta.url), { type: 'module' });
+const pending = new Map();
+let nextId = 1;
+worker.onmessage = ({ data }) => {
+  if (data.type === 'progress') return showProgress(data.loaded, data.total);
+  const p = pending.get(data.id);
+  if (!p) return;
+  pending.delete(data.id);
+  data.ok ? p.resolve(data.result) : p.reject(new Error(data.error));
+};
+worker.onerror = (e) => showError(`the model worker failed: ${e.message ?? e}`);
+
+function call(type, args = {}, transfer = []) {
+  const id = nextId++;
+  return new Promise((resolve, reject) => {
+    pending.set(id, { resolve, reject });
+    worker.postMessage({ id, type, ...args }, transfer);
+  });
+}
+
+// ---- status and errors ----------------------------------------------------------------------
+
+function showProgress(loaded, total) {
+  const bar = $('load-progress');
+  bar.max = total || 1;
+  bar.value = total ? loaded : 0;
+  const mb = (n) => (n / 1e6).toFixed(1);
+  $('load-text').textContent = total
+    ? `Loading the model… ${mb(loaded)} / ${mb(total)} MB`
+    : `Loading the model… ${mb(loaded)} MB`;
+}
+
+function showError(message) {
+  const div = document.createElement('div');
+  div.className = 'error';
+  div.dataset.testid = 'error';
+  const text = document.createElement('span');
+  text.textContent = message;
+  const close = document.createElement('button');
+  close.textContent = '✕';
+  close.title = 'dismiss';
+  close.onclick = () => div.remove();
+  div.append(text, close);
+  $('errors').append(div);
+}
+
+async function guarded(what, f) {
+  state.busy++;
+  document.body.dataset.busy = String(state.busy);
+  try {
+    return await f();
+  } catch (e) {
+    showError(`${what}: ${e.message ?? e}`);
+    return undefined;
+  } finally {
+    state.busy--;
+    document.body.dataset.busy = String(state.busy);
+  }
+}
+
+async function loadModel() {
+  const requested = new URLSearchParams(location.search).get('backend') ?? $('backend').value;
+  $('backend').value = requested;
+  state.ready = false;
+  $('load-progress').hidden = false;
+  const t0 = performance.now();
+  await guarded('loading the model', async () => {
+    const { backend, info } = await call('load', { backend: requested });
+    state.backend = backend;
+    state.ready = true;
+    $('load-progress').hidden = true;
+    $('load-text').textContent = `Model ready (${info.inputWidth}×${info.inputHeight}, K = ${info.embeddingSize}) in ${((performance.now() - t0) / 1000).toFixed(1)} s`;
+    $('backend-used').textContent = backend === 'webgpu' ? 'WebGPU' : 'CPU (WebAssembly)';
+    document.body.dataset.ready = 'true';
+    await redetectAll();
+  });
+}
+
+// ---- images ---------------------------------------------------------------------------------
+
+async function decodeImage(blob, name) {
+  let bitmap;
+  try {
+    bitmap = await createImageBitmap(blob);
+  } catch {
+    throw new Error(`${name} is not an image this browser can read (PNG, JPEG or WebP)`);
+  }
+  const canvas = new OffscreenCanvas(bitmap.width, bitmap.height);
+  const ctx = canvas.getContext('2d');
+  ctx.drawImage(bitmap, 0, 0);
+  bitmap.close();
+  return ctx.getImageData(0, 0, canvas.width, canvas.height);
+}
+
+function resetAll() {
+  state.images = [];
+  state.cameras = null;
+  state.keypoints = [];
+  state.active = -1;
+  state.scene = null;
+  state.timings = { embedMs: null, detectMs: [] };
+  $('calibration-text').textContent = 'none — our JSON, COLMAP cameras.txt + images.txt, or transforms.json';
+  render();
+}
+
+async function addImages(files) {
+  const added = [];
+  for (const file of files) {
+    await guarded(file.name, async () => {
+      const data = await decodeImage(file, file.name);
+      added.push({ name: file.name, data, camera: -1 });
+    });
+  }
+  if (!added.length) return;
+  if (state.scene) resetAll();
+  state.images.push(...added);
+  matchCameras();
+  render();
+  await redetectAll();
+}
+
+async function loadSample(scene) {
+  await guarded(`sample ${scene.name}`, async () => {
+    const images = [];
+    for (const path of scene.views) {
+      const response = await fetch(`samples/${path}`);
+      if (!response.ok) throw new Error(`cannot fetch ${path}: HTTP ${response.status}`);
+      images.push({ name: path.split('/').pop(), data: await decodeImage(await response.blob(), path), camera: -1 });
+    }
+    const text = await (await fetch(`samples/${scene.cameras}`)).text();
+    const cameras = await call('parseCameras', { text, format: 'tack' });
+    resetAll();
+    state.scene = scene.name;
+    state.images = images;
+    state.images.forEach((img, i) => { img.camera = i; });
+    state.cameras = cameras;
+    $('calibration-text').textContent = `${scene.name}: ${cameras.cameras.length} cameras (built in)`;
+    render();
+  });
+}
+
+async function loadCalibration(files) {
+  await guarded('calibration', async () => {
+    const texts = await Promise.all([...files].map(async (f) => ({ name: f.name, text: await f.text() })));
+    let cameras;
+    if (texts.length === 2) {
+      const cams = texts.find((t) => /cameras/i.test(t.name)) ?? texts[0];
+      const imgs = texts.find((t) => t !== cams);
+      cameras = await call('parseCameras', { text: cams.text, format: 'colmap', imagesText: imgs.text });
+    } else if (texts.length === 1) {
+      cameras = await call('parseCameras', { text: texts[0].text, format: 'auto' });
+    } else {
+      throw new Error('choose one calibration file (or COLMAP\'s cameras.txt and images.txt together)');
+    }
+    state.cameras = cameras;
+    const matched = matchCameras();
+    const names = texts.map((t) => t.name).join(' + ');
+    $('calibration-text').textContent = `${names}: ${cameras.cameras.length} cameras, ${matched} matched to images`;
+    for (const w of cameras.warnings) showError(`calibration warning: ${w}`);
+    render();
+    for (const k of state.keypoints) await triangulateKeypoint(k);
+    render();
+  });
+}
+
+/** Pairs images with cameras by name (file name or its stem), else by order when counts agree. */
+function matchCameras() {
+  if (!state.cameras) return 0;
+  const cams = state.cameras.cameras;
+  const stem = (s) => s.split('/').pop().replace(/\.[^.]*$/, '');
+  let matched = 0;
+  for (const img of state.images) {
+    const i = cams.findIndex((c) => c.name === img.name || stem(c.name) === stem(img.name));
+    img.camera = i;
+    if (i >= 0) matched++;
+  }
+  if (matched === 0 && cams.length === state.images.length) {
+    state.images.forEach((img, i) => { img.camera = i; });
+    matched = cams.length;
+  }
+  for (const img of state.images) {
+    const c = cams[img.camera];
+    if (c && (c.width !== img.data.width || c.height !== img.data.height)) {
+      showError(`calibration: camera ${c.name} is ${c.width}×${c.height} but image ${img.name} is ${img.data.width}×${img.data.height}`);
+      img.camera = -1;
+      matched--;
+    }
+  }
+  if (matched === 0 && state.images.length) {
+    showError(`calibration: none of its ${cams.length} cameras matches the ${state.images.length} images (name them like the image files, or load as many images as cameras)`);
+  }
+  return matched;
+}
+
+// ---- keypoints ------------------------------------------------------------------------------
+
+function newKeypoint() {
+  state.keypoints.push({
+    colour: COLOURS[state.keypoints.length % COLOURS.length],
+    annotations: [],
+    embedding: null,
+    detections: [],
+    triangulation: null,
+  });
+  state.active = state.keypoints.length - 1;
+  render();
+}
+
+async function annotate(imageIndex, x, y) {
+  if (state.active < 0) newKeypoint();
+  const k = state.keypoints[state.active];
+  k.annotations.push({ image: imageIndex, x, y });
+  render();
+  await refresh(k);
+}
+
+/** Re-embeds a keypoint from its annotations and detects it in every image. */
+async function refresh(k) {
+  if (!state.ready || !k.annotations.length) return;
+  await guarded('detection', async () => {
+    const annotations = k.annotations.map((a) => ({ image: state.images[a.image].data, x: a.x, y: a.y }));
+    const { embedding, ms } = await call('embed', { annotations });
+    k.embedding = embedding;
+    state.timings.embedMs = ms;
+    state.timings.detectMs = [];
+    k.detections = [];
+    for (const img of state.images) {
+      const { detection, ms: dms } = await call('detect', { embedding, image: img.data });
+      k.detections.push(detection);
+      state.timings.detectMs.push(dms);
+      render();
+    }
+    await triangulateKeypoint(k);
+    render();
+  });
+}
+
+async function triangulateKeypoint(k) {
+  k.triangulation = null;
+  if (!state.cameras || k.detections.length !== state.images.length) return;
+  const cams = state.cameras.cameras;
+  const detections = cams.map((_, ci) => {
+    const i = state.images.findIndex((img) => img.camera === ci);
+    return i >= 0 ? k.detections[i] : null;
+  });
+  if (detections.filter(Boolean).length < 2) return;
+  await guarded('triangulation', async () => {
+    k.triangulation = await call('triangulate', { detections, cameras: state.cameras });
+  });
+}
+
+async function redetectAll() {
+  for (const k of state.keypoints) await refresh(k);
+}
+
+// ---- drawing --------------------------------------------------------------------------------
+
+function cross(ctx, x, y, size, colour, width = 2) {
+  ctx.strokeStyle = '#000';
+  ctx.lineWidth = width + 2;
+  for (const c of ['#000', colour]) {
+    ctx.strokeStyle = c;
+    ctx.beginPath();
+    ctx.moveTo(x - size, y); ctx.lineTo(x + size, y);
+    ctx.moveTo(x, y - size); ctx.lineTo(x, y + size);
+    ctx.stroke();
+    ctx.lineWidth = width;
+  }
+}
+
+function overlayCanvas(detection, colour) {
+  const { width, height, heatmap } = detection;
+  const c = new OffscreenCanvas(width, height);
+  const ctx = c.getContext('2d');
+  const img = ctx.createImageData(width, height);
+  const [r, g, b] = [1, 3, 5].map((i) => parseInt(colour.slice(i, i + 2), 16));
+  for (let i = 0; i < width * height; i++) {
+    img.data[4 * i] = r; img.data[4 * i + 1] = g; img.data[4 * i + 2] = b;
+    img.data[4 * i + 3] = Math.round(Math.min(1, heatmap[i]) * 170);
+  }
+  ctx.putImageData(img, 0, 0);
+  return c;
+}
+
+function drawCard(card, index) {
+  const img = state.images[index];
+  const canvas = card.querySelector('canvas');
+  // Draw at least 320 px wide so markers stay crisp on small images.
+  const scale = Math.max(1, 320 / img.data.width);
+  canvas.width = Math.round(img.data.width * scale);
+  canvas.height = Math.round(img.data.height * scale);
+  const ctx = canvas.getContext('2d');
+  ctx.imageSmoothingEnabled = true;
+  const base = new OffscreenCanvas(img.data.width, img.data.height);
+  base.getContext('2d').putImageData(img.data, 0, 0);
+  ctx.drawImage(base, 0, 0, canvas.width, canvas.height);
+  const px = (v) => (v + 0.5) * scale;
+  const lines = [];
+  state.keypoints.forEach((k, ki) => {
+    const d = k.detections[index];
+    if (d) {
+      ctx.drawImage(overlayCanvas(d, k.colour), 0, 0, canvas.width, canvas.height);
+      cross(ctx, px(d.x), px(d.y), 7, DETECTION);
+      lines.push(`<span style="color:${k.colour}">●</span> (${d.x.toFixed(1)}, ${d.y.toFixed(1)}) score ${d.score.toFixed(2)}`);
+    }
+    const r = k.triangulation?.reprojected?.[img.camera];
+    if (r) {
+      ctx.strokeStyle = k.colour;
+      ctx.lineWidth = 2;
+      ctx.beginPath();
+      ctx.arc(px(r[0]), px(r[1]), 9, 0, 2 * Math.PI);
+      ctx.stroke();
+    }
+    for (const a of k.annotations.filter((a) => a.image === index)) {
+      ctx.fillStyle = ANNOTATION;
+      ctx.strokeStyle = '#fff';
+      ctx.lineWidth = 1.5;
+      ctx.beginPath();
+      ctx.arc(px(a.x), px(a.y), ki === state.active ? 5 : 4, 0, 2 * Math.PI);
+      ctx.fill();
+      ctx.stroke();
+    }
+  });
+  const cam = state.cameras?.cameras[img.camera];
+  const used = state.keypoints.some((k) => k.triangulation?.camerasUsed.includes(img.camera));
+  card.querySelector('.caption').innerHTML =
+    `<span>${escapeHtml(img.name)} · ${img.data.width}×${img.data.height}</span>` +
+    (cam ? `<span class="cam">${escapeHtml(cam.name)}${used ? ' · used' : ''}</span>` : '<span>no camera</span>');
+  card.querySelector('.detections').innerHTML = lines.join('<br>');
+}
+
+function escapeHtml(s) {
+  return s.replace(/[&<>"]/g, (c) => ({ '&': '&amp;', '<': '&lt;', '>': '&gt;', '"': '&quot;' })[c]);
+}
+
+function render() {
+  const grid = $('images');
+  while (grid.children.length > state.images.length) grid.lastChild.remove();
+  state.images.forEach((img, i) => {
+    let card = grid.children[i];
+    if (!card) {
+      card = document.createElement('div');
+      card.className = 'card';
+      card.dataset.testid = 'image-card';
+      card.innerHTML = '<canvas></canvas><div class="caption"></div><div class="detections hint"></div>';
+      const canvas = card.querySelector('canvas');
+      canvas.addEventListener('click', (e) => {
+        const rect = canvas.getBoundingClientRect();
+        const index = [...grid.children].indexOf(card);
+        const data = state.images[index].data;
+        const x = ((e.clientX - rect.left) / rect.width) * data.width - 0.5;
+        const y = ((e.clientY - rect.top) / rect.height) * data.height - 0.5;
+        annotate(index, x, y);
+      });
+      grid.append(card);
+    }
+    drawCard(card, i);
+  });
+  const list = $('keypoints');
+  list.innerHTML = '';
+  state.keypoints.forEach((k, i) => {
+    const row = document.createElement('div');
+    row.className = `kp${i === state.active ? ' active' : ''}`;
+    row.innerHTML = `<span class="swatch" style="background:${k.colour}"></span>keypoint ${i + 1} · ${k.annotations.length} annotation${k.annotations.length === 1 ? '' : 's'}`;
+    row.onclick = () => { state.active = i; render(); };
+    list.append(row);
+  });
+  const t = state.timings;
+  $('timings').textContent = t.embedMs == null ? '' :
+    `embedding ${t.embedMs.toFixed(0)} ms · detection ${t.detectMs.map((m) => m.toFixed(0)).join(', ')} ms per view`;
+  $('points3d').innerHTML = state.keypoints.map((k, i) => k.triangulation
+    ? `<div><span style="color:${k.colour}">●</span> keypoint ${i + 1}: (${k.triangulation.point.map((v) => v.toFixed(3)).join(', ')}) m from cameras ${k.triangulation.camerasUsed.map((c) => state.cameras.cameras[c].name).join(', ')}</div>`
+    : '').join('');
+  view3d.update(state);
+}
+
+// ---- export ---------------------------------------------------------------------------------
+
+function exportJson() {
+  const out = {
+    images: state.images.map((img) => ({ name: img.name, width: img.data.width, height: img.data.height, camera: state.cameras?.cameras[img.camera]?.name ?? null })),
+    keypoints: state.keypoints.map((k, i) => ({
+      name: `keypoint ${i + 1}`,
+      annotations: k.annotations.map((a) => ({ image: state.images[a.image].name, x: a.x, y: a.y })),
+      detections: k.detections.map((d, j) => ({ image: state.images[j].name, x: d.x, y: d.y, score: d.score })),
+      point3d: k.triangulation?.point ?? null,
+      camerasUsed: k.triangulation?.camerasUsed.map((c) => state.cameras.cameras[c].name) ?? [],
+    })),
+  };
+  const url = URL.createObjectURL(new Blob([JSON.stringify(out, null, 2)], { type: 'application/json' }));
+  const a = document.createElement('a');
+  a.href = url;
+  a.download = 'tack-keypoints.json';
+  a.click();
+  setTimeout(() => URL.revokeObjectURL(url), 1000);
+  return out;
+}
+window.tackExport = exportJson;
+
+// ---- wiring ---------------------------------------------------------------------------------
+
+$('files').addEventListener('change', (e) => { addImages([...e.target.files]); e.target.value = ''; });
+$('calibration').addEventListener('change', (e) => { loadCalibration([...e.target.files]); e.target.value = ''; });
+const drop = $('drop');
+drop.addEventListener('dragover', (e) => { e.preventDefault(); drop.classList.add('over'); });
+drop.addEventListener('dragleave', () => drop.classList.remove('over'));
+drop.addEventListener('drop', (e) => {
+  e.preventDefault();
+  drop.classList.remove('over');
+  addImages([...e.dataTransfer.files]);
+});
+$('new-keypoint').onclick = newKeypoint;
+$('reset').onclick = resetAll;
+$('export').onclick = exportJson;
+$('backend').onchange = () => {
+  const url = new URL(location.href);
+  url.searchParams.set('backend', $('backend').value);
+  history.replaceState(null, '', url);
+  loadModel();
+};
+
+async function listSamples() {
+  await guarded('sample scenes', async () => {
+    const response = await fetch('samples/index.json');
+    if (!response.ok) throw new Error(`samples/index.json: HTTP ${response.status}`);
+    const { scenes } = await response.json();
+    for (const scene of scenes) {
+      const b = document.createElement('button');
+      b.textContent = scene.name;
+      b.title = scene.shoe;
+      b.dataset.testid = `sample-${scene.name}`;
+      b.onclick = () => loadSample(scene);
+      $('samples').append(b);
+    }
+  });
+}
+
+listSamples();
+loadModel();
+render();
