@@ -41,11 +41,21 @@ pub struct Scene {
     pub truth: SceneTruth,
 }
 
+/// Views of a scene vary less than the paper's training views: orientation noise σ 0.1 and an
+/// in-plane roll of at most 30°, as a rig of roughly upright cameras around a shoe gives (the
+/// paper's σ 0.2 and any roll are augmentation). It is also the distribution the shipped
+/// weights were trained to (weights/README.md).
+pub const SCENE_ORIENTATION_SIGMA: f64 = 0.1;
+/// See [`SCENE_ORIENTATION_SIGMA`].
+pub const SCENE_MAX_ROLL_DEG: f64 = 30.0;
+
 /// Scene `index`: evaluation shoe `index`, rendered at the paper's 160×120 on black.
 pub fn scene(index: u64) -> Result<Scene, TaskError> {
     let config = TaskConfig {
         conditioning_views: SCENE_VIEWS,
         validation_views: 0,
+        orientation_sigma: SCENE_ORIENTATION_SIGMA,
+        max_roll_deg: SCENE_MAX_ROLL_DEG,
         ..TaskConfig::default()
     };
     let sampler = TaskSampler::new(config, vec![Split::Eval.shoe(index).1])?;
