@@ -72,24 +72,6 @@ fn image_from_js(value: &JsValue, what: &str) -> Result<RgbImage, JsError> {
     RgbImage::from_rgba8(w, h, &rgba).map_err(|e| error(format!("{what}: {e}")))
 }
 
-/// Which compute backend to run on.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Backend {
-    Cpu,
-    #[cfg(feature = "wgpu")]
-    WebGpu,
-}
-
-impl Backend {
-    fn name(self) -> &'static str {
-        match self {
-            Backend::Cpu => "cpu",
-            #[cfg(feature = "wgpu")]
-            Backend::WebGpu => "webgpu",
-        }
-    }
-}
-
 /// Whether this JS realm exposes `navigator.gpu`.
 fn has_webgpu() -> bool {
     let global = js_sys::global();
@@ -100,33 +82,19 @@ fn has_webgpu() -> bool {
         .is_some_and(|gpu| gpu.is_object())
 }
 
-fn choose_backend(requested: &str) -> Result<Backend, JsError> {
+/// The device for a requested backend. This build runs on the flex CPU backend only (with wasm
+/// SIMD); a WebGPU build is a separate, larger module, so `"webgpu"` is refused with a message
+/// that says why, and `"auto"` falls back to the CPU.
+fn device(requested: &str) -> Result<(burn::tensor::Device, &'static str), JsError> {
     match requested {
-        "cpu" => Ok(Backend::Cpu),
-        #[cfg(feature = "wgpu")]
-        "webgpu" if has_webgpu() => Ok(Backend::WebGpu),
+        "cpu" | "auto" => Ok((burn::tensor::Device::flex(), "cpu")),
         "webgpu" if has_webgpu() => Err(error(
-            "this build of tack has no WebGPU backend; load the webgpu build or use \"cpu\"",
+            "this build of tack has no WebGPU backend yet; use \"cpu\" or \"auto\"",
         )),
         "webgpu" => Err(error("WebGPU is not available in this browser")),
-        #[cfg(feature = "wgpu")]
-        "auto" if has_webgpu() => Ok(Backend::WebGpu),
-        "auto" => Ok(Backend::Cpu),
         other => Err(error(format!(
             "backend must be \"auto\", \"webgpu\" or \"cpu\", not {other:?}"
         ))),
-    }
-}
-
-async fn device(backend: Backend) -> Result<burn::tensor::Device, JsError> {
-    match backend {
-        Backend::Cpu => Ok(burn::tensor::Device::flex()),
-        #[cfg(feature = "wgpu")]
-        Backend::WebGpu => burn::tensor::Device::wgpu_options()
-            .graphics_api(burn::backend::wgpu::graphics::WebGpu)
-            .init_async()
-            .await
-            .map_err(|e| error(format!("WebGPU could not start: {e:?}"))),
     }
 }
 
@@ -154,9 +122,8 @@ struct ModelInfo<'a> {
 impl Model {
     /// Loads a `.tack` weights file on `backend` (`"auto"`, `"webgpu"` or `"cpu"`).
     pub async fn load(weights: Uint8Array, backend: String) -> Result<Model, JsError> {
-        let backend = choose_backend(&backend)?;
-        let device = device(backend).await?;
-        let detector = Detector::from_weights(&weights.to_vec(), device, backend.name())
+        let (device, name) = device(&backend)?;
+        let detector = Detector::from_weights(&weights.to_vec(), device, name)
             .map_err(|e| error(format!("weights: {e}")))?;
         Ok(Model { detector })
     }
