@@ -271,13 +271,11 @@ impl Detector {
     fn image_tensor(&self, image: &RgbImage) -> (Tensor<4>, Letterbox) {
         let letterbox = Letterbox::fit((image.width, image.height), self.input());
         let (w, h) = self.input();
-        let pixels = if (image.width, image.height) == (w, h) {
-            image.planar.clone()
-        } else {
-            letterbox.rgb(&image.planar)
-        };
         (
-            Tensor::from_data(TensorData::new(pixels, [1, 3, h, w]), &self.device),
+            Tensor::from_data(
+                TensorData::new(letterbox.rgb(&image.planar), [1, 3, h, w]),
+                &self.device,
+            ),
             letterbox,
         )
     }

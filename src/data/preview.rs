@@ -29,6 +29,18 @@ pub fn view_image(view: &View) -> RgbImage {
     img
 }
 
+/// One view's image as it was rendered, for saving as a PNG.
+pub fn plain_image(view: &View) -> RgbImage {
+    let (w, h) = (view.camera.width, view.camera.height);
+    let plane = (w * h) as usize;
+    RgbImage::from_fn(w, h, |x, y| {
+        let i = (y * w + x) as usize;
+        Rgb(std::array::from_fn(|c| {
+            (view.image[c * plane + i].clamp(0.0, 1.0) * 255.0).round() as u8
+        }))
+    })
+}
+
 /// One view's segmentation mask as a grey picture.
 pub fn mask_image(view: &View) -> RgbImage {
     let w = view.camera.width;

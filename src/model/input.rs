@@ -70,7 +70,11 @@ impl Letterbox {
 
     /// Resizes a planar RGB image (`[3, h, w]` in `[0, 1]`) into the model input, planar too.
     /// Downscaling filters (triangle filter widened by the scale), so small inputs are not aliased.
+    /// An image already at the model's size is copied as it is.
     pub fn rgb(&self, planar: &[f32]) -> Vec<f32> {
+        if self.source == self.target {
+            return planar.to_vec();
+        }
         let (w, h) = self.source;
         let plane = w * h;
         let img: ImageBuffer<Rgb<f32>, Vec<f32>> =
@@ -91,7 +95,11 @@ impl Letterbox {
     }
 
     /// Resizes a single-channel map (`[h, w]`) into the model input, zero outside the image.
+    /// A map already at the model's size is copied as it is.
     pub fn gray(&self, values: &[f32]) -> Vec<f32> {
+        if self.source == self.target {
+            return values.to_vec();
+        }
         let (w, h) = self.source;
         let img: ImageBuffer<Luma<f32>, Vec<f32>> =
             ImageBuffer::from_fn(w as u32, h as u32, |x, y| {

@@ -95,15 +95,13 @@ impl Batch {
                     source,
                     "tasks differ in image size"
                 );
+                images.extend(letterbox.rgb(&v.image));
+                masks.extend(letterbox.gray(&v.mask));
                 if source == input {
-                    images.extend_from_slice(&v.image);
                     targets.extend_from_slice(&v.heatmap);
-                    masks.extend_from_slice(&v.mask);
                 } else {
                     let p = letterbox.to_model(v.point);
-                    images.extend(letterbox.rgb(&v.image));
                     targets.extend(gaussian_target(w, h, p.x as f32, p.y as f32, model_sigma));
-                    masks.extend(letterbox.gray(&v.mask));
                 }
             }
         }

@@ -14,7 +14,7 @@ use serde::{Deserialize, Serialize};
 
 use tack::data::dataset::write_dataset;
 use tack::data::load::load_mesh;
-use tack::data::preview::{task_grid, view_image};
+use tack::data::preview::{plain_image, task_grid, view_image};
 use tack::data::shoe::Split;
 use tack::data::source::DataSource;
 use tack::data::task::{TaskConfig, TaskSampler};
@@ -289,14 +289,7 @@ fn samples(out: &std::path::Path, scenes: u64) -> Result<()> {
         let mut views = Vec::new();
         for (k, v) in s.views.iter().enumerate() {
             let file = format!("view{k}.png");
-            let (w, h) = (v.camera.width, v.camera.height);
-            let plane = (w * h) as usize;
-            let img = image::RgbImage::from_fn(w, h, |x, y| {
-                let p = (y * w + x) as usize;
-                image::Rgb(std::array::from_fn(|c| {
-                    (v.image[c * plane + p].clamp(0.0, 1.0) * 255.0).round() as u8
-                }))
-            });
+            let img = plain_image(v);
             let mut png = Vec::new();
             img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
             write(dir.join(&file), &png)?;
