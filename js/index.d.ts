@@ -67,16 +67,22 @@ export interface LoadOptions {
   weights?: string | URL | Uint8Array | ArrayBuffer;
   backend?: Backend;
   onProgress?: (progress: { loaded: number; total: number }) => void;
-  /** Where `tack_bg.wasm` is, if not beside the package's `pkg/tack.js`. */
+  /** Where the chosen build's `tack_bg.wasm` is, if not beside its glue in `pkg/` or `pkg-webgpu/`. */
   wasmUrl?: string | URL;
 }
 
+/** The two builds: `pkg/` (CPU, small) and `pkg-webgpu/` (adds WebGPU, larger, fetched only when used). */
+export type Build = 'cpu' | 'webgpu';
+
 export declare const DEFAULT_WEIGHTS_URL: URL;
-export declare function start(wasmUrl?: string | URL): Promise<unknown>;
+/** Starts a build once; resolves to its wasm-bindgen exports. */
+export declare function start(build?: Build, wasmUrl?: string | URL): Promise<unknown>;
 
 export declare class Tack {
   static load(options?: LoadOptions): Promise<Tack>;
   readonly backend: 'webgpu' | 'cpu';
+  /** On WebGPU, the adapter (`fallback`: a software one, slower than the CPU build); else null. */
+  readonly gpu: { description: string; fallback: boolean } | null;
   info(): ModelInfo;
   embed(annotations: Annotation[]): Promise<Float32Array>;
   detect(embedding: Float32Array, image: ImageInput): Promise<Detection>;

@@ -4,15 +4,125 @@
 // Every function returns a promise; every failure rejects it with an Error whose message says
 // what was wrong (bad image, point outside the image, malformed calibration, …).
 
-import init, { Model, parseCameras as wasmParseCameras, triangulate as wasmTriangulate } from '../pkg/tack.js';
+// Two builds of the same crate: pkg/ runs on the CPU (flex, wasm SIMD; small), pkg-webgpu/ adds
+// Burn's WebGPU backend (several times larger), so it is only fetched when WebGPU is wanted.
+const builds = {
+  cpu: {
+    glue: () => import('../pkg/tack.js'),
+    wasm: () => new URL('../pkg/tack_bg.wasm', import.meta.url),
+  },
+  webgpu: {
+    glue: () => import('../pkg-webgpu/tack.js'),
+    wasm: () => new URL('../pkg-webgpu/tack_bg.wasm', import.meta.url),
+  },
+};
+const started = {};
 
-let started = null;
-
-/** Starts the WebAssembly module once (optionally from another URL of `tack_bg.wasm`). */
-export function start(wasmUrl) {
-  started ??= init({ module_or_path: wasmUrl ?? new URL('../pkg/tack_bg.wasm', import.meta.url) });
-  return started;
+/**
+ * Starts one build of the WebAssembly module once: "cpu" (default) or "webgpu", optionally from
+ * another URL of its `tack_bg.wasm`. Resolves to the module's exports.
+ */
+export function start(build = 'cpu', wasmUrl) {
+  const b = builds[build];
+  if (!b) return Promise.reject(new Error(`build must be "cpu" or "webgpu", not ${JSON.stringify(build)}`));
+  started[build] ??= (async () => {
+    if (build === 'webgpu') patchWebGpu();
+    const module = await b.glue();
+    await module.default({ module_or_path: wasmUrl ?? b.wasm() });
+    return module;
+  })().catch((e) => {
+    delete started[build]; // a failed start (say, a missing pkg-webgpu/) may be retried
+    throw e;
+  });
+  return started[build];
 }
+
+/** Whichever build already runs (the calibration and triangulation code is in both). */
+function anyStarted() {
+  return started.webgpu ?? start('cpu');
+}
+
+/**
+ * Two fixes that make Burn 0.22's WebGPU kernels (cubecl 0.11, wgpu 30) valid in Chromium, applied
+ * once, before the WebGPU build starts:
+ * - its matmul shaders start with `enable subgroups;`, but wgpu's browser backend never asks for
+ *   the "subgroups" feature, so they fail validation and the device is lost: the device request
+ *   gets the feature where the adapter has it;
+ * - one of them calls subgroupShuffle where WGSL's uniformity analysis cannot prove subgroup-
+ *   uniform control flow (native Vulkan accepts it): such shaders get
+ *   `diagnostic(off, subgroup_uniformity);`.
+ * The page tests check the WebGPU detections against the CPU build's.
+ */
+function patchWebGpu() {
+  const adapter = globalThis.GPUAdapter?.prototype;
+  const device = globalThis.GPUDevice?.prototype;
+  if (!adapter || !device || adapter.requestDevice.tack) return;
+  const requestDevice = adapter.requestDevice;
+  adapter.requestDevice = function (descriptor = {}) {
+    const features = new Set(descriptor.requiredFeatures ?? []);
+    if (this.features.has('subgroups')) features.add('subgroups');
+    return requestDevice.call(this, { ...descriptor, requiredFeatures: [...features] });
+  };
+  adapter.requestDevice.tack = true;
+  const createShaderModule = device.createShaderModule;
+  device.createShaderModule = function (descriptor) {
+    const code = descriptor.code;
+    return createShaderModule.call(this, /\benable subgroups;/.test(code)
+      ? { ...descriptor, code: `diagnostic(off, subgroup_uniformity);\n${code}` }
+      : descriptor);
+  };
+}
+
+/**
+ * The browser's WebGPU adapter as `{description, fallback, usable}`, or null where there is none.
+ * `usable`: it has the "subgroups" feature the WebGPU build's kernels need (see patchWebGpu).
+ * `fallback` marks a software adapter (headless Chromium's SwiftShader), slower than the CPU build.
+ */
+async function gpuAdapter() {
+  try {
+    const adapter = await globalThis.navigator?.gpu?.requestAdapter();
+    if (!adapter) return null;
+    const info = adapter.info ?? {};
+    const description = [info.vendor, info.architecture, info.description].filter(Boolean).join(' ');
+    return {
+      description,
+      fallback: !!(info.isFallbackAdapter ?? adapter.isFallbackAdapter),
+      usable: adapter.features.has('subgroups'),
+    };
+  } catch {
+    return null;
+  }
+}
+
+/** The build, the backend to ask it for and the adapter, for a requested backend. */
+async function choose(backend) {
+  if (backend === 'webgpu') {
+    const gpu = await gpuAdapter();
+    if (!gpu) throw new Error('WebGPU is not available in this browser');
+    if (!gpu.usable) {
+      throw new Error('this WebGPU adapter lacks the "subgroups" feature that the WebGPU build needs; use the CPU backend');
+    }
+    try {
+      return { module: await start('webgpu'), backend, gpu };
+    } catch (e) {
+      throw new Error(`cannot start the WebGPU build of tack (pkg-webgpu/): ${e.message ?? e}`);
+    }
+  }
+  if (backend === 'auto') {
+    const gpu = await gpuAdapter();
+    if (gpu && gpu.usable && !gpu.fallback) {
+      try {
+        return { module: await start('webgpu'), backend, gpu };
+      } catch {
+        // No WebGPU build next to this one: the CPU build is the fallback "auto" promises.
+      }
+    }
+  }
+  return { module: await start('cpu'), backend: backend === 'auto' ? 'cpu' : backend, gpu: null };
+}
+
+// Models load one after another: the WebGPU runtime starts once, on the first.
+let loading = Promise.resolve();
 
 /** The weights shipped with the package. */
 export const DEFAULT_WEIGHTS_URL = new URL('../weights/tack.tack', import.meta.url);
@@ -48,18 +158,32 @@ async function fetchBytes(url, onProgress) {
 export class Tack {
   /**
    * Loads the weights (a URL, or the bytes of a `.tack` file; default: the shipped weights).
-   * `backend`: "auto" (WebGPU where this build and the browser have it, else CPU), "webgpu" or
-   * "cpu". `onProgress({loaded, total})` follows the download.
+   * `backend`: "cpu" (the CPU build), "webgpu" (the WebGPU build; rejects where the browser has
+   * no WebGPU) or "auto" (WebGPU on a hardware adapter, else the CPU). `onProgress({loaded,
+   * total})` follows the download. `wasmUrl`: where the chosen build's `tack_bg.wasm` is, if
+   * not beside its glue (then "auto" means the CPU build).
    */
   static async load({ weights = DEFAULT_WEIGHTS_URL, backend = 'auto', onProgress, wasmUrl } = {}) {
-    await start(wasmUrl);
     const bytes = weights instanceof Uint8Array ? weights
       : weights instanceof ArrayBuffer ? new Uint8Array(weights)
       : await fetchBytes(weights, onProgress);
-    return new Tack(await Model.load(bytes, backend));
+    const load = loading.then(async () => {
+      const chosen = wasmUrl
+        ? { module: await start(backend === 'webgpu' ? 'webgpu' : 'cpu', wasmUrl), backend, gpu: await gpuAdapter() }
+        : await choose(backend);
+      const model = new Tack(await chosen.module.Model.load(bytes, chosen.backend));
+      model.gpu = model.backend === 'webgpu' ? chosen.gpu : null;
+      return model;
+    });
+    loading = load.catch(() => {});
+    return load;
   }
 
-  constructor(model) { this.model = model; }
+  constructor(model) {
+    this.model = model;
+    /** On WebGPU, the adapter: `{description, fallback}` (fallback: a software adapter); else null. */
+    this.gpu = null;
+  }
 
   /** "webgpu" or "cpu": the backend that runs this model. */
   get backend() { return this.model.backend; }
@@ -89,8 +213,7 @@ export class Tack {
  * cameras.txt and `imagesText` images.txt). Resolves to `{cameras, warnings}`.
  */
 export async function parseCameras(text, format = 'auto', imagesText) {
-  await start();
-  return wasmParseCameras(text, format, imagesText);
+  return (await anyStarted()).parseCameras(text, format, imagesText);
 }
 
 /**
@@ -99,6 +222,5 @@ export async function parseCameras(text, format = 'auto', imagesText) {
  * reprojectionPx}`.
  */
 export async function triangulate(detections, cameras) {
-  await start();
-  return wasmTriangulate(detections, cameras);
+  return (await anyStarted()).triangulate(detections, cameras);
 }

@@ -1,6 +1,6 @@
 #!/usr/bin/env node
 // Times the page in headless Chromium: embedding and per-view detection on sample scene 0
-// (160×120 views), repeated, per backend; and the download size of wasm + weights.
+// (160×120 views), repeated, per backend; and the download size of each build's wasm + weights.
 //   scripts/build-wasm && node scripts/bench-web.mjs [repeats]
 import { spawn } from 'node:child_process';
 import { mkdtempSync, readFileSync, rmSync, statSync } from 'node:fs';
@@ -18,13 +18,20 @@ const median = (xs) => [...xs].sort((a, b) => a - b)[Math.floor(xs.length / 2)];
 const size = (p) => statSync(join(root, p)).size;
 const gz = (p) => gzipSync(readFileSync(join(root, p))).length;
 const mb = (n) => (n / 1e6).toFixed(2);
-console.log(`wasm ${mb(size('pkg/tack_bg.wasm'))} MB (${mb(gz('pkg/tack_bg.wasm'))} MB gzipped), glue ${mb(size('pkg/tack.js') + size('js/index.js'))} MB, weights ${mb(size('weights/tack.tack'))} MB; total ${mb(size('pkg/tack_bg.wasm') + size('weights/tack.tack'))} MB`);
+for (const build of ['pkg', 'pkg-webgpu']) {
+  const wasm = `${build}/tack_bg.wasm`;
+  console.log(`${build}: wasm ${mb(size(wasm))} MB (${mb(gz(wasm))} MB gzipped), glue ${mb(size(`${build}/tack.js`) + size('js/index.js'))} MB, weights ${mb(size('weights/tack.tack'))} MB; wasm + weights ${mb(size(wasm) + size('weights/tack.tack'))} MB`);
+}
 
 const port = 19000 + Math.floor(Math.random() * 500);
 const server = spawn(process.execPath, [join(root, 'scripts/serve.mjs'), String(port)], { stdio: ['ignore', 'pipe', 'inherit'] });
 await new Promise((r) => server.stdout.once('data', r));
 try {
-  for (const [name, query, extra] of [['cpu', '?backend=cpu', []], ['auto (WebGPU flag on)', '?backend=auto', ['--enable-unsafe-webgpu']]]) {
+  for (const [name, query, extra] of [
+    ['cpu', '?backend=cpu', []],
+    ['webgpu (software adapter)', '?backend=webgpu', ['--enable-unsafe-webgpu']],
+    ['auto (WebGPU flag on)', '?backend=auto', ['--enable-unsafe-webgpu']],
+  ]) {
     const profile = mkdtempSync(join(tmpdir(), 'tack-bench-'));
     const context = await chromium.launchPersistentContext(profile, { executablePath: '/usr/bin/chromium', headless: true, args: [...FLAGS, ...extra] });
     const page = await context.newPage();

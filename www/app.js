@@ -92,12 +92,13 @@ async function loadModel() {
   $('load-progress').hidden = false;
   const t0 = performance.now();
   await guarded('loading the model', async () => {
-    const { backend, info } = await call('load', { backend: requested });
+    const { backend, gpu, info } = await call('load', { backend: requested });
     state.backend = backend;
     state.ready = true;
     $('load-progress').hidden = true;
     $('load-text').textContent = `Model ready (${info.inputWidth}×${info.inputHeight}, K = ${info.embeddingSize}) in ${((performance.now() - t0) / 1000).toFixed(1)} s`;
-    $('backend-used').textContent = backend === 'webgpu' ? 'WebGPU' : 'CPU (WebAssembly)';
+    $('backend-used').textContent = backend !== 'webgpu' ? 'CPU (WebAssembly)'
+      : gpu?.fallback ? 'WebGPU (software adapter: slower than the CPU)' : `WebGPU${gpu?.description ? ` (${gpu.description})` : ''}`;
     document.body.dataset.ready = 'true';
     await redetectAll();
   });

@@ -14,7 +14,7 @@ const handlers = {
       weights: weights ?? undefined,
       onProgress: ({ loaded, total }) => postMessage({ type: 'progress', loaded, total }),
     });
-    return { backend: model.backend, info: model.info() };
+    return { backend: model.backend, gpu: model.gpu, info: model.info() };
   },
   async embed({ annotations }) {
     const t0 = performance.now();

@@ -82,20 +82,56 @@ fn has_webgpu() -> bool {
         .is_some_and(|gpu| gpu.is_object())
 }
 
-/// The device for a requested backend. This build runs on the flex CPU backend only (with wasm
-/// SIMD); a WebGPU build is a separate, larger module, so `"webgpu"` is refused with a message
-/// that says why, and `"auto"` falls back to the CPU.
-fn device(requested: &str) -> Result<(burn::tensor::Device, &'static str), JsError> {
+/// The device for a requested backend: `"cpu"` is the flex backend (with wasm SIMD), `"webgpu"`
+/// Burn's wgpu runtime on the browser's WebGPU, and `"auto"` WebGPU where this build and the
+/// browser have it, else the CPU. WebGPU is a feature of a separate, larger build (`pkg-webgpu/`,
+/// loaded by the JS wrapper only when it is wanted), so the CPU build refuses `"webgpu"` with a
+/// message that says so.
+async fn device(requested: &str) -> Result<(burn::tensor::Device, &'static str), JsError> {
     match requested {
-        "cpu" | "auto" => Ok((burn::tensor::Device::flex(), "cpu")),
-        "webgpu" if has_webgpu() => Err(error(
-            "this build of tack has no WebGPU backend yet; use \"cpu\" or \"auto\"",
-        )),
-        "webgpu" => Err(error("WebGPU is not available in this browser")),
+        "cpu" => Ok((burn::tensor::Device::flex(), "cpu")),
+        "auto" if cfg!(feature = "webgpu") && has_webgpu() => match webgpu().await {
+            Ok(device) => Ok((device, "webgpu")),
+            Err(_) => Ok((burn::tensor::Device::flex(), "cpu")),
+        },
+        "auto" => Ok((burn::tensor::Device::flex(), "cpu")),
+        "webgpu" if !has_webgpu() => Err(error("WebGPU is not available in this browser")),
+        "webgpu" => webgpu()
+            .await
+            .map(|device| (device, "webgpu"))
+            .map_err(|e| error(format!("WebGPU: {e}"))),
         other => Err(error(format!(
             "backend must be \"auto\", \"webgpu\" or \"cpu\", not {other:?}"
         ))),
     }
+}
+
+/// The WebGPU device, started once per module: Burn's runtime cannot be initialised twice, so
+/// the first outcome (device or error) is kept for every later model. The JS wrapper loads
+/// models one at a time, so no two first calls overlap.
+#[cfg(feature = "webgpu")]
+async fn webgpu() -> Result<burn::tensor::Device, String> {
+    use burn::tensor::wgpu::WgpuBackend;
+    use std::cell::RefCell;
+    thread_local! {
+        static STARTED: RefCell<Option<Result<burn::tensor::Device, String>>> =
+            const { RefCell::new(None) };
+    }
+    if let Some(started) = STARTED.with_borrow(Clone::clone) {
+        return started;
+    }
+    let started = burn::tensor::Device::wgpu_options()
+        .graphics_api(WgpuBackend::WebGpu)
+        .init_async()
+        .await
+        .map_err(|e| e.to_string());
+    STARTED.set(Some(started.clone()));
+    started
+}
+
+#[cfg(not(feature = "webgpu"))]
+async fn webgpu() -> Result<burn::tensor::Device, String> {
+    Err("this is the CPU build of tack; the WebGPU build is pkg-webgpu/ (Tack.load picks it for \"webgpu\" and \"auto\")".into())
 }
 
 /// A loaded TACK model.
@@ -122,7 +158,7 @@ struct ModelInfo<'a> {
 impl Model {
     /// Loads a `.tack` weights file on `backend` (`"auto"`, `"webgpu"` or `"cpu"`).
     pub async fn load(weights: Uint8Array, backend: String) -> Result<Model, JsError> {
-        let (device, name) = device(&backend)?;
+        let (device, name) = device(&backend).await?;
         let detector = Detector::from_weights(&weights.to_vec(), device, name)
             .map_err(|e| error(format!("weights: {e}")))?;
         Ok(Model { detector })

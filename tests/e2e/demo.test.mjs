@@ -1,8 +1,9 @@
 // Browser end-to-end tests of the demo page: the real wasm build in Debian's headless Chromium,
 // driven by playwright-core. Run by scripts/test after scripts/build-wasm --dev:
 //   node --test tests/e2e/
-// Each suite runs twice: forced to the CPU backend, and with a (software) WebGPU adapter and the
-// backend on "auto". Screenshots go to test-results/.
+// Each suite runs twice: forced to the CPU backend (pkg/), and forced to WebGPU (pkg-webgpu/) on
+// the software adapter --enable-unsafe-webgpu gives headless Chromium. The WebGPU run checks that
+// its detections match the CPU run's. Screenshots go to test-results/.
 import { test, describe, before, after } from 'node:test';
 import assert from 'node:assert/strict';
 import { spawn } from 'node:child_process';
@@ -32,9 +33,12 @@ async function startServer() {
   return { server, url: `http://127.0.0.1:${port}/www/` };
 }
 
+// The sample detections of each run, by backend, for the cross-backend check.
+const found = {};
+
 for (const mode of [
-  { name: 'cpu', query: '?backend=cpu', flags: [] },
-  { name: 'webgpu', query: '?backend=auto', flags: ['--enable-unsafe-webgpu'] },
+  { name: 'cpu', query: '?backend=cpu', flags: [], label: /CPU \(WebAssembly\)/ },
+  { name: 'webgpu', query: '?backend=webgpu', flags: ['--enable-unsafe-webgpu'], label: /WebGPU/ },
 ]) {
   describe(`demo page (${mode.name})`, () => {
     let server, url, context, page, profile;
@@ -50,9 +54,12 @@ for (const mode of [
         viewport: { width: 1400, height: 1000 },
       });
       page = await context.newPage();
+      // The software WebGPU adapter compiles each new kernel slowly: the first embedding and
+      // detection take tens of seconds there.
+      page.setDefaultTimeout(240_000);
       page.on('pageerror', (e) => errors.push(e.message));
       await page.goto(url + mode.query);
-      await page.waitForSelector('body[data-ready="true"]', { timeout: 120_000 });
+      await page.waitForSelector('body[data-ready="true"]');
     });
 
     after(async () => {
@@ -61,7 +68,7 @@ for (const mode of [
       if (profile) rmSync(profile, { recursive: true, force: true });
     });
 
-    const idle = () => page.waitForFunction(() => window.tackState.busy === 0, null, { timeout: 120_000 });
+    const idle = () => page.waitForFunction(() => window.tackState.busy === 0);
 
     /** Clicks pixel (x, y) of the image in card `i`. */
     async function clickImage(i, x, y) {
@@ -72,8 +79,8 @@ for (const mode of [
     }
 
     test('loads with a progress bar and names its backend', async () => {
-      const backend = await page.textContent('[data-testid="backend"]');
-      assert.match(backend, mode.name === 'cpu' ? /CPU/ : /WebGPU|CPU/);
+      assert.match(await page.textContent('[data-testid="backend"]'), mode.label);
+      assert.equal(await page.evaluate(() => window.tackState.backend), mode.name);
       const status = await page.textContent('#load-text');
       assert.match(status, /Model ready/);
       await page.screenshot({ path: join(results, `${mode.name}-loaded.png`) });
@@ -99,7 +106,20 @@ for (const mode of [
       const timings = await page.textContent('[data-testid="timings"]');
       assert.match(timings, /embedding \d+ ms · detection (\d+(, )?){4} ms per view/);
       writeFileSync(join(results, `${mode.name}-sample.json`), JSON.stringify({ truth, found: k }, null, 2));
+      found[mode.name] = k;
     });
+
+    if (mode.name !== 'cpu') {
+      test('detections agree with the CPU backend', async () => {
+        assert.ok(found.cpu, 'the CPU run came first');
+        const here = found[mode.name].detections;
+        found.cpu.detections.forEach(([x, y, score], i) => {
+          const apart = Math.hypot(here[i][0] - x, here[i][1] - y);
+          assert.ok(apart < 0.05, `view ${i}: ${apart.toFixed(3)} px from the CPU detection`);
+          assert.ok(Math.abs(here[i][2] - score) < 1e-3, `view ${i}: score ${here[i][2]} vs ${score}`);
+        });
+      });
+    }
 
     test('the sample keypoint is found within 8 px in every view and 2 cm in 3D', ACCURACY, async () => {
       const truth = JSON.parse(readFileSync(join(samples, 'scene0/truth.json'), 'utf8'));

@@ -187,6 +187,16 @@ pub async fn bad_input_is_an_error_and_the_module_lives_on() {
         .err()
         .unwrap();
     assert!(message(e).contains("backend must be"));
+    // This is the CPU build: WebGPU is pkg-webgpu's (in Node there is no WebGPU at all).
+    let e = Model::load(Uint8Array::from(weights().as_slice()), "webgpu".into())
+        .await
+        .err()
+        .unwrap();
+    let m = message(e);
+    assert!(
+        m.contains("CPU build") || m.contains("WebGPU is not available"),
+        "{m}"
+    );
     let e = model.embed(JsValue::from(3)).await.err().unwrap();
     assert!(message(e).contains("must be an array"));
     let outside = Array::of1(&annotation(image_data(&task, 0), 500.0, 10.0));
