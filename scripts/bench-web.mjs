@@ -35,6 +35,7 @@ try {
     const profile = mkdtempSync(join(tmpdir(), 'tack-bench-'));
     const context = await chromium.launchPersistentContext(profile, { executablePath: '/usr/bin/chromium', headless: true, args: [...FLAGS, ...extra] });
     const page = await context.newPage();
+    page.setDefaultTimeout(300_000); // SwiftShader compiles each new WebGPU kernel slowly
     await page.goto(`http://127.0.0.1:${port}/www/${query}`);
     await page.waitForSelector('body[data-ready="true"]', { timeout: 120_000 });
     const backend = await page.evaluate(() => window.tackState.backend);
