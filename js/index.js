@@ -94,8 +94,11 @@ async function gpuAdapter() {
   }
 }
 
-/** The build, the backend to ask it for and the adapter, for a requested backend. */
-async function choose(backend) {
+/**
+ * The build, the backend to ask it for and the adapter, for a requested backend; `wasmUrl` (if
+ * given) is the chosen build's wasm, so "auto" then means the CPU build.
+ */
+async function choose(backend, wasmUrl) {
   if (backend === 'webgpu') {
     const gpu = await gpuAdapter();
     if (!gpu) throw new Error('WebGPU is not available in this browser');
@@ -103,12 +106,12 @@ async function choose(backend) {
       throw new Error('this WebGPU adapter lacks the "subgroups" feature that the WebGPU build needs; use the CPU backend');
     }
     try {
-      return { module: await start('webgpu'), backend, gpu };
+      return { module: await start('webgpu', wasmUrl), backend, gpu };
     } catch (e) {
       throw new Error(`cannot start the WebGPU build of tack (pkg-webgpu/): ${e.message ?? e}`);
     }
   }
-  if (backend === 'auto') {
+  if (backend === 'auto' && !wasmUrl) {
     const gpu = await gpuAdapter();
     if (gpu && gpu.usable && !gpu.fallback) {
       try {
@@ -118,7 +121,7 @@ async function choose(backend) {
       }
     }
   }
-  return { module: await start('cpu'), backend: backend === 'auto' ? 'cpu' : backend, gpu: null };
+  return { module: await start('cpu', wasmUrl), backend: backend === 'auto' ? 'cpu' : backend, gpu: null };
 }
 
 // Models load one after another: the WebGPU runtime starts once, on the first.
@@ -168,21 +171,18 @@ export class Tack {
       : weights instanceof ArrayBuffer ? new Uint8Array(weights)
       : await fetchBytes(weights, onProgress);
     const load = loading.then(async () => {
-      const chosen = wasmUrl
-        ? { module: await start(backend === 'webgpu' ? 'webgpu' : 'cpu', wasmUrl), backend, gpu: await gpuAdapter() }
-        : await choose(backend);
-      const model = new Tack(await chosen.module.Model.load(bytes, chosen.backend));
-      model.gpu = model.backend === 'webgpu' ? chosen.gpu : null;
-      return model;
+      const { module, backend: asked, gpu } = await choose(backend, wasmUrl);
+      const model = await module.Model.load(bytes, asked);
+      return new Tack(model, model.backend === 'webgpu' ? gpu : null);
     });
     loading = load.catch(() => {});
     return load;
   }
 
-  constructor(model) {
+  constructor(model, gpu = null) {
     this.model = model;
-    /** On WebGPU, the adapter: `{description, fallback}` (fallback: a software adapter); else null. */
-    this.gpu = null;
+    /** On WebGPU, the adapter: `{description, fallback, usable}` (fallback: a software one); else null. */
+    this.gpu = gpu;
   }
 
   /** "webgpu" or "cpu": the backend that runs this model. */
