@@ -187,14 +187,15 @@ pub async fn bad_input_is_an_error_and_the_module_lives_on() {
         .err()
         .unwrap();
     assert!(message(e).contains("backend must be"));
-    // This is the CPU build: WebGPU is pkg-webgpu's (in Node there is no WebGPU at all).
+    // The CPU build refuses WebGPU outright; the WebGPU build the tests run refuses it where the
+    // runtime has none (Node) or no usable adapter (Chromium without --enable-unsafe-webgpu).
     let e = Model::load(Uint8Array::from(weights().as_slice()), "webgpu".into())
         .await
         .err()
         .unwrap();
     let m = message(e);
     assert!(
-        m.contains("CPU build") || m.contains("WebGPU is not available"),
+        m.contains("CPU build") || m.starts_with("WebGPU"),
         "{m}"
     );
     let e = model.embed(JsValue::from(3)).await.err().unwrap();
