@@ -194,10 +194,7 @@ pub async fn bad_input_is_an_error_and_the_module_lives_on() {
         .err()
         .unwrap();
     let m = message(e);
-    assert!(
-        m.contains("CPU build") || m.starts_with("WebGPU"),
-        "{m}"
-    );
+    assert!(m.contains("CPU build") || m.starts_with("WebGPU"), "{m}");
     let e = model.embed(JsValue::from(3)).await.err().unwrap();
     assert!(message(e).contains("must be an array"));
     let outside = Array::of1(&annotation(image_data(&task, 0), 500.0, 10.0));
