@@ -1,12 +1,13 @@
 //! Training throughput (tasks/s) of one optimiser step — loss, backward, Adam — on the flex CPU
-//! backend, for the shipped network and the paper's. Data generation is left out (it is
-//! `tack data bench`, well under 1 % of a step). `cargo bench --bench train`.
+//! backend, for the shipped network (the config in `weights/tack.tack`, at the batch it was
+//! trained with), `tack train`'s default and the paper's. Data generation is left out (it is
+//! `tack data bench`, well under 1 % of a step). `cargo bench --bench train [-- NAME]`.
 
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::Device;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use tack::data::source::DataSource;
-use tack::model::TackConfig;
+use tack::model::{TackConfig, weights};
 use tack::train::LossWeights;
 use tack::train::loss::{Batch, losses};
 
@@ -15,7 +16,11 @@ fn train_step(c: &mut Criterion) {
     let sampled = DataSource::default().sampler().expect("procedural shoes");
     let mut group = c.benchmark_group("train_step");
     group.sample_size(10);
+    let shipped = std::fs::read(concat!(env!("CARGO_MANIFEST_DIR"), "/weights/tack.tack"))
+        .expect("weights/tack.tack");
+    let (shipped, _) = weights::read_header(&shipped).expect("the shipped weights' header");
     for (name, config, batch) in [
+        ("shipped", shipped, 16),
         ("small", TackConfig::small(), 8),
         ("paper", TackConfig::paper(), 4),
     ] {

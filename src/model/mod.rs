@@ -78,9 +78,10 @@ impl TackConfig {
             .with_max_channels(128)
     }
 
-    /// The shipped size: base 8, 4 stages, channels capped at 128, at half the paper's
-    /// resolution (80×60). A quarter of the pixels and a quarter of the channel work of the
-    /// compact net, so it trains at ~6 tasks/s on a 2-core CPU and runs quickly in a browser.
+    /// `tack train`'s default size: base 8, 4 stages, channels capped at 128, at half the
+    /// paper's resolution (80×60). A quarter of the pixels and a quarter of the channel work of
+    /// the compact net, so it trains at ~6 tasks/s on a 2-core CPU and runs quickly in a browser.
+    /// (The shipped weights are smaller still; their config is in their header.)
     /// Images of any size are letterboxed to it ([`input::Letterbox`]); errors are still
     /// reported in 160×120 pixels.
     pub fn small() -> Self {
