@@ -1,6 +1,6 @@
 //! Training throughput (tasks/s) of one optimiser step — loss, backward, Adam — on the flex CPU
-//! backend, for the shipped network (the config in `weights/tack.tack`, at the batch it was
-//! trained with), `tack train`'s default and the paper's. Data generation is left out (it is
+//! backend, for the shipped network (the config in `weights/tack.tack`, at batch 16, the
+//! batch of its model card), `tack train`'s default and the paper's. Data generation is left out (it is
 //! `tack data bench`, well under 1 % of a step). `cargo bench --bench train [-- NAME]`.
 
 use burn::optim::{AdamConfig, GradientsParams};
