@@ -64,9 +64,9 @@ pub struct TrainConfig {
     /// tells a broken pipeline from a slow one. `None` (the default) draws new tasks every step.
     #[serde(default)]
     pub task_pool: Option<u64>,
-    /// Start from these weights (a `.tack` file of the same architecture) instead of a seeded
-    /// initialisation: the next stage of a curriculum, or fine-tuning. The optimiser starts
-    /// fresh.
+    /// Start from these weights (a `.tack` file of the same architecture; the input size may
+    /// differ) instead of a seeded initialisation: the next stage of a curriculum, fine-tuning,
+    /// or moving to a higher resolution. The optimiser starts fresh.
     #[serde(default)]
     pub init_from: Option<std::path::PathBuf>,
 }

@@ -294,12 +294,19 @@ fn initial_weights(
     let bytes = std::fs::read(path).map_err(|e| refuse(format!("cannot read: {e}")))?;
     let (model, config, _) =
         weights::from_bytes(&bytes, device).map_err(|e| refuse(e.to_string()))?;
-    if &config != expected {
+    if !same_layers(&config, expected) {
         return Err(refuse(format!(
             "the weights are for another architecture ({config:?}), the run's model is {expected:?}"
         )));
     }
     Ok(model)
+}
+
+/// Whether two configs build the same layers. The input size is not one of them: every layer is
+/// a convolution or follows the encoder's global max pool, so weights learnt at one resolution
+/// can start a run at another (training at 40×30, then fine-tuning at 80×60).
+fn same_layers(a: &TackConfig, b: &TackConfig) -> bool {
+    a.clone().with_width(b.width).with_height(b.height) == *b
 }
 
 /// Checkpoint, `latest.tack` and `curves.png`.
@@ -463,7 +470,7 @@ mod tests {
     }
 
     #[test]
-    fn a_run_can_start_from_earlier_weights_of_the_same_architecture() {
+    fn a_run_can_start_from_earlier_weights_of_the_same_layers_at_any_input_size() {
         let dir = tempfile::tempdir().unwrap();
         let (a, b) = (dir.path().join("a"), dir.path().join("b"));
         let dev = Device::flex();
@@ -494,6 +501,13 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("another architecture"), "{err}");
+        let larger = config.model.clone().with_width(40).with_height(30);
+        let rescaled = initial_weights(&earlier, &larger, &dev).unwrap();
+        assert_eq!(
+            outputs(&rescaled),
+            outputs(&start),
+            "same layers, same weights"
+        );
         let err = initial_weights(&dir.path().join("none.tack"), &config.model, &dev)
             .unwrap_err()
             .to_string();

@@ -70,7 +70,8 @@ pub struct TrainArgs {
     #[arg(long)]
     data_seed: Option<u64>,
     /// Start from these weights instead of a seeded initialisation (the next stage of a
-    /// curriculum, or fine-tuning); the model is theirs unless model options say otherwise.
+    /// curriculum, or fine-tuning); the model is theirs unless model options say otherwise
+    /// (--width/--height may change: the layers do not depend on the input size).
     #[arg(long)]
     init: Option<PathBuf>,
     /// Loss terms: adapt+autoenc (paper), adapt or autoenc.
