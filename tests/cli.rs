@@ -51,18 +51,23 @@ fn observations(calibration: &Calibration, truth: Point3<f64>, wrong: Option<usi
     serde_json::json!({ "observations": obs }).to_string()
 }
 
-fn run(cameras: &Path, points: &Path) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_tack"))
-        .args(["triangulate", "--cameras"])
-        .arg(cameras)
-        .arg("--points")
-        .arg(points)
-        .output()
-        .unwrap();
+/// Runs a command: whether it succeeded, its stdout and its stderr.
+fn outcome(command: &mut Command) -> (bool, String, String) {
+    let out = command.output().unwrap();
     (
         out.status.success(),
         String::from_utf8(out.stdout).unwrap(),
         String::from_utf8(out.stderr).unwrap(),
+    )
+}
+
+fn run(cameras: &Path, points: &Path) -> (bool, String, String) {
+    outcome(
+        Command::new(env!("CARGO_BIN_EXE_tack"))
+            .args(["triangulate", "--cameras"])
+            .arg(cameras)
+            .arg("--points")
+            .arg(points),
     )
 }
 
@@ -377,6 +382,116 @@ fn the_bundled_sample_scenes_are_reproducible() {
         assert!(
             made == committed,
             "www/samples/{f} differs from `tack samples`"
+        );
+    }
+}
+
+/// `tack detect` on a bundled sample scene, annotated at the keypoint's true projection in view 0,
+/// with the built-in (shipped) weights unless `weights` says otherwise.
+fn detect(weights: Option<&Path>, extra: &[&std::ffi::OsStr]) -> (bool, String, String) {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let scene = root.join("www/samples/scene0");
+    let truth: Value =
+        serde_json::from_str(&std::fs::read_to_string(scene.join("truth.json")).unwrap()).unwrap();
+    let [x, y] = [0, 1].map(|k| truth["pixels"][0][k].as_f64().unwrap());
+    let mut command = Command::new(env!("CARGO_BIN_EXE_tack"));
+    command.current_dir(&scene).arg("detect");
+    if let Some(path) = weights {
+        command.arg("--weights").arg(path);
+    }
+    outcome(
+        command
+            .arg("--annotate")
+            .arg(format!("view0.png@{x},{y}"))
+            .args(["view0.png", "view1.png", "view2.png", "view3.png"])
+            .args(extra),
+    )
+}
+
+#[test]
+fn detect_finds_the_annotated_point_and_triangulates_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let (ok, stdout, stderr) = detect(
+        None,
+        &[
+            "--cameras".as_ref(),
+            "cameras.json".as_ref(),
+            "--overlays".as_ref(),
+            dir.path().as_os_str(),
+        ],
+    );
+    assert!(ok, "{stderr}");
+    let v: Value = serde_json::from_str(&stdout).unwrap();
+    let truth: Value = serde_json::from_str(
+        &std::fs::read_to_string(
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("www/samples/scene0/truth.json"),
+        )
+        .unwrap(),
+    )
+    .unwrap();
+    let detections = v["detections"].as_array().unwrap();
+    assert_eq!(detections.len(), 4);
+    for (i, d) in detections.iter().enumerate() {
+        assert_eq!(d["camera"], format!("view{i}"));
+        let (x, y) = (d["x"].as_f64().unwrap(), d["y"].as_f64().unwrap());
+        assert!(
+            (-0.5..159.5).contains(&x) && (-0.5..119.5).contains(&y),
+            "{d}"
+        );
+        let score = d["score"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&score), "{d}");
+    }
+    // The annotated view itself (the autoencoder setting): the point comes back where it was put.
+    let err = (detections[0]["x"].as_f64().unwrap() - truth["pixels"][0][0].as_f64().unwrap())
+        .hypot(detections[0]["y"].as_f64().unwrap() - truth["pixels"][0][1].as_f64().unwrap());
+    assert!(err < 8.0, "the annotated view's detection is {err} px off");
+    let t = &v["triangulation"];
+    let used = t["cameras_used"].as_array().unwrap();
+    assert!(used.len() >= 2, "{t}");
+    assert_eq!(t["reprojection_px"].as_object().unwrap().len(), 4);
+    assert_eq!(v["embedding"].as_array().unwrap().len(), 4);
+    for i in 0..4 {
+        let png = image::open(dir.path().join(format!("0{i}-view{i}.png"))).unwrap();
+        assert_eq!((png.width(), png.height()), (160, 120));
+    }
+}
+
+#[test]
+fn detect_rejects_bad_input_with_one_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let write = |name: &str, bytes: &[u8]| {
+        let p = dir.path().join(name);
+        std::fs::write(&p, bytes).unwrap();
+        p
+    };
+    let not_image = write("notes.png", b"hello");
+    let garbage = write("garbage.tack", b"TACK but not really");
+    let small = write(
+        "small.json",
+        br#"{"cameras":[{"name":"view0","width":80,"height":60,"fx":50,"fy":50,"cx":40,"cy":30,
+            "world_from_camera":[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}]}"#,
+    );
+    let (ok, _, stderr) = detect(Some(&garbage), &[]);
+    assert!(!ok && stderr.trim_end().lines().count() == 1, "{stderr}");
+    assert!(stderr.contains("garbage.tack"), "{stderr}");
+    let cases: [(Vec<&std::ffi::OsStr>, &str); 3] = [
+        (vec![not_image.as_os_str()], "not a readable PNG"),
+        (
+            vec!["--annotate".as_ref(), "view1.png@400,3".as_ref()],
+            "lies outside the 160×120 image",
+        ),
+        (
+            vec!["--cameras".as_ref(), small.as_os_str()],
+            "no camera for view1.png",
+        ),
+    ];
+    for (extra, expected) in cases {
+        let (ok, stdout, stderr) = detect(None, &extra);
+        assert!(!ok, "{expected}: {stdout}");
+        assert_eq!(stderr.trim_end().lines().count(), 1, "{stderr}");
+        assert!(
+            stderr.contains(expected),
+            "expected {expected:?} in {stderr:?}"
         );
     }
 }

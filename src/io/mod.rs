@@ -46,6 +46,25 @@ impl Calibration {
             .map(|c| &c.camera)
     }
 
+    /// The camera of an image file, by name: the camera's name equals the file's name, or their
+    /// stems (last path component without extension) agree, so `images/view0.png` finds a
+    /// camera named `view0.png`, `view0` or `./images/view0` (a transforms.json `file_path`).
+    pub fn for_image(&self, file_name: &str) -> Option<usize> {
+        let stem = |s: &str| {
+            let last = s.rsplit(['/', '\\']).next().unwrap_or(s);
+            last.rsplit_once('.')
+                .map_or(last, |(stem, _)| stem)
+                .to_owned()
+        };
+        self.cameras
+            .iter()
+            .position(|c| c.name == file_name)
+            .or_else(|| {
+                let wanted = stem(file_name);
+                self.cameras.iter().position(|c| stem(&c.name) == wanted)
+            })
+    }
+
     /// Adds a camera, refusing a name already present.
     fn push(&mut self, file: &str, field: String, named: NamedCamera) -> Result<(), CalibError> {
         if self.get(&named.name).is_some() {
@@ -300,5 +319,38 @@ mod tests {
         assert_eq!(detect_format(r#"{"hello": 1}"#), None);
         assert_eq!(detect_format("{ not json"), None);
         assert_eq!(detect_format("P6 640 480"), None);
+    }
+
+    #[test]
+    fn images_find_their_cameras_by_name_or_stem() {
+        use crate::geometry::camera::Intrinsics;
+        let camera = Camera::new(
+            Intrinsics {
+                fx: 100.0,
+                fy: 100.0,
+                cx: 80.0,
+                cy: 60.0,
+            },
+            160,
+            120,
+            Isometry3::identity(),
+        )
+        .unwrap();
+        let calibration = Calibration {
+            cameras: ["view0", "view1.png", "./images/r_2", "view0.png"]
+                .iter()
+                .map(|name| NamedCamera {
+                    name: (*name).into(),
+                    camera: camera.clone(),
+                })
+                .collect(),
+            warnings: vec![],
+        };
+        // An exact name wins over a stem match earlier in the file.
+        assert_eq!(calibration.for_image("view0.png"), Some(3));
+        assert_eq!(calibration.for_image("scene/view0.jpg"), Some(0));
+        assert_eq!(calibration.for_image("view1.webp"), Some(1));
+        assert_eq!(calibration.for_image("C:\\shots\\r_2.png"), Some(2));
+        assert_eq!(calibration.for_image("view9.png"), None);
     }
 }

@@ -22,6 +22,7 @@ use tack::geometry::{Camera, TriangulationConfig, triangulate_points};
 use tack::io::load_calibration;
 
 mod backend;
+mod detect;
 mod eval;
 mod train;
 
@@ -56,6 +57,9 @@ enum Command {
         #[arg(long, default_value_t = TriangulationConfig::default().min_ray_angle_deg)]
         min_angle_deg: f64,
     },
+    /// Find an annotated point in images (and triangulate it, given their calibration): the
+    /// demo page's pipeline. Prints JSON on stdout.
+    Detect(Box<detect::DetectArgs>),
     /// Render one mesh (OBJ, glTF/GLB, PLY, or a folder holding one) from a random view.
     Render {
         /// Mesh file or folder (e.g. a Google Scanned Objects model folder).
@@ -234,6 +238,7 @@ fn main() -> ExitCode {
             inlier_px,
             min_angle_deg,
         } => triangulate(&cameras, &points, inlier_px, min_angle_deg),
+        Command::Detect(args) => detect::run(&args),
         Command::Render {
             mesh,
             out,
