@@ -450,6 +450,7 @@ fn detect_finds_the_annotated_point_and_triangulates_it() {
     assert!(used.len() >= 2, "{t}");
     assert_eq!(t["reprojection_px"].as_object().unwrap().len(), 4);
     assert_eq!(v["embedding"].as_array().unwrap().len(), 4);
+    assert_eq!(v["backend"], "flex");
     for i in 0..4 {
         let png = image::open(dir.path().join(format!("0{i}-view{i}.png"))).unwrap();
         assert_eq!((png.width(), png.height()), (160, 120));

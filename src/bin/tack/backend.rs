@@ -12,6 +12,16 @@ pub enum BackendArg {
     Wgpu,
 }
 
+impl BackendArg {
+    /// The name `--backend` takes, for output and messages.
+    pub fn name(self) -> &'static str {
+        match self {
+            BackendArg::Flex => "flex",
+            BackendArg::Wgpu => "wgpu",
+        }
+    }
+}
+
 /// The device of a backend.
 pub fn device(backend: BackendArg) -> Result<Device> {
     match backend {

@@ -149,7 +149,7 @@ pub fn run(args: &DetectArgs) -> Result<()> {
         ),
         None => (SHIPPED_WEIGHTS.to_vec(), "the built-in weights".into()),
     };
-    let backend = format!("{:?}", args.backend).to_lowercase();
+    let backend = args.backend.name().to_owned();
     let detector = Detector::from_weights(&bytes, device(args.backend)?, &backend)
         .with_context(|| shown.clone())?;
     let load = milliseconds(start);
