@@ -7,6 +7,15 @@ use super::task::{Task, View};
 /// Blue of the target overlay and marker (the paper's figures use blue for targets).
 const TARGET: [f32; 3] = [0.2, 0.45, 1.0];
 
+/// Red of a predicted heatmap's overlay in figures.
+pub const PREDICTION: [f32; 3] = [1.0, 0.15, 0.1];
+
+/// Cross colour of a target or annotation in figures.
+pub const TARGET_MARK: [u8; 3] = [60, 120, 255];
+
+/// Cross colour of a detection in figures.
+pub const PREDICTION_MARK: [u8; 3] = [255, 40, 30];
+
 /// One view as a picture: the image with the target heatmap overlaid in blue and a cross at the
 /// keypoint (white if visible, red if occluded).
 pub fn view_image(view: &View) -> RgbImage {

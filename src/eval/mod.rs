@@ -13,7 +13,7 @@ use image::{Rgb, RgbImage};
 use nalgebra::Point2;
 use serde::Serialize;
 
-use crate::data::preview::{draw_cross, view_image};
+use crate::data::preview::{PREDICTION, PREDICTION_MARK, TARGET_MARK, draw_cross, view_image};
 use crate::data::task::{Task, TaskSampler};
 use crate::heatmap::{log_spatial_softmax, soft_argmax};
 use crate::model::input::Letterbox;
@@ -238,9 +238,6 @@ pub fn evaluate(
     })
 }
 
-/// Red of predictions in figures.
-const PREDICTION: [f32; 3] = [1.0, 0.15, 0.1];
-
 /// One view with the target (blue heatmap and cross) and the prediction (red heatmap and
 /// cross), like the paper's appendix figure.
 pub fn detection_image(
@@ -272,12 +269,12 @@ pub fn detection_image(
             }
         }
     }
-    draw_cross(&mut img, view.point.x, view.point.y, [60, 120, 255]);
+    draw_cross(&mut img, view.point.x, view.point.y, TARGET_MARK);
     draw_cross(
         &mut img,
         detection.point.x,
         detection.point.y,
-        [255, 40, 30],
+        PREDICTION_MARK,
     );
     img
 }

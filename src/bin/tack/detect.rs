@@ -1,6 +1,7 @@
 //! `tack detect`: the browser demo's pipeline from the command line. Annotate a point in one or
 //! more images, find it in others, and, given their calibration, triangulate it.
 
+use std::borrow::Cow;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -9,15 +10,15 @@ use clap::Args;
 use image::{Rgb, RgbImage as Picture};
 use serde::Serialize;
 
-use tack::data::preview::draw_cross;
+use tack::data::preview::{PREDICTION, PREDICTION_MARK, TARGET_MARK, draw_cross};
 use tack::detect::{
     Annotation, CameraDetection, Detection, Detector, RgbImage, triangulate_detections,
 };
 use tack::geometry::TriangulationConfig;
-use tack::io::{Calibration, load_calibration};
+use tack::io::Calibration;
 
-use super::Triangulated;
 use super::backend::{BackendArg, device};
+use super::{Triangulated, calibration_at, triangulation_config};
 
 /// The shipped weights, so that `tack detect` works from any folder without a path.
 const SHIPPED_WEIGHTS: &[u8] = include_bytes!("../../../weights/tack.tack");
@@ -122,19 +123,21 @@ fn read_image(path: &Path) -> Result<RgbImage> {
 
 /// Runs `tack detect`.
 pub fn run(args: &DetectArgs) -> Result<()> {
-    if !(args.inlier_px > 0.0 && (0.0..90.0).contains(&args.min_angle_deg)) {
-        bail!("--inlier-px must be positive and --min-angle-deg within [0, 90)");
-    }
+    let config = triangulation_config(args.inlier_px, args.min_angle_deg)?;
     // Everything that can be wrong with the input is found before the network runs.
-    let annotated: Vec<RgbImage> = args
-        .annotations
-        .iter()
-        .map(|a| read_image(&a.image))
-        .collect::<Result<_>>()?;
     let images: Vec<RgbImage> = args
         .images
         .iter()
         .map(|p| read_image(p))
+        .collect::<Result<_>>()?;
+    // An annotated image that is also searched is decoded once.
+    let annotated: Vec<Cow<'_, RgbImage>> = args
+        .annotations
+        .iter()
+        .map(|a| match args.images.iter().position(|p| *p == a.image) {
+            Some(i) => Ok(Cow::Borrowed(&images[i])),
+            None => read_image(&a.image).map(Cow::Owned),
+        })
         .collect::<Result<_>>()?;
     let cameras = match &args.cameras {
         Some(path) => Some(match_cameras(path, &args.images, &images)?),
@@ -142,16 +145,18 @@ pub fn run(args: &DetectArgs) -> Result<()> {
     };
 
     let start = Instant::now();
-    let (bytes, shown) = match &args.weights {
+    let (bytes, shown): (Cow<'_, [u8]>, String) = match &args.weights {
         Some(path) => (
-            std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?,
+            std::fs::read(path)
+                .with_context(|| format!("{}: cannot read", path.display()))?
+                .into(),
             path.display().to_string(),
         ),
-        None => (SHIPPED_WEIGHTS.to_vec(), "the built-in weights".into()),
+        None => (SHIPPED_WEIGHTS.into(), "the built-in weights".into()),
     };
     let backend = args.backend.name().to_owned();
-    let detector = Detector::from_weights(&bytes, device(args.backend)?, &backend)
-        .with_context(|| shown.clone())?;
+    let detector =
+        Detector::from_weights(&bytes, device(args.backend)?, &backend).with_context(|| shown)?;
     let load = milliseconds(start);
 
     let start = Instant::now();
@@ -160,7 +165,7 @@ pub fn run(args: &DetectArgs) -> Result<()> {
         .iter()
         .zip(&annotated)
         .map(|(a, image)| Annotation {
-            image,
+            image: image.as_ref(),
             x: a.x,
             y: a.y,
         })
@@ -181,15 +186,9 @@ pub fn run(args: &DetectArgs) -> Result<()> {
     let detect_per_view = milliseconds(start) / images.len() as f64;
 
     let triangulation = match &cameras {
-        Some((calibration, matched)) => Some(triangulate(
-            calibration,
-            matched,
-            &detections,
-            &TriangulationConfig {
-                min_ray_angle_deg: args.min_angle_deg,
-                inlier_threshold_px: args.inlier_px,
-            },
-        )?),
+        Some((calibration, matched)) => {
+            Some(triangulate(calibration, matched, &detections, &config)?)
+        }
         None => None,
     };
     if let Some(dir) = &args.overlays {
@@ -246,10 +245,7 @@ fn match_cameras(
     paths: &[PathBuf],
     images: &[RgbImage],
 ) -> Result<(Calibration, Vec<usize>)> {
-    let calibration = load_calibration(path)?;
-    for warning in &calibration.warnings {
-        eprintln!("tack: warning: {warning}");
-    }
+    let calibration = calibration_at(path)?;
     let by_name: Vec<Option<usize>> = paths
         .iter()
         .map(|p| calibration.for_image(&p.display().to_string()))
@@ -338,9 +334,6 @@ fn triangulate(
     ))
 }
 
-/// Red of the heatmap overlay, as in the page and the evaluation figures.
-const HEATMAP: [f32; 3] = [1.0, 0.15, 0.1];
-
 fn write_overlays(
     dir: &Path,
     args: &DetectArgs,
@@ -356,7 +349,7 @@ fn write_overlays(
             .iter()
             .filter(|a| a.image == args.images[i])
         {
-            draw_cross(&mut picture, a.x, a.y, [60, 120, 255]);
+            draw_cross(&mut picture, a.x, a.y, TARGET_MARK);
         }
         if let Some(Some(p)) = triangulation.map(|(_, reprojected)| reprojected[i]) {
             draw_cross(&mut picture, p.x, p.y, [40, 220, 80]);
@@ -365,7 +358,7 @@ fn write_overlays(
             &mut picture,
             detection.point.x,
             detection.point.y,
-            [255, 40, 30],
+            PREDICTION_MARK,
         );
         let stem = args.images[i]
             .file_stem()
@@ -394,7 +387,7 @@ fn overlay(image: &RgbImage, detection: &Detection) -> Picture {
         let t = 0.6 * heat[hy * hw + hx];
         let i = y * w + x;
         Rgb(std::array::from_fn(|c| {
-            let v = plane[c * w * h + i] * (1.0 - t) + HEATMAP[c] * t;
+            let v = plane[c * w * h + i] * (1.0 - t) + PREDICTION[c] * t;
             (v.clamp(0.0, 1.0) * 255.0).round() as u8
         }))
     })

@@ -322,19 +322,34 @@ fn samples(out: &std::path::Path, scenes: u64) -> Result<()> {
     Ok(())
 }
 
+/// `--inlier-px` and `--min-angle-deg` of `triangulate` and `detect`, checked.
+fn triangulation_config(inlier_px: f64, min_angle_deg: f64) -> Result<TriangulationConfig> {
+    if !(inlier_px > 0.0 && (0.0..90.0).contains(&min_angle_deg)) {
+        bail!("--inlier-px must be positive and --min-angle-deg within [0, 90)");
+    }
+    Ok(TriangulationConfig {
+        min_ray_angle_deg: min_angle_deg,
+        inlier_threshold_px: inlier_px,
+    })
+}
+
+/// Reads a calibration, printing what it read but does not use.
+fn calibration_at(path: &std::path::Path) -> Result<tack::io::Calibration> {
+    let calibration = load_calibration(path)?;
+    for warning in &calibration.warnings {
+        eprintln!("tack: warning: {warning}");
+    }
+    Ok(calibration)
+}
+
 fn triangulate(
     cameras: &std::path::Path,
     points: &std::path::Path,
     inlier_px: f64,
     min_angle_deg: f64,
 ) -> Result<()> {
-    if !(inlier_px > 0.0 && (0.0..90.0).contains(&min_angle_deg)) {
-        bail!("--inlier-px must be positive and --min-angle-deg within [0, 90)");
-    }
-    let calibration = load_calibration(cameras)?;
-    for warning in &calibration.warnings {
-        eprintln!("tack: warning: {warning}");
-    }
+    let config = triangulation_config(inlier_px, min_angle_deg)?;
+    let calibration = calibration_at(cameras)?;
     let text = std::fs::read_to_string(points)
         .with_context(|| format!("{}: cannot read", points.display()))?;
     let parsed: Observations = serde_json::from_str(&text)
@@ -373,10 +388,6 @@ fn triangulate(
         }
         observed.push((o.camera.clone(), camera, pixel));
     }
-    let config = TriangulationConfig {
-        min_ray_angle_deg: min_angle_deg,
-        inlier_threshold_px: inlier_px,
-    };
     let pairs: Vec<(&Camera, Point2<f64>)> = observed.iter().map(|(_, c, p)| (*c, *p)).collect();
     let result = triangulate_points(&pairs, &config)
         .with_context(|| format!("{}: cannot triangulate", points.display()))?;
