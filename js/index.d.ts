@@ -75,6 +75,8 @@ export interface LoadOptions {
 export type Build = 'cpu' | 'webgpu';
 
 export declare const DEFAULT_WEIGHTS_URL: URL;
+/** Whether a build's module can be fetched from beside the package (false when it is not built). */
+export declare function built(build?: Build): Promise<boolean>;
 /** Starts a build once; resolves to its wasm-bindgen exports. */
 export declare function start(build?: Build, wasmUrl?: string | URL): Promise<unknown>;
 

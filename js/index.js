@@ -37,6 +37,20 @@ export function start(build = 'cpu', wasmUrl) {
   return started[build];
 }
 
+/**
+ * Whether a build's module is there to be fetched (scripts/demo serves the page before the
+ * WebGPU build exists and builds it afterwards). Resolves to false where it cannot be fetched.
+ */
+export async function built(build = 'cpu') {
+  const b = builds[build];
+  if (!b) throw new Error(`build must be "cpu" or "webgpu", not ${JSON.stringify(build)}`);
+  try {
+    return (await fetch(b.wasm(), { method: 'HEAD', cache: 'no-store' })).ok;
+  } catch {
+    return false;
+  }
+}
+
 /** Whichever build already runs (the calibration and triangulation code is in both). */
 function anyStarted() {
   return started.webgpu ?? start('cpu');
@@ -108,6 +122,9 @@ async function choose(backend, wasmUrl) {
     try {
       return { module: await start('webgpu', wasmUrl), backend, gpu };
     } catch (e) {
+      if (!wasmUrl && !(await built('webgpu'))) {
+        throw new Error('the WebGPU build of tack (pkg-webgpu/) is not there (yet): scripts/build-wasm webgpu builds it; scripts/demo does so after the page is up');
+      }
       throw new Error(`cannot start the WebGPU build of tack (pkg-webgpu/): ${e.message ?? e}`);
     }
   }

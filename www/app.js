@@ -2,6 +2,7 @@
 // in a Web Worker, and the triangulated 3D points. The state lives in `state` (also
 // `window.tackState`, which the browser tests read).
 import { View3d } from './view3d.js';
+import { built } from '../js/index.js';
 
 const COLOURS = ['#ff8a3d', '#3ddc84', '#d36bff', '#ffd23d', '#3dd6ff', '#ff5ca8'];
 const ANNOTATION = '#4d8dff';
@@ -463,6 +464,26 @@ async function listSamples() {
   });
 }
 
+/**
+ * scripts/demo serves the page as soon as the CPU build is there and builds the WebGPU one
+ * afterwards: until it exists, the WebGPU choice says so, and the page looks again every 15 s.
+ */
+async function watchWebGpuBuild(wasMissing = false) {
+  const option = $('backend').querySelector('option[value="webgpu"]');
+  const hint = $('webgpu-build');
+  if (await built('webgpu')) {
+    option.textContent = 'WebGPU';
+    hint.hidden = !wasMissing;
+    hint.textContent = 'The WebGPU build is ready: choose WebGPU to use it.';
+    return;
+  }
+  option.textContent = 'WebGPU (not built yet)';
+  hint.hidden = false;
+  hint.textContent = 'The WebGPU build (pkg-webgpu/) is not there yet: CPU only until it is (scripts/demo builds it after the page is up).';
+  setTimeout(() => watchWebGpuBuild(true), 15_000);
+}
+
 listSamples();
+watchWebGpuBuild();
 loadModel();
 render();

@@ -33,6 +33,18 @@ async function startServer() {
   return { server, url: `http://127.0.0.1:${port}/www/` };
 }
 
+/** Debian's Chromium with a fresh profile (its folder is returned for removal afterwards). */
+async function launch(flags) {
+  const profile = mkdtempSync(join(tmpdir(), 'tack-chromium-'));
+  const context = await chromium.launchPersistentContext(profile, {
+    executablePath: '/usr/bin/chromium',
+    headless: true,
+    args: [...FLAGS, ...flags],
+    viewport: { width: 1400, height: 1000 },
+  });
+  return { context, profile };
+}
+
 // The sample detections of each run, by backend, for the cross-backend check.
 const found = {};
 
@@ -46,13 +58,7 @@ for (const mode of [
 
     before(async () => {
       ({ server, url } = await startServer());
-      profile = mkdtempSync(join(tmpdir(), 'tack-chromium-'));
-      context = await chromium.launchPersistentContext(profile, {
-        executablePath: '/usr/bin/chromium',
-        headless: true,
-        args: [...FLAGS, ...mode.flags],
-        viewport: { width: 1400, height: 1000 },
-      });
+      ({ context, profile } = await launch(mode.flags));
       page = await context.newPage();
       // The software WebGPU adapter compiles each new kernel slowly: the first embedding and
       // detection take tens of seconds there.
@@ -173,3 +179,38 @@ for (const mode of [
     });
   });
 }
+
+// scripts/demo serves the page before pkg-webgpu/ is built: the page must say so and stay on the
+// CPU, and asking for WebGPU must say why it cannot start. The build is hidden by answering its
+// requests with 404 (the files are there for the other suites).
+describe('demo page while the WebGPU build is missing', () => {
+  let server, url, context, page, profile;
+
+  before(async () => {
+    ({ server, url } = await startServer());
+    ({ context, profile } = await launch(['--enable-unsafe-webgpu']));
+    await context.route(/\/pkg-webgpu\//, (route) => route.fulfill({ status: 404, body: 'not built' }));
+    page = await context.newPage();
+    page.setDefaultTimeout(120_000);
+  });
+
+  after(async () => {
+    await context?.close();
+    server?.kill();
+    if (profile) rmSync(profile, { recursive: true, force: true });
+  });
+
+  test('the page says the WebGPU build is not there, and "auto" runs on the CPU', async () => {
+    await page.goto(url + '?backend=auto');
+    await page.waitForSelector('body[data-ready="true"]');
+    await page.waitForSelector('[data-testid="webgpu-build"]:has-text("not there yet")');
+    assert.match(await page.textContent('#backend option[value="webgpu"]'), /not built yet/);
+    assert.equal(await page.evaluate(() => window.tackState.backend), 'cpu');
+  });
+
+  test('asking for WebGPU reports the missing build', async () => {
+    await page.goto(url + '?backend=webgpu');
+    await page.waitForSelector('[data-testid="error"]:has-text("pkg-webgpu/) is not there")');
+    await page.screenshot({ path: join(results, 'webgpu-missing.png'), fullPage: true });
+  });
+});
