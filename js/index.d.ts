@@ -97,6 +97,26 @@ export declare function parseCameras(
   imagesText?: string,
 ): Promise<Calibration>;
 
+export interface ImageName {
+  /** File name; only its last path component's name and stem count. */
+  name: string;
+  width: number;
+  height: number;
+}
+
+export interface CameraMatch {
+  /** Per image: the index of its camera in the calibration, null where none has its name. */
+  cameras: (number | null)[];
+  /** Whether images and cameras were paired in order, no name agreeing. */
+  byOrder: boolean;
+}
+
+/** Pairs images with cameras: exact file name, then stem, else in order when the counts agree. */
+export declare function matchCameras(
+  images: ImageName[],
+  cameras: Calibration | CameraEntry[],
+): Promise<CameraMatch>;
+
 export declare function triangulate(
   detections: (Detection | null)[],
   cameras: Calibration | CameraEntry[],

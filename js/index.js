@@ -234,6 +234,16 @@ export async function parseCameras(text, format = 'auto', imagesText) {
 }
 
 /**
+ * Pairs images `[{name, width, height}]` with the cameras of a `parseCameras` result, by the rule
+ * `tack detect` uses: an exact file name, then its stem, else in order when no name agrees and the
+ * counts do. Resolves to `{cameras: [camera index or null per image], byOrder}`; rejects when a
+ * camera fits two images or another image size.
+ */
+export async function matchCameras(images, cameras) {
+  return (await anyStarted()).matchCameras(images, cameras);
+}
+
+/**
  * Triangulates one keypoint: `detections[i]` from `detect` on camera i's image (or null),
  * `cameras` from `parseCameras`. Resolves to `{point, camerasUsed, score, reprojected,
  * reprojectionPx}`.

@@ -11,8 +11,12 @@
 use burn::tensor::activation::log_softmax;
 use burn::tensor::{Device, Tensor, TensorData};
 
-/// σ of the target Gaussian, in pixels of a 160×120 image (paper, "Hyperparameters").
+/// σ of the target Gaussian, in pixels of a [`TARGET_FRAME`] image (paper, "Hyperparameters").
 pub const TARGET_SIGMA: f32 = 5.0;
+
+/// The image size, width × height, that [`TARGET_SIGMA`] is given in: the paper's renders. A
+/// model at another input size scales σ with its width ([`crate::detect::target_sigma`]).
+pub const TARGET_FRAME: (usize, usize) = (160, 120);
 
 /// Floor under target probabilities inside `log`, so that `0 · log 0` evaluates to exactly 0.
 const LOG_FLOOR: f32 = 1e-30;
@@ -140,6 +144,14 @@ pub enum HeatmapError {
         /// Map height.
         height: usize,
     },
+    /// A probability is negative, NaN or infinite.
+    #[error("heatmap value at pixel ({x}, {y}) is not a probability (negative or not finite)")]
+    NotAProbability {
+        /// Column of the bad value.
+        x: usize,
+        /// Row of the bad value.
+        y: usize,
+    },
     /// A logit is NaN or infinite.
     #[error("heatmap logit at pixel ({x}, {y}) is not finite")]
     NonFinite {
@@ -177,6 +189,41 @@ impl Heatmap {
             logits,
             max_logit,
         })
+    }
+
+    /// A map from probabilities known up to a factor (e.g. an overlay scaled to peak 1): the
+    /// logits are their logarithms, floored, which is the map up to a constant — all that a
+    /// softmax, soft-argmax or the triangulation's score depends on. Negative values are errors.
+    pub fn from_probabilities(
+        width: usize,
+        height: usize,
+        probabilities: &[f32],
+    ) -> Result<Self, HeatmapError> {
+        if let Some(k) = probabilities
+            .iter()
+            .position(|p| !(*p >= 0.0 && p.is_finite()))
+        {
+            return Err(HeatmapError::NotAProbability {
+                x: k % width.max(1),
+                y: k / width.max(1),
+            });
+        }
+        let logits = probabilities
+            .iter()
+            .map(|p| p.max(LOG_FLOOR).ln())
+            .collect();
+        Self::new(width, height, logits)
+    }
+
+    /// The probabilities scaled so the peak is 1, row-major: what an overlay shows.
+    pub fn overlay(&self) -> Vec<f32> {
+        let p = self.softmax();
+        let max = p
+            .iter()
+            .copied()
+            .fold(0.0f32, f32::max)
+            .max(f32::MIN_POSITIVE);
+        p.iter().map(|v| v / max).collect()
     }
 
     /// Map width in pixels.

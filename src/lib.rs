@@ -11,10 +11,12 @@
 
 #![deny(missing_docs)]
 
+pub mod calibration;
 pub mod data;
 pub mod detect;
 #[cfg(not(target_arch = "wasm32"))]
 pub mod eval;
+pub mod figure;
 pub mod geometry;
 pub mod heatmap;
 pub mod io;

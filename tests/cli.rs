@@ -5,8 +5,8 @@ use std::process::Command;
 
 use nalgebra::{Point3, Vector3};
 use serde_json::Value;
+use tack::calibration::{Calibration, NamedCamera, to_tack_json};
 use tack::geometry::{Camera, Intrinsics};
-use tack::io::{Calibration, NamedCamera, to_tack_json};
 
 /// Four 640×480 cameras on a ring of radius 2 m, 1 m up, looking at the origin.
 fn rig() -> Calibration {
@@ -94,11 +94,13 @@ fn triangulates_from_tack_json_and_votes_out_a_wrong_camera() {
         "{stdout}"
     );
     assert_eq!(
-        v["cameras_used"],
+        v["camerasUsed"],
         serde_json::json!(["cam0", "cam1", "cam3"])
     );
-    assert!(v["reprojection_px"]["cam2"].as_f64().unwrap() > 50.0);
-    assert!(v["reprojection_px"]["cam0"].as_f64().unwrap() < 1e-6);
+    // Per-view lists follow the points file, which lists cam0…cam3 in order.
+    assert!(v["reprojectionPx"][2].as_f64().unwrap() > 50.0);
+    assert!(v["reprojectionPx"][0].as_f64().unwrap() < 1e-6);
+    assert_eq!(v["score"], 3.0);
 }
 
 #[test]
@@ -168,7 +170,7 @@ fn reads_colmap_and_transforms_json() {
             "{}: {stdout}",
             cams.display()
         );
-        assert_eq!(v["cameras_used"].as_array().unwrap().len(), 4);
+        assert_eq!(v["camerasUsed"].as_array().unwrap().len(), 4);
     }
 }
 
@@ -261,7 +263,7 @@ fn tack(args: &[&std::ffi::OsStr]) -> (bool, String) {
 }
 
 #[test]
-fn data_preview_write_and_render() {
+fn data_preview_and_render() {
     let dir = tempfile::tempdir().unwrap();
     let os = |s: &str| std::ffi::OsString::from(s);
     let grid = dir.path().join("grid.png");
@@ -283,25 +285,6 @@ fn data_preview_write_and_render() {
         image::image_dimensions(&grid).unwrap(),
         (2 * 8 * 162, 2 * 2 * 122)
     );
-
-    let set = dir.path().join("set");
-    let (ok, err) = tack(&[
-        &os("data"),
-        &os("write"),
-        &os("--out"),
-        set.as_os_str(),
-        &os("--tasks"),
-        &os("3"),
-        &os("--shard-size"),
-        &os("2"),
-        &os("--split"),
-        &os("eval"),
-    ]);
-    assert!(ok, "{err}");
-    let stored = tack::data::dataset::Dataset::open(&set).unwrap();
-    assert_eq!(stored.len(), 3);
-    assert!(stored.manifest().description.contains("eval"));
-    assert_eq!(stored.task(2).unwrap().views.len(), 4);
 
     let mesh = dir.path().join("tri.ply");
     std::fs::write(&mesh, "ply\nformat ascii 1.0\nelement vertex 4\nproperty float x\nproperty float y\nproperty float z\nelement face 4\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n0.3 0 0\n0 0.1 0\n0 0 0.1\n3 0 2 1\n3 0 1 3\n3 0 3 2\n3 1 2 3\n").unwrap();
@@ -329,14 +312,6 @@ fn data_preview_write_and_render() {
             os("preview"),
             os("--out"),
             grid.clone().into_os_string(),
-            os("--split"),
-            os("test"),
-        ],
-        vec![
-            os("data"),
-            os("preview"),
-            os("--out"),
-            grid.clone().into_os_string(),
             os("--meshes"),
             dir.path().join("nothing").into_os_string(),
         ],
@@ -345,6 +320,16 @@ fn data_preview_write_and_render() {
         let (ok, err) = tack(&refs);
         assert!(!ok && err.lines().count() == 1, "{err}");
     }
+    // A choice outside its values is refused by the option parser, which lists them.
+    let (ok, err) = tack(&[
+        &os("data"),
+        &os("preview"),
+        &os("--out"),
+        grid.as_os_str(),
+        &os("--split"),
+        &os("test"),
+    ]);
+    assert!(!ok && err.contains("possible values: train, eval"), "{err}");
 }
 
 /// The demo's bundled sample scenes are exactly what `tack samples` renders, so the page tests
@@ -446,9 +431,14 @@ fn detect_finds_the_annotated_point_and_triangulates_it() {
         .hypot(detections[0]["y"].as_f64().unwrap() - truth["pixels"][0][1].as_f64().unwrap());
     assert!(err < 8.0, "the annotated view's detection is {err} px off");
     let t = &v["triangulation"];
-    let used = t["cameras_used"].as_array().unwrap();
+    let used = t["camerasUsed"].as_array().unwrap();
     assert!(used.len() >= 2, "{t}");
-    assert_eq!(t["reprojection_px"].as_object().unwrap().len(), 4);
+    assert!(
+        used.iter().all(|c| c.as_str().unwrap().starts_with("view")),
+        "{t}"
+    );
+    assert_eq!(t["reprojectionPx"].as_array().unwrap().len(), 4);
+    assert_eq!(t["reprojected"].as_array().unwrap().len(), 4);
     assert_eq!(v["embedding"].as_array().unwrap().len(), 4);
     assert_eq!(v["backend"], "flex");
     for i in 0..4 {
@@ -472,10 +462,15 @@ fn detect_rejects_bad_input_with_one_line() {
         br#"{"cameras":[{"name":"view0","width":80,"height":60,"fx":50,"fy":50,"cx":40,"cy":30,
             "world_from_camera":[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}]}"#,
     );
+    let one = write(
+        "one.json",
+        br#"{"cameras":[{"name":"view0","width":160,"height":120,"fx":50,"fy":50,"cx":80,"cy":60,
+            "world_from_camera":[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}]}"#,
+    );
     let (ok, _, stderr) = detect(Some(&garbage), &[]);
     assert!(!ok && stderr.trim_end().lines().count() == 1, "{stderr}");
     assert!(stderr.contains("garbage.tack"), "{stderr}");
-    let cases: [(Vec<&std::ffi::OsStr>, &str); 3] = [
+    let cases: [(Vec<&std::ffi::OsStr>, &str); 4] = [
         (vec![not_image.as_os_str()], "not a readable PNG"),
         (
             vec!["--annotate".as_ref(), "view1.png@400,3".as_ref()],
@@ -483,6 +478,10 @@ fn detect_rejects_bad_input_with_one_line() {
         ),
         (
             vec!["--cameras".as_ref(), small.as_os_str()],
+            "camera \"view0\" is 80×60 but",
+        ),
+        (
+            vec!["--cameras".as_ref(), one.as_os_str()],
             "no camera for view1.png",
         ),
     ];
@@ -495,4 +494,35 @@ fn detect_rejects_bad_input_with_one_line() {
             "expected {expected:?} in {stderr:?}"
         );
     }
+}
+
+/// The rule the page's own copy of camera matching got wrong: it took the first camera whose
+/// name *or* stem agreed with the image's. `tack detect` and the page (through the wasm API's
+/// `matchCameras`, tested in tests/web_common) now share one rule: an exact name first.
+#[test]
+fn detect_prefers_a_cameras_exact_name_over_an_earlier_stem() {
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    let text = std::fs::read_to_string(root.join("www/samples/scene0/cameras.json")).unwrap();
+    let mut rig: Value = serde_json::from_str(&text).unwrap();
+    let cameras = rig["cameras"].as_array_mut().unwrap();
+    for c in cameras.iter_mut() {
+        c["name"] = format!("{}.png", c["name"].as_str().unwrap()).into();
+    }
+    // A decoy first: view1's camera, named with view0's stem.
+    let mut decoy = cameras[1].clone();
+    decoy["name"] = "view0.jpg".into();
+    cameras.insert(0, decoy);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("cameras.json");
+    std::fs::write(&path, rig.to_string()).unwrap();
+    let (ok, stdout, stderr) = detect(None, &["--cameras".as_ref(), path.as_os_str()]);
+    assert!(ok, "{stderr}");
+    let v: Value = serde_json::from_str(&stdout).unwrap();
+    let named: Vec<&str> = v["detections"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|d| d["camera"].as_str().unwrap())
+        .collect();
+    assert_eq!(named, ["view0.png", "view1.png", "view2.png", "view3.png"]);
 }

@@ -18,6 +18,11 @@ fn triangulates_the_sample_keypoint() {
 }
 
 #[wasm_bindgen_test]
+fn cameras_match_by_exact_name_first() {
+    web_common::cameras_match_by_exact_name_first();
+}
+
+#[wasm_bindgen_test]
 async fn bad_input_is_an_error_and_the_module_lives_on() {
     web_common::bad_input_is_an_error_and_the_module_lives_on().await;
 }

@@ -7,6 +7,8 @@ import { built } from '../js/index.js';
 const COLOURS = ['#ff8a3d', '#3ddc84', '#d36bff', '#ffd23d', '#3dd6ff', '#ff5ca8'];
 const ANNOTATION = '#4d8dff';
 const DETECTION = '#ff4040';
+// A heatmap's opacity where it peaks, as tack's own figures blend it (src/figure.rs OVERLAY_ALPHA).
+const OVERLAY_ALPHA = 0.6;
 
 const state = {
   images: [], // {name, data: ImageData, camera: index into cameras or -1}
@@ -143,7 +145,7 @@ async function addImages(files) {
   if (!added.length) return;
   if (state.scene) resetAll();
   state.images.push(...added);
-  matchCameras();
+  await useCameras(state.cameras);
   render();
   await redetectAll();
 }
@@ -161,8 +163,7 @@ async function loadSample(scene) {
     resetAll();
     state.scene = scene.name;
     state.images = images;
-    state.images.forEach((img, i) => { img.camera = i; });
-    state.cameras = cameras;
+    await useCameras(cameras);
     $('calibration-text').textContent = `${scene.name}: ${cameras.cameras.length} cameras (built in)`;
     render();
   });
@@ -181,8 +182,7 @@ async function loadCalibration(files) {
     } else {
       throw new Error('choose one calibration file (or COLMAP\'s cameras.txt and images.txt together)');
     }
-    state.cameras = cameras;
-    const matched = matchCameras();
+    const matched = await useCameras(cameras);
     const names = texts.map((t) => t.name).join(' + ');
     $('calibration-text').textContent = `${names}: ${cameras.cameras.length} cameras, ${matched} matched to images`;
     for (const w of cameras.warnings) showError(`calibration warning: ${w}`);
@@ -192,33 +192,28 @@ async function loadCalibration(files) {
   });
 }
 
-/** Pairs images with cameras by name (file name or its stem), else by order when counts agree. */
-function matchCameras() {
-  if (!state.cameras) return 0;
-  const cams = state.cameras.cameras;
-  const stem = (s) => s.split('/').pop().replace(/\.[^.]*$/, '');
-  let matched = 0;
-  for (const img of state.images) {
-    const i = cams.findIndex((c) => c.name === img.name || stem(c.name) === stem(img.name));
-    img.camera = i;
-    if (i >= 0) matched++;
+/**
+ * Pairs the images with `cameras` (a parseCameras result) through the wasm API's matchCameras —
+ * the rule `tack detect` uses: exact file name, then stem, else in order when no name agrees and
+ * the counts do — and only then makes them the page's calibration, so the page never shows
+ * cameras without their matches. Resolves to the number of images matched; a calibration that
+ * does not fit the images is shown as an error and matches none.
+ */
+async function useCameras(cameras) {
+  let found = state.images.map(() => null);
+  if (cameras && state.images.length) {
+    const images = state.images.map((img) => ({ name: img.name, width: img.data.width, height: img.data.height }));
+    await guarded('calibration', async () => {
+      const m = await call('matchCameras', { images, cameras });
+      if (m.cameras.every((c) => c === null)) {
+        throw new Error(`none of its ${cameras.cameras.length} cameras matches the ${state.images.length} images (name them like the image files, or load as many images as cameras)`);
+      }
+      found = m.cameras;
+    });
   }
-  if (matched === 0 && cams.length === state.images.length) {
-    state.images.forEach((img, i) => { img.camera = i; });
-    matched = cams.length;
-  }
-  for (const img of state.images) {
-    const c = cams[img.camera];
-    if (c && (c.width !== img.data.width || c.height !== img.data.height)) {
-      showError(`calibration: camera ${c.name} is ${c.width}×${c.height} but image ${img.name} is ${img.data.width}×${img.data.height}`);
-      img.camera = -1;
-      matched--;
-    }
-  }
-  if (matched === 0 && state.images.length) {
-    showError(`calibration: none of its ${cams.length} cameras matches the ${state.images.length} images (name them like the image files, or load as many images as cameras)`);
-  }
-  return matched;
+  state.cameras = cameras;
+  found.forEach((c, i) => { state.images[i].camera = c ?? -1; });
+  return found.filter((c) => c !== null).length;
 }
 
 // ---- keypoints ------------------------------------------------------------------------------
@@ -305,7 +300,7 @@ function overlayCanvas(detection, colour) {
   const [r, g, b] = [1, 3, 5].map((i) => parseInt(colour.slice(i, i + 2), 16));
   for (let i = 0; i < width * height; i++) {
     img.data[4 * i] = r; img.data[4 * i + 1] = g; img.data[4 * i + 2] = b;
-    img.data[4 * i + 3] = Math.round(Math.min(1, heatmap[i]) * 170);
+    img.data[4 * i + 3] = Math.round(Math.min(1, heatmap[i]) * OVERLAY_ALPHA * 255);
   }
   ctx.putImageData(img, 0, 0);
   return c;

@@ -1,7 +1,7 @@
 // Runs the model off the main thread so the page stays responsive. Messages are
 // {id, type, ...args}; replies are {id, ok: true, result} or {id, ok: false, error}, plus
 // {type: 'progress', loaded, total} while the weights download.
-import { Tack, parseCameras, triangulate } from '../js/index.js';
+import { Tack, matchCameras, parseCameras, triangulate } from '../js/index.js';
 
 let model = null;
 
@@ -31,6 +31,9 @@ const handlers = {
   },
   async parseCameras({ text, format, imagesText }) {
     return parseCameras(text, format, imagesText);
+  },
+  async matchCameras({ images, cameras }) {
+    return matchCameras(images, cameras);
   },
 };
 

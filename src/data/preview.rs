@@ -3,32 +3,14 @@
 use image::{Rgb, RgbImage};
 
 use super::task::{Task, View};
-
-/// Blue of the target overlay and marker (the paper's figures use blue for targets).
-const TARGET: [f32; 3] = [0.2, 0.45, 1.0];
-
-/// Red of a predicted heatmap's overlay in figures.
-pub const PREDICTION: [f32; 3] = [1.0, 0.15, 0.1];
-
-/// Cross colour of a target or annotation in figures.
-pub const TARGET_MARK: [u8; 3] = [60, 120, 255];
-
-/// Cross colour of a detection in figures.
-pub const PREDICTION_MARK: [u8; 3] = [255, 40, 30];
+use crate::figure::{TARGET, blend_heatmap, draw_cross};
 
 /// One view as a picture: the image with the target heatmap overlaid in blue and a cross at the
 /// keypoint (white if visible, red if occluded).
 pub fn view_image(view: &View) -> RgbImage {
     let (w, h) = (view.camera.width, view.camera.height);
-    let plane = (w * h) as usize;
-    let mut img = RgbImage::from_fn(w, h, |x, y| {
-        let i = (y * w + x) as usize;
-        let t = view.heatmap[i] * 0.7;
-        Rgb(std::array::from_fn(|c| {
-            let v = view.image[c * plane + i] * (1.0 - t) + TARGET[c] * t;
-            (v.clamp(0.0, 1.0) * 255.0).round() as u8
-        }))
-    });
+    let mut img = plain_image(view);
+    blend_heatmap(&mut img, &view.heatmap, (w as usize, h as usize), TARGET);
     let colour = if view.visible {
         [255, 255, 255]
     } else {
@@ -40,14 +22,7 @@ pub fn view_image(view: &View) -> RgbImage {
 
 /// One view's image as it was rendered, for saving as a PNG.
 pub fn plain_image(view: &View) -> RgbImage {
-    let (w, h) = (view.camera.width, view.camera.height);
-    let plane = (w * h) as usize;
-    RgbImage::from_fn(w, h, |x, y| {
-        let i = (y * w + x) as usize;
-        Rgb(std::array::from_fn(|c| {
-            (view.image[c * plane + i].clamp(0.0, 1.0) * 255.0).round() as u8
-        }))
-    })
+    crate::figure::picture(view.camera.width, view.camera.height, &view.image)
 }
 
 /// One view's segmentation mask as a grey picture.
@@ -87,24 +62,4 @@ pub fn task_grid(tasks: &[Task], scale: u32) -> RgbImage {
         grid.height() * scale,
         image::imageops::FilterType::Nearest,
     )
-}
-
-/// Draws a 7-pixel cross with a dark outline at `(x, y)`, so it shows on any background.
-pub fn draw_cross(img: &mut RgbImage, x: f64, y: f64, colour: [u8; 3]) {
-    let (cx, cy) = (x.round() as i64, y.round() as i64);
-    let mut put = |px: i64, py: i64, c: [u8; 3]| {
-        if px >= 0 && py >= 0 && (px as u32) < img.width() && (py as u32) < img.height() {
-            img.put_pixel(px as u32, py as u32, Rgb(c));
-        }
-    };
-    for d in -4i64..=4 {
-        for o in [-1i64, 1] {
-            put(cx + d, cy + o, [0, 0, 0]);
-            put(cx + o, cy + d, [0, 0, 0]);
-        }
-    }
-    for d in -3i64..=3 {
-        put(cx + d, cy, colour);
-        put(cx, cy + d, colour);
-    }
 }

@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 
 use super::shoe::Split;
 use super::task::{TaskConfig, TaskError, TaskSampler, View};
-use crate::io::{Calibration, NamedCamera};
+use crate::calibration::{Calibration, NamedCamera};
 
 /// Views per scene.
 pub const SCENE_VIEWS: usize = 4;

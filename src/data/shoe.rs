@@ -453,8 +453,11 @@ pub const TRAIN_SHOES: u64 = 256;
 /// Number of held-out evaluation shoes (the paper's 8).
 pub const EVAL_SHOES: u64 = 8;
 
-/// The fixed train/eval split of procedural shoes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// The fixed train/eval split of procedural shoes (`"train"`, `"eval"` in JSON and on the
+/// command line).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(not(target_arch = "wasm32"), derive(clap::ValueEnum))]
+#[serde(rename_all = "lowercase")]
 pub enum Split {
     /// Shoes for training.
     Train,
@@ -463,12 +466,11 @@ pub enum Split {
 }
 
 impl Split {
-    /// Parses `"train"` or `"eval"`.
-    pub fn from_name(name: &str) -> Option<Self> {
-        match name {
-            "train" => Some(Split::Train),
-            "eval" => Some(Split::Eval),
-            _ => None,
+    /// Its name: `"train"` or `"eval"`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Split::Train => "train",
+            Split::Eval => "eval",
         }
     }
 
@@ -546,8 +548,12 @@ mod tests {
         let train: std::collections::HashSet<u64> =
             (0..TRAIN_SHOES).map(|i| Split::Train.seed(i)).collect();
         assert!((0..EVAL_SHOES).all(|i| !train.contains(&Split::Eval.seed(i))));
-        assert_eq!(Split::from_name("eval"), Some(Split::Eval));
-        assert_eq!(Split::from_name("test"), None);
+        assert_eq!(serde_json::to_string(&Split::Eval).unwrap(), "\"eval\"");
+        assert_eq!(
+            serde_json::from_str::<Split>("\"train\"").unwrap(),
+            Split::Train
+        );
+        assert!(serde_json::from_str::<Split>("\"test\"").is_err());
     }
 
     #[test]

@@ -1,6 +1,8 @@
-//! Where tasks come from: a serialisable description of a task sampler, so a training run can
-//! record its data and rebuild the same sampler on resume, and the CLI commands share one meaning
-//! for `--split`, `--meshes`, `--background`, `--distractors` and `--off-surface`.
+//! Where tasks come from: the one declaration of the data options. [`DataSource`] is both the
+//! `--split`, `--meshes`, `--background`… options that `tack data preview`, `train` and `eval`
+//! flatten into their own, and the `data` of a run's config.json, so a run records its data and
+//! rebuilds the same sampler on resume. A new option is one field here plus its use in
+//! [`DataSource::sampler`]; its default lives in [`DataSource::default`].
 
 use std::path::PathBuf;
 
@@ -10,74 +12,69 @@ use super::load::{MeshLoadError, load_background_images, load_mesh_dir};
 use super::shoe::Split;
 use super::task::{Background, TaskConfig, TaskError, TaskSampler};
 
-/// The data a sampler draws: shoes, backgrounds, distractors and keypoint placement.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+/// What lies behind the shoe when no `--backgrounds` folder is given.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum BackgroundKind {
+    /// Black, as in the paper.
+    Black,
+    /// A random plain colour, gradient, noise or stripe pattern per view.
+    Random,
+}
+
+/// The data a sampler draws: shoes, backgrounds, distractors, keypoint placement and viewpoints.
+/// Fields missing from JSON take their defaults.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, clap::Args)]
+#[serde(deny_unknown_fields, default)]
 pub struct DataSource {
-    /// Procedural shoes: `"train"` or `"eval"`.
-    #[serde(default = "default_split")]
-    pub split: String,
-    /// Real meshes instead: a folder with one sub-folder or mesh file per object.
-    #[serde(default)]
+    /// Procedural shoes to draw from.
+    #[arg(long, value_enum, default_value_t = DataSource::default().split)]
+    pub split: Split,
+    /// Draw from real meshes instead: a folder with one sub-folder (e.g. NAME/meshes/model.obj)
+    /// or mesh file per object.
+    #[arg(long)]
     pub meshes: Option<PathBuf>,
-    /// `"black"` (the paper) or `"random"`; `backgrounds` overrides it.
-    #[serde(default = "default_background")]
-    pub background: String,
-    /// Crop backgrounds from the images in this folder.
-    #[serde(default)]
+    /// Background behind every view; --backgrounds overrides it.
+    #[arg(long, value_enum, default_value_t = DataSource::default().background)]
+    pub background: BackgroundKind,
+    /// Crop backgrounds from the images (PNG, JPEG, WebP) in this folder.
+    #[arg(long)]
     pub backgrounds: Option<PathBuf>,
     /// Up to this many occluding distractor objects per view.
-    #[serde(default)]
+    #[arg(long, default_value_t = DataSource::default().distractors)]
     pub distractors: usize,
-    /// Keypoint offset from the surface, N(0, σ²) per axis in metres; `None` keeps it on it.
-    #[serde(default)]
+    /// Move keypoints off the surface by N(0, σ²) per axis, metres.
+    #[arg(long)]
     pub off_surface: Option<f64>,
-    /// Conditioning views per task (paper: 3).
-    #[serde(default = "default_conditioning")]
+    /// Conditioning views per task (paper: 3); `tack eval --annotations` sets it.
+    #[arg(skip = DataSource::default().conditioning_views)]
     pub conditioning_views: usize,
     /// Validation views per task (paper: 1).
-    #[serde(default = "default_validation")]
+    #[arg(skip = DataSource::default().validation_views)]
     pub validation_views: usize,
-    /// σ of each view's quaternion noise around the task's orientation (paper: 0.2).
-    #[serde(default = "default_orientation_sigma")]
+    /// σ of each view's orientation noise around the task's (paper: 0.2); smaller is easier.
+    #[arg(long, default_value_t = DataSource::default().orientation_sigma)]
     pub orientation_sigma: f64,
-    /// Largest in-plane rotation of a view, degrees (paper: 180).
-    #[serde(default = "default_max_roll")]
+    /// Largest in-plane rotation of a view, degrees (paper: 180); smaller is easier.
+    #[arg(long = "max-roll", default_value_t = DataSource::default().max_roll_deg)]
     pub max_roll_deg: f64,
 }
 
-fn default_split() -> String {
-    "train".into()
-}
-fn default_background() -> String {
-    "black".into()
-}
-fn default_conditioning() -> usize {
-    3
-}
-fn default_validation() -> usize {
-    1
-}
-fn default_orientation_sigma() -> f64 {
-    TaskConfig::default().orientation_sigma
-}
-fn default_max_roll() -> f64 {
-    TaskConfig::default().max_roll_deg
-}
-
 impl Default for DataSource {
+    /// The paper's data, from [`TaskConfig::default`], on the training shoes.
     fn default() -> Self {
+        let task = TaskConfig::default();
         Self {
-            split: default_split(),
+            split: Split::Train,
             meshes: None,
-            background: default_background(),
+            background: BackgroundKind::Black,
             backgrounds: None,
-            distractors: 0,
-            off_surface: None,
-            conditioning_views: default_conditioning(),
-            validation_views: default_validation(),
-            orientation_sigma: default_orientation_sigma(),
-            max_roll_deg: default_max_roll(),
+            distractors: task.max_distractors,
+            off_surface: task.off_surface_sigma,
+            conditioning_views: task.conditioning_views,
+            validation_views: task.validation_views,
+            orientation_sigma: task.orientation_sigma,
+            max_roll_deg: task.max_roll_deg,
         }
     }
 }
@@ -85,16 +82,6 @@ impl Default for DataSource {
 /// Why a [`DataSource`] cannot make a sampler.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SourceError {
-    /// An option has a value outside its choices.
-    #[error("{option} must be {expected}, not {got:?}")]
-    Choice {
-        /// Option name.
-        option: &'static str,
-        /// The allowed values.
-        expected: &'static str,
-        /// What was given.
-        got: String,
-    },
     /// A mesh or background folder could not be read.
     #[error(transparent)]
     Load(#[from] MeshLoadError),
@@ -116,17 +103,10 @@ pub struct Sampled {
 impl DataSource {
     /// Builds the sampler at the paper's 160×120 resolution.
     pub fn sampler(&self) -> Result<Sampled, SourceError> {
-        let background = match (&self.backgrounds, self.background.as_str()) {
+        let background = match (&self.backgrounds, self.background) {
             (Some(dir), _) => Background::Images(load_background_images(dir)?),
-            (None, "black") => Background::Black,
-            (None, "random") => Background::Random,
-            (None, other) => {
-                return Err(SourceError::Choice {
-                    option: "background",
-                    expected: "black or random",
-                    got: other.into(),
-                });
-            }
+            (None, BackgroundKind::Black) => Background::Black,
+            (None, BackgroundKind::Random) => Background::Random,
         };
         let config = TaskConfig {
             background,
@@ -149,20 +129,18 @@ impl DataSource {
                 (loaded.into_iter().map(|(_, m)| m.mesh).collect(), from)
             }
             None => {
-                let split = Split::from_name(&self.split).ok_or_else(|| SourceError::Choice {
-                    option: "split",
-                    expected: "train or eval",
-                    got: self.split.clone(),
-                })?;
+                let split = self.split;
                 let meshes = (0..split.len()).map(|i| split.shoe(i).1).collect();
-                (meshes, format!("procedural {} split", self.split))
+                (meshes, format!("procedural {} split", split.name()))
             }
         };
         let description = format!(
             "{from}; background {}; distractors ≤ {}; off-surface σ {}; orientation σ {}; roll ≤ {}°",
             self.backgrounds
                 .as_ref()
-                .map_or(self.background.clone(), |d| d.display().to_string()),
+                .map_or(format!("{:?}", self.background).to_lowercase(), |d| {
+                    d.display().to_string()
+                }),
             self.distractors,
             self.off_surface
                 .map_or("none (on the surface)".to_string(), |s| format!("{s} m")),
@@ -180,25 +158,37 @@ impl DataSource {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        data: DataSource,
+    }
 
     #[test]
-    fn bad_choices_are_named() {
-        let bad = DataSource {
-            split: "test".into(),
-            ..DataSource::default()
-        };
-        let msg = bad.sampler().err().unwrap().to_string();
-        assert_eq!(msg, "split must be train or eval, not \"test\"");
-        let bad = DataSource {
-            background: "white".into(),
-            ..DataSource::default()
-        };
+    fn the_command_lines_defaults_are_the_structs() {
+        let parsed = Cli::try_parse_from(["tack"]).unwrap();
+        assert_eq!(parsed.data, DataSource::default());
+        let parsed = Cli::try_parse_from([
+            "tack",
+            "--split",
+            "eval",
+            "--background",
+            "random",
+            "--max-roll",
+            "30",
+        ])
+        .unwrap();
+        assert_eq!(parsed.data.split, Split::Eval);
+        assert_eq!(parsed.data.background, BackgroundKind::Random);
+        assert_eq!(parsed.data.max_roll_deg, 30.0);
+        let err = Cli::try_parse_from(["tack", "--split", "test"])
+            .err()
+            .unwrap();
         assert!(
-            bad.sampler()
-                .err()
-                .unwrap()
-                .to_string()
-                .contains("black or random")
+            err.to_string().contains("possible values: train, eval"),
+            "{err}"
         );
     }
 
@@ -207,5 +197,13 @@ mod tests {
         let parsed: DataSource = serde_json::from_str("{}").unwrap();
         assert_eq!(parsed, DataSource::default());
         assert!(serde_json::from_str::<DataSource>("{\"splt\":\"eval\"}").is_err());
+        assert!(serde_json::from_str::<DataSource>("{\"background\":\"white\"}").is_err());
+        // A run's config.json written before the options were enums reads the same.
+        let old: DataSource =
+            serde_json::from_str("{\"split\":\"eval\",\"background\":\"random\"}").unwrap();
+        assert_eq!(
+            (old.split, old.background),
+            (Split::Eval, BackgroundKind::Random)
+        );
     }
 }

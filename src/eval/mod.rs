@@ -5,32 +5,31 @@
 //! - **task adaptation**: the embedding of a task's L annotated views, decoded on its novel view;
 //! - **autoencoder**: the same embedding decoded on the annotated views themselves.
 //!
-//! Tasks are rendered at 160×120 and letterboxed to the model's input, exactly as a user's photo
-//! would be, so a model at another resolution is judged in the same pixels.
+//! Every detection goes through [`Detector`], the path `tack detect` and the page take: the
+//! rendered 160×120 views are annotated at their true points, letterboxed to the model's input as
+//! a user's photo would be, and the soft-argmax is taken over the image's part of the heatmap,
+//! so a model at another resolution is judged in the same pixels as what users run.
 
-use burn::tensor::{Device, Tensor};
 use image::{Rgb, RgbImage};
-use nalgebra::Point2;
 use serde::Serialize;
 
-use crate::data::preview::{PREDICTION, PREDICTION_MARK, TARGET_MARK, draw_cross, view_image};
-use crate::data::task::{Task, TaskSampler};
-use crate::heatmap::{log_spatial_softmax, soft_argmax};
-use crate::model::input::Letterbox;
-use crate::model::{Tack, TackConfig};
-use crate::train::loss::Batch;
+use crate::data::task::{Task, TaskError, TaskSampler, View};
+use crate::detect::{Annotation, DetectError, Detection, Detector, PlanarRgb};
+use crate::figure::{PREDICTION, PREDICTION_MARK, TARGET_MARK, blend_heatmap, draw_cross};
 
 /// Seed of the first evaluation task: far from the training seeds (which start at 0), so
 /// `--split train` measures held-out views and points of the training shoes.
 pub const EVAL_SEED: u64 = 1 << 40;
 
-/// One view's detection.
-#[derive(Debug, Clone)]
-pub struct Detection {
-    /// Soft-argmax in the view's pixels.
-    pub point: Point2<f64>,
-    /// Spatial softmax in model pixels, row-major.
-    pub probabilities: Vec<f32>,
+/// Why an evaluation stopped.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EvalError {
+    /// A task could not be drawn.
+    #[error(transparent)]
+    Task(#[from] TaskError),
+    /// The detector refused a task's views or failed.
+    #[error(transparent)]
+    Detect(#[from] DetectError),
 }
 
 /// The error statistics of one setting.
@@ -95,99 +94,75 @@ pub struct Report {
     pub frame: (usize, usize),
 }
 
-/// A task prepared for the model: its views at the model's input size and its embedding.
-pub struct EmbeddedTask {
-    /// The views as tensors (conditioning views first).
-    pub batch: Batch,
-    /// `[1, K]`: the mean embedding of the first `annotations` views.
-    pub embedding: Tensor<2>,
-    letterbox: Letterbox,
-}
-
-/// Embeds the first `annotations` views of `task` (targets drawn with `sigma`, in the task's
-/// pixels).
-pub fn embed_task(
-    model: &Tack,
-    config: &TackConfig,
-    task: &Task,
-    annotations: usize,
-    sigma: f32,
-    device: &Device,
-) -> EmbeddedTask {
-    let input = (config.width, config.height);
-    let batch = Batch::from_tasks(
-        std::slice::from_ref(task),
-        annotations,
-        input,
-        sigma,
-        device,
-    );
-    let embedding = model.task_embedding(
-        batch.images.clone().narrow(0, 0, annotations),
-        batch.targets.clone().narrow(0, 0, annotations),
-    );
-    let source = (
-        task.views[0].camera.width as usize,
-        task.views[0].camera.height as usize,
-    );
-    EmbeddedTask {
-        batch,
-        embedding,
-        letterbox: Letterbox::fit(source, input),
-    }
-}
-
-/// Detects `embedding`'s point in every view of `task`.
-pub fn detect_views(model: &Tack, task: &EmbeddedTask, embedding: Tensor<2>) -> Vec<Detection> {
-    let [views, _, h, w] = task.batch.images.dims();
-    let logits = model.decode(embedding, task.batch.images.clone()).heatmap;
-    let points = soft_argmax(logits.clone())
-        .into_data()
-        .try_to_vec::<f32>()
-        .unwrap_or_default();
-    let probs: Tensor<2> = log_spatial_softmax(logits).exp();
-    let probs = probs.into_data().try_to_vec::<f32>().unwrap_or_default();
-    (0..views)
-        .map(|v| Detection {
-            point: task
-                .letterbox
-                .to_source(Point2::new(points[2 * v] as f64, points[2 * v + 1] as f64)),
-            probabilities: probs[v * w * h..(v + 1) * w * h].to_vec(),
+/// A task's views as the detector takes them.
+fn task_images(task: &Task) -> Result<Vec<PlanarRgb>, DetectError> {
+    task.views
+        .iter()
+        .map(|v| {
+            PlanarRgb::from_planar(
+                v.camera.width as usize,
+                v.camera.height as usize,
+                v.image.clone(),
+            )
         })
         .collect()
 }
 
-/// Detects every view of `task`: the embedding of its first `annotations` views, decoded on all
-/// views.
-pub fn detect_task(
-    model: &Tack,
-    config: &TackConfig,
+/// The task embedding of the first `annotations` views of `task`, annotated at their true points.
+fn embed(
+    detector: &Detector,
+    images: &[PlanarRgb],
     task: &Task,
     annotations: usize,
-    sigma: f32,
-    device: &Device,
-) -> Vec<Detection> {
-    let embedded = embed_task(model, config, task, annotations, sigma, device);
-    let embedding = embedded.embedding.clone();
-    detect_views(model, &embedded, embedding)
+) -> Result<Vec<f32>, DetectError> {
+    let annotated: Vec<Annotation<'_>> = images
+        .iter()
+        .zip(&task.views)
+        .take(annotations)
+        .map(|(image, view)| Annotation {
+            image,
+            x: view.point.x,
+            y: view.point.y,
+        })
+        .collect();
+    futures_lite::future::block_on(detector.embed(&annotated))
 }
 
-/// Evaluates `model` on tasks `EVAL_SEED + first ..` of `sampler` (whose tasks carry
+fn detect_all(
+    detector: &Detector,
+    embedding: &[f32],
+    images: &[PlanarRgb],
+) -> Result<Vec<Detection>, DetectError> {
+    let all: Vec<&PlanarRgb> = images.iter().collect();
+    futures_lite::future::block_on(detector.detect_many(embedding, &all))
+}
+
+/// Detects every view of `task` as a user would: the first `annotations` views annotated at
+/// their true points, their embedding found in all views (through [`Detector`], the path of
+/// `tack detect` and the page).
+pub fn detect_task(
+    detector: &Detector,
+    task: &Task,
+    annotations: usize,
+) -> Result<Vec<Detection>, DetectError> {
+    let images = task_images(task)?;
+    let embedding = embed(detector, &images, task, annotations)?;
+    detect_all(detector, &embedding, &images)
+}
+
+/// Evaluates `detector` on tasks `EVAL_SEED + first ..` of `sampler` (whose tasks carry
 /// `annotations` conditioning views and at least one novel view). `on_task` sees progress.
 pub fn evaluate(
-    model: &Tack,
-    config: &TackConfig,
+    detector: &Detector,
     sampler: &TaskSampler,
     tasks: usize,
     annotations: usize,
-    device: &Device,
     on_task: &mut dyn FnMut(usize, &Task, &[Detection]),
-) -> Result<Report, crate::data::task::TaskError> {
-    let sigma = sampler.config().sigma;
+) -> Result<Report, EvalError> {
     let (mut adapt, mut visible, mut occluded, mut autoenc) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut other = Vec::new();
-    let mut previous: Option<Tensor<2>> = None;
+    let mut previous: Option<Vec<f32>> = None;
     // Render in parallel chunks while the model runs on one task at a time.
     const CHUNK: usize = 16;
     let mut done = 0;
@@ -195,8 +170,9 @@ pub fn evaluate(
         let n = CHUNK.min(tasks - done);
         let seeds = EVAL_SEED + done as u64..EVAL_SEED + (done + n) as u64;
         for task in sampler.sample_many(seeds)? {
-            let embedded = embed_task(model, config, &task, annotations, sigma, device);
-            let detections = detect_views(model, &embedded, embedded.embedding.clone());
+            let images = task_images(&task)?;
+            let embedding = embed(detector, &images, &task, annotations)?;
+            let detections = detect_all(detector, &embedding, &images)?;
             for (v, (view, d)) in task.views.iter().zip(&detections).enumerate() {
                 let dist = (d.point - view.point).norm();
                 if v < annotations {
@@ -210,11 +186,11 @@ pub fn evaluate(
                     }
                 }
             }
-            // The same views decoded with the previous task's embedding: what the detector
+            // The novel views decoded with the previous task's embedding: what the detector
             // finds when told about another point — the floor a useful embedding must beat.
-            if let Some(prev) = previous.replace(embedded.embedding.clone()) {
-                let wrong = detect_views(model, &embedded, prev);
-                for (view, d) in task.views.iter().zip(&wrong).skip(annotations) {
+            if let Some(prev) = previous.replace(embedding) {
+                let wrong = detect_all(detector, &prev, &images[annotations..])?;
+                for (view, d) in task.views[annotations..].iter().zip(&wrong) {
                     other.push((d.point - view.point).norm());
                 }
             }
@@ -238,37 +214,12 @@ pub fn evaluate(
     })
 }
 
-/// One view with the target (blue heatmap and cross) and the prediction (red heatmap and
-/// cross), like the paper's appendix figure.
-pub fn detection_image(
-    view: &crate::data::task::View,
-    detection: &Detection,
-    config: &TackConfig,
-) -> RgbImage {
-    let mut img = view_image(view);
-    let (w, h) = (img.width() as usize, img.height() as usize);
-    let lb = Letterbox::fit((w, h), (config.width, config.height));
-    let peak = detection
-        .probabilities
-        .iter()
-        .copied()
-        .fold(f32::MIN_POSITIVE, f32::max);
-    for y in 0..h {
-        for x in 0..w {
-            let m = lb.to_model(Point2::new(x as f64, y as f64));
-            let (mx, my) = (m.x.round() as isize, m.y.round() as isize);
-            if mx < 0 || my < 0 || mx >= config.width as isize || my >= config.height as isize {
-                continue;
-            }
-            let p = detection.probabilities[my as usize * config.width + mx as usize] / peak;
-            let t = 0.6 * p;
-            let px = img.get_pixel_mut(x as u32, y as u32);
-            for (channel, red) in px.0.iter_mut().zip(PREDICTION) {
-                let v = *channel as f32 / 255.0 * (1.0 - t) + red * t;
-                *channel = (v.clamp(0.0, 1.0) * 255.0).round() as u8;
-            }
-        }
-    }
+/// One view with the target (blue cross) and the prediction (red heatmap and cross), like the
+/// paper's appendix figure.
+pub fn detection_image(view: &View, detection: &Detection) -> RgbImage {
+    let mut img = crate::figure::picture(view.camera.width, view.camera.height, &view.image);
+    let size = (detection.heatmap.width(), detection.heatmap.height());
+    blend_heatmap(&mut img, &detection.overlay(), size, PREDICTION);
     draw_cross(&mut img, view.point.x, view.point.y, TARGET_MARK);
     draw_cross(
         &mut img,
@@ -280,11 +231,7 @@ pub fn detection_image(
 }
 
 /// A grid of tasks, one row each, every view with target and prediction, scaled `scale` times.
-pub fn detection_grid(
-    rows: &[(Task, Vec<Detection>)],
-    config: &TackConfig,
-    scale: u32,
-) -> RgbImage {
+pub fn detection_grid(rows: &[(Task, Vec<Detection>)], scale: u32) -> RgbImage {
     let Some((first, _)) = rows.first() else {
         return RgbImage::new(1, 1);
     };
@@ -298,7 +245,7 @@ pub fn detection_grid(
     );
     for (r, (task, dets)) in rows.iter().enumerate() {
         for (c, (view, det)) in task.views.iter().zip(dets).enumerate() {
-            let tile = detection_image(view, det, config);
+            let tile = detection_image(view, det);
             image::imageops::overlay(
                 &mut grid,
                 &tile,

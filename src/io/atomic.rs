@@ -1,6 +1,6 @@
-//! Writes that never leave a torn file: every file tack writes for later use (dataset shards,
-//! checkpoints, weights) goes through [`write_atomically`], so a process killed at any moment
-//! leaves either the old file or the new one.
+//! Writes that never leave a torn file: every file tack writes for later use (checkpoints,
+//! weights, figures, sample scenes) goes through [`write_atomically`], so a process killed at
+//! any moment leaves either the old file or the new one.
 
 use std::io::Write;
 use std::path::Path;

@@ -4,8 +4,9 @@
 //!
 //! Level 0 works at input resolution; each of the `stages` down blocks halves the resolution
 //! (stride-2 3×3 conv), each up block doubles it back (nearest upsampling, concatenation with the
-//! skip of the same level, 3×3 conv). Every block is `conv → condition → residual → ReLU`. Two
-//! 1×1 heads give the heatmap logits `p` and the auxiliary segmentation logits.
+//! skip of the same level, 3×3 conv). Every block is `conv → condition → residual → ReLU`. One
+//! 1×1 head with two output channels gives the heatmap logits `p` and the auxiliary
+//! segmentation logits.
 
 use burn::config::Config;
 use burn::module::Module;

@@ -8,7 +8,6 @@ pub mod blocks;
 pub mod condition;
 pub mod decoder;
 pub mod encoder;
-pub mod input;
 pub mod weights;
 
 use burn::config::Config;
@@ -82,7 +81,7 @@ impl TackConfig {
     /// paper's resolution (80×60). A quarter of the pixels and a quarter of the channel work of
     /// the compact net, so it trains at ~6 tasks/s on a 2-core CPU and runs quickly in a browser.
     /// (The shipped weights are smaller still; their config is in their header.)
-    /// Images of any size are letterboxed to it ([`input::Letterbox`]); errors are still
+    /// Images of any size are letterboxed to it (letterboxed, as `tack::detect` does); errors are still
     /// reported in 160×120 pixels.
     pub fn small() -> Self {
         Self::compact()
@@ -203,7 +202,35 @@ impl Tack {
     /// - `images`: `[L, 3, H, W]`, `targets`: `[L, 1, H, W]`
     /// - output: `[1, K]`
     pub fn task_embedding(&self, images: Tensor<4>, targets: Tensor<4>) -> Tensor<2> {
-        self.encode(images, targets).mean_dim(0)
+        self.task_embeddings(images, targets, 1)
+    }
+
+    /// The task embeddings of `tasks` tasks at once (training's batches): rows `t·L .. (t+1)·L`
+    /// are the L annotations of task `t`, and each task's embedding is their mean (Eq. 1).
+    ///
+    /// # Shapes
+    /// - `images`: `[tasks·L, 3, H, W]`, `targets`: `[tasks·L, 1, H, W]`
+    /// - output: `[tasks, K]`
+    ///
+    /// # Panics
+    /// If the rows are not a whole number of tasks.
+    pub fn task_embeddings(
+        &self,
+        images: Tensor<4>,
+        targets: Tensor<4>,
+        tasks: usize,
+    ) -> Tensor<2> {
+        let [rows, _, _, _] = images.dims();
+        assert!(
+            tasks > 0 && rows % tasks == 0,
+            "{rows} annotations are not {tasks} tasks"
+        );
+        let encodings = self.encode(images, targets);
+        let [_, k] = encodings.dims();
+        encodings
+            .reshape([tasks, rows / tasks, k])
+            .mean_dim(1)
+            .reshape([tasks, k])
     }
 
     /// Detects the embedded point in each image.

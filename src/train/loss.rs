@@ -13,9 +13,9 @@ use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor, TensorData};
 
 use crate::data::task::Task;
+use crate::detect::Letterbox;
 use crate::heatmap::{gaussian_target, kl_divergence};
 use crate::model::Tack;
-use crate::model::input::Letterbox;
 
 /// Which terms the loss includes, with their weights.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -86,7 +86,7 @@ impl Batch {
             Vec::with_capacity(n * w * h),
             Vec::with_capacity(n * w * h),
         );
-        let model_sigma = sigma * letterbox.scale().0 as f32;
+        let model_sigma = letterbox.length_to_model(sigma);
         for task in tasks {
             assert_eq!(task.views.len(), views, "tasks differ in view count");
             for v in &task.views {
@@ -151,11 +151,10 @@ pub fn losses(model: &Tack, batch: &Batch, weights: &LossWeights) -> Losses {
     let cond_targets = per_task(batch.targets.clone(), 1)
         .narrow(1, 0, batch.conditioning)
         .reshape([batch.tasks * batch.conditioning, 1, h, w]);
-    let encodings = model.encode(cond_images, cond_targets);
-    let [_, k] = encodings.dims();
-    let embedding = encodings
-        .reshape([batch.tasks, batch.conditioning, k])
-        .mean_dim(1)
+    let embedding = model.task_embeddings(cond_images, cond_targets, batch.tasks);
+    let [_, k] = embedding.dims();
+    let embedding = embedding
+        .reshape([batch.tasks, 1, k])
         .expand([batch.tasks, views, k])
         .reshape([n, k]);
     let out = model.decode(embedding, batch.images.clone());

@@ -365,6 +365,7 @@ fn scalar(t: &Tensor<1>) -> f32 {
 mod tests {
     use super::*;
     use crate::data::source::DataSource;
+    use crate::detect::Detector;
     use crate::eval::detect_task;
     use crate::model::TackConfig;
     use burn::tensor::{Tensor, TensorData};
@@ -380,7 +381,7 @@ mod tests {
             .with_mlp_hidden(16);
         TrainConfig {
             data: DataSource {
-                split: "eval".into(),
+                split: crate::data::shoe::Split::Eval,
                 ..DataSource::default()
             },
             batch_tasks: 2,
@@ -567,10 +568,17 @@ mod tests {
         let sampler = config.data.sampler().unwrap().sampler;
         let pool = sampler.sample_many(0..4).unwrap();
         let error = |model: &Tack| {
+            let detector = Detector::new(
+                model.clone(),
+                config.model.clone(),
+                WeightsMeta::default(),
+                dev.clone(),
+                "flex",
+            );
             let mut sq = 0.0;
             let mut n = 0;
             for task in &pool {
-                let dets = detect_task(model, &config.model, task, 3, 5.0, &dev);
+                let dets = detect_task(&detector, task, 3).unwrap();
                 for (view, d) in task.views.iter().zip(dets) {
                     sq += (d.point - view.point).norm_squared();
                     n += 1;

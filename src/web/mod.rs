@@ -1,21 +1,20 @@
 //! The browser API (wasm32 only): a thin wasm-bindgen layer over [`crate::detect`] and
-//! [`crate::io`]. Every failure is a JS `Error` with a message (a rejected promise for the async
+//! [`crate::calibration`]; JS values are read and written through their serde shapes. Every failure is a JS `Error` with a message (a rejected promise for the async
 //! methods); Rust panics, which would kill the module, are not part of any path here, and
 //! `console_error_panic_hook` prints one if a bug ever causes it.
 //!
-//! The ES module `js/tack.js` wraps this with URL loading and a progress callback.
+//! The ES module `js/index.js` wraps this with URL loading and a progress callback.
 
-use js_sys::{Array, Float32Array, Object, Reflect, Uint8Array};
-use nalgebra::Point2;
-use serde::Serialize;
+use js_sys::{Float32Array, Uint8Array};
+use serde::{Deserialize, Serialize};
 use wasm_bindgen::prelude::*;
 
+use crate::calibration::{Calibration, CalibrationFormat, CalibrationRecord, CameraRecord};
 use crate::detect::{
-    Annotation, CameraDetection, Detection, Detector, RgbImage, triangulate_detections,
+    Annotation, CameraDetection, DetectionRecord, Detector, ImageInfo, PlanarRgb, match_cameras,
+    triangulate_detections,
 };
 use crate::geometry::{Camera, TriangulationConfig};
-use crate::heatmap::Heatmap;
-use crate::io::{self, Calibration};
 
 #[wasm_bindgen(start)]
 fn start() {
@@ -27,58 +26,55 @@ fn error(message: impl std::fmt::Display) -> JsError {
     JsError::new(&message.to_string())
 }
 
-fn get(object: &JsValue, key: &str) -> Result<JsValue, JsError> {
-    Reflect::get(object, &JsValue::from_str(key)).map_err(|_| error(format!("cannot read {key:?}")))
+/// `value` read into `T` by its serde shape; `what` names it in the error.
+fn from_js<T: serde::de::DeserializeOwned>(value: JsValue, what: &str) -> Result<T, JsError> {
+    serde_wasm_bindgen::from_value(value).map_err(|e| error(format!("{what}: {e}")))
 }
 
-fn number(object: &JsValue, key: &str, what: &str) -> Result<f64, JsError> {
-    get(object, key)?
-        .as_f64()
-        .ok_or_else(|| error(format!("{what}: {key:?} must be a number")))
+/// `value` as a plain JS value (objects, arrays, `null` for `None`).
+fn to_js<T: Serialize>(value: &T) -> Result<JsValue, JsError> {
+    value
+        .serialize(&serde_wasm_bindgen::Serializer::json_compatible())
+        .map_err(error)
+}
+
+/// An `ImageData`-like `{width, height, data}` with RGBA bytes in `data`.
+#[derive(Deserialize)]
+struct Pixels {
+    width: usize,
+    height: usize,
+    #[serde(with = "serde_wasm_bindgen::preserve")]
+    data: JsValue,
 }
 
 /// An image from JS: an `ImageData`-like `{width, height, data}` (RGBA bytes), or the bytes of a
 /// PNG/JPEG/WebP file (`Uint8Array` or `ArrayBuffer`).
-fn image_from_js(value: &JsValue, what: &str) -> Result<RgbImage, JsError> {
-    let bytes = if value.is_instance_of::<Uint8Array>() {
-        Some(Uint8Array::from(value.clone()).to_vec())
-    } else if value.is_instance_of::<js_sys::ArrayBuffer>() {
-        Some(Uint8Array::new(value).to_vec())
-    } else {
-        None
-    };
-    if let Some(bytes) = bytes {
-        return RgbImage::decode(&bytes).map_err(|e| error(format!("{what}: {e}")));
+fn image_from_js(value: JsValue, what: &str) -> Result<PlanarRgb, JsError> {
+    if value.is_instance_of::<Uint8Array>() || value.is_instance_of::<js_sys::ArrayBuffer>() {
+        let bytes = Uint8Array::new(&value).to_vec();
+        return PlanarRgb::decode(&bytes).map_err(|e| error(format!("{what}: {e}")));
     }
-    if !value.is_object() {
-        return Err(error(format!(
-            "{what}: expected ImageData {{width, height, data}} or the bytes of an image file"
-        )));
-    }
-    let width = number(value, "width", what)?;
-    let height = number(value, "height", what)?;
-    let data = get(value, "data")?;
+    let pixels: Pixels = from_js(
+        value,
+        &format!("{what} (ImageData {{width, height, data}} or the bytes of an image file)"),
+    )?;
+    let data = &pixels.data;
     if !(data.is_instance_of::<js_sys::Uint8ClampedArray>() || data.is_instance_of::<Uint8Array>())
     {
         return Err(error(format!("{what}: \"data\" must hold RGBA bytes")));
     }
-    let rgba = Uint8Array::new(&data).to_vec();
-    let size = |v: f64| (v.fract() == 0.0 && v >= 0.0).then_some(v as usize);
-    let (Some(w), Some(h)) = (size(width), size(height)) else {
-        return Err(error(format!(
-            "{what}: width and height must be whole numbers"
-        )));
-    };
-    RgbImage::from_rgba8(w, h, &rgba).map_err(|e| error(format!("{what}: {e}")))
+    let rgba = Uint8Array::new(data).to_vec();
+    PlanarRgb::from_rgba8(pixels.width, pixels.height, &rgba)
+        .map_err(|e| error(format!("{what}: {e}")))
 }
 
 /// Whether this JS realm exposes `navigator.gpu`.
 fn has_webgpu() -> bool {
     let global = js_sys::global();
-    Reflect::get(&global, &"navigator".into())
+    js_sys::Reflect::get(&global, &"navigator".into())
         .ok()
         .filter(|n| n.is_object())
-        .and_then(|n| Reflect::get(&n, &"gpu".into()).ok())
+        .and_then(|n| js_sys::Reflect::get(&n, &"gpu".into()).ok())
         .is_some_and(|gpu| gpu.is_object())
 }
 
@@ -186,67 +182,66 @@ impl Model {
             tasks: m.tasks,
             note: &m.note,
         };
-        serde_wasm_bindgen::to_value(&info).map_err(error)
+        to_js(&info)
     }
 
     /// The task embedding of one or more annotations `[{image, x, y}]` of the same keypoint
     /// (the mean of their encodings); `x, y` are pixels of each image.
     pub async fn embed(&self, annotations: JsValue) -> Result<Float32Array, JsError> {
-        if !Array::is_array(&annotations) {
-            return Err(error("annotations must be an array of {image, x, y}"));
-        }
-        let list = Array::from(&annotations);
-        let mut images = Vec::with_capacity(list.length() as usize);
-        let mut points = Vec::with_capacity(images.capacity());
-        for (i, a) in list.iter().enumerate() {
-            let what = format!("annotation {i}");
-            if !a.is_object() {
-                return Err(error(format!("{what}: expected {{image, x, y}}")));
-            }
-            images.push(image_from_js(&get(&a, "image")?, &what)?);
-            points.push((number(&a, "x", &what)?, number(&a, "y", &what)?));
-        }
+        let list: Vec<AnnotationJs> =
+            from_js(annotations, "annotations (an array of {image, x, y})")?;
+        let images: Vec<PlanarRgb> = list
+            .iter()
+            .enumerate()
+            .map(|(i, a)| image_from_js(a.image.clone(), &format!("annotation {i}")))
+            .collect::<Result<_, _>>()?;
         let annotations: Vec<Annotation<'_>> = images
             .iter()
-            .zip(&points)
-            .map(|(image, &(x, y))| Annotation { image, x, y })
+            .zip(&list)
+            .map(|(image, a)| Annotation {
+                image,
+                x: a.x,
+                y: a.y,
+            })
             .collect();
         let embedding = self.detector.embed(&annotations).await.map_err(error)?;
         Ok(Float32Array::from(embedding.as_slice()))
     }
 
     /// Finds the embedded keypoint in `image`: `{x, y, score, heatmap, width, height,
-    /// imageWidth, imageHeight}` with `x, y` in the image's pixels and `heatmap` (peak 1,
-    /// `width × height`, row-major) covering the whole image.
+    /// imageWidth, imageHeight}` with `x, y` in the image's pixels and `heatmap` (a
+    /// `Float32Array`, peak 1, `width × height`, row-major) covering the whole image.
     pub async fn detect(
         &self,
         embedding: Float32Array,
         image: JsValue,
     ) -> Result<JsValue, JsError> {
-        let image = image_from_js(&image, "image")?;
+        let image = image_from_js(image, "image")?;
         let d = self
             .detector
             .detect(&embedding.to_vec(), &image)
             .await
             .map_err(error)?;
-        detection_to_js(&d)
+        let record = d.record();
+        let out = to_js(&record)?;
+        // A typed array rather than a plain one: what the page draws from and posts around.
+        js_sys::Reflect::set(
+            &out,
+            &"heatmap".into(),
+            &Float32Array::from(record.heatmap.as_slice()),
+        )
+        .map_err(|_| error("cannot build the result"))?;
+        Ok(out)
     }
 }
 
-fn detection_to_js(d: &Detection) -> Result<JsValue, JsError> {
-    let o = Object::new();
-    let set = |k: &str, v: JsValue| {
-        Reflect::set(&o, &k.into(), &v).map_err(|_| error("cannot build the result"))
-    };
-    set("x", d.point.x.into())?;
-    set("y", d.point.y.into())?;
-    set("score", d.score.into())?;
-    set("heatmap", Float32Array::from(d.overlay().as_slice()).into())?;
-    set("width", (d.heatmap.width() as u32).into())?;
-    set("height", (d.heatmap.height() as u32).into())?;
-    set("imageWidth", (d.letterbox.source.0 as u32).into())?;
-    set("imageHeight", (d.letterbox.source.1 as u32).into())?;
-    Ok(o.into())
+/// One annotation `{image, x, y}`: the image stays a JS value until [`image_from_js`] reads it.
+#[derive(Deserialize)]
+struct AnnotationJs {
+    #[serde(with = "serde_wasm_bindgen::preserve")]
+    image: JsValue,
+    x: f64,
+    y: f64,
 }
 
 /// Parses a calibration. `format`: `"auto"` (told apart by content), `"tack"` (our JSON),
@@ -259,72 +254,45 @@ pub fn parse_cameras(
     format: &str,
     #[wasm_bindgen(js_name = imagesText)] images_text: Option<String>,
 ) -> Result<JsValue, JsError> {
-    let no_sizes = |_: &str| None;
-    let is_colmap = format == "colmap"
-        || (format == "auto" && io::detect_format(text) == Some(io::Format::Colmap));
-    if is_colmap && images_text.is_none() {
-        return Err(error(
-            "a COLMAP model is two files: pass images.txt as the third argument",
-        ));
-    }
-    let colmap = || {
-        let images = images_text.as_deref().unwrap_or_default();
-        io::parse_colmap("cameras.txt", text, "images.txt", images)
+    let format: Option<CalibrationFormat> = match format {
+        "auto" => None,
+        name => Some(from_js(
+            JsValue::from_str(name),
+            "format (\"auto\", \"tack\", \"transforms\" or \"colmap\")",
+        )?),
     };
-    let calibration = match format {
-        "tack" => io::parse_tack_json("calibration", text),
-        "transforms" => io::parse_transforms("transforms.json", text, &no_sizes),
-        "colmap" => colmap(),
-        "auto" => match io::detect_format(text) {
-            Some(io::Format::Colmap) => colmap(),
-            Some(_) => io::parse_json("calibration", text, &no_sizes),
-            None => {
-                return Err(error(
-                    "calibration: not tack JSON, transforms.json or a COLMAP text model",
-                ));
-            }
-        },
-        other => {
-            return Err(error(format!(
-                "format must be \"auto\", \"tack\", \"transforms\" or \"colmap\", not {other:?}"
-            )));
+    let calibration =
+        crate::calibration::parse_text(text, format, images_text.as_deref()).map_err(error)?;
+    let record = calibration.to_record();
+    to_js(&CalibrationRecord {
+        warnings: calibration.warnings,
+        ..record
+    })
+}
+
+/// The calibration of a [`parse_cameras`] result, or of its `cameras` array.
+fn calibration_from_js(cameras: JsValue) -> Result<Calibration, JsError> {
+    let record = if js_sys::Array::is_array(&cameras) {
+        CalibrationRecord {
+            cameras: from_js::<Vec<CameraRecord>>(cameras, "cameras")?,
+            warnings: Vec::new(),
         }
-    }
-    .map_err(error)?;
-    calibration_to_js(&calibration)
-}
-
-fn calibration_to_js(calibration: &Calibration) -> Result<JsValue, JsError> {
-    let mut value: serde_json::Value =
-        serde_json::from_str(&io::to_tack_json(calibration)).map_err(error)?;
-    value["warnings"] = calibration.warnings.clone().into();
-    value
-        .serialize(&serde_wasm_bindgen::Serializer::json_compatible())
-        .map_err(error)
-}
-
-/// The cameras of a [`parse_cameras`] result (or its `cameras` array).
-fn cameras_from_js(cameras: &JsValue) -> Result<Vec<Camera>, JsError> {
-    let list = if Array::is_array(cameras) {
-        cameras.clone()
     } else {
-        get(cameras, "cameras")?
+        from_js(cameras, "cameras")?
     };
-    let value: serde_json::Value =
-        serde_wasm_bindgen::from_value(list).map_err(|e| error(format!("cameras: {e}")))?;
-    let text = serde_json::json!({ "cameras": value }).to_string();
-    let calibration = io::parse_tack_json("cameras", &text).map_err(error)?;
-    Ok(calibration.cameras.into_iter().map(|c| c.camera).collect())
+    Calibration::from_record("cameras", record).map_err(error)
 }
 
-#[derive(Serialize)]
-#[serde(rename_all = "camelCase")]
-struct TriangulatedJs {
-    point: [f64; 3],
-    cameras_used: Vec<usize>,
-    score: f64,
-    reprojected: Vec<Option<[f64; 2]>>,
-    reprojection_px: Vec<Option<f64>>,
+/// Pairs images `[{name, width, height}]` with the cameras of a [`parse_cameras`] result by the
+/// rule `tack detect` uses (an exact file name, then the stem, else in order when no name agrees
+/// and the counts do). Returns `{cameras: [index or null per image], byOrder}`; a camera claimed
+/// by two images, or calibrated for another size than its image, is an error.
+#[wasm_bindgen(js_name = matchCameras)]
+pub fn match_cameras_js(images: JsValue, cameras: JsValue) -> Result<JsValue, JsError> {
+    let images: Vec<ImageInfo> = from_js(images, "images (an array of {name, width, height})")?;
+    let calibration = calibration_from_js(cameras)?;
+    let matched = match_cameras(&calibration, &images).map_err(error)?;
+    to_js(&matched)
 }
 
 /// Triangulates one keypoint from `detections` (as [`Model::detect`] returns them; `null` for an
@@ -334,76 +302,41 @@ struct TriangulatedJs {
 /// had no detection or sees the point from behind.
 #[wasm_bindgen]
 pub fn triangulate(detections: JsValue, cameras: JsValue) -> Result<JsValue, JsError> {
-    if !Array::is_array(&detections) {
-        return Err(error("detections must be an array"));
-    }
-    let detections = Array::from(&detections);
-    let cameras = cameras_from_js(&cameras)?;
-    if detections.length() as usize != cameras.len() {
+    let detections: Vec<Option<DetectionRecord>> = from_js(
+        detections,
+        "detections (an array of Model.detect results or null)",
+    )?;
+    let calibration = calibration_from_js(cameras)?;
+    let cameras: Vec<&Camera> = calibration.cameras.iter().map(|c| &c.camera).collect();
+    if detections.len() != cameras.len() {
         return Err(error(format!(
             "{} detections for {} cameras: give one per camera (null where there is none)",
-            detections.length(),
+            detections.len(),
             cameras.len()
         )));
     }
-    let mut kept = Vec::new();
-    for (i, (d, camera)) in detections.iter().zip(&cameras).enumerate() {
-        if d.is_null() || d.is_undefined() {
-            continue;
-        }
-        let what = format!("detection {i}");
-        let whole = |k: &str| -> Result<usize, JsError> {
-            let v = number(&d, k, &what)?;
-            (v.fract() == 0.0 && v >= 1.0)
-                .then_some(v as usize)
-                .ok_or_else(|| error(format!("{what}: {k:?} must be a positive whole number")))
-        };
-        let (w, h) = (whole("width")?, whole("height")?);
-        let (iw, ih) = (whole("imageWidth")?, whole("imageHeight")?);
-        if (iw, ih) != (camera.width as usize, camera.height as usize) {
-            return Err(error(format!(
-                "{what}: the image is {iw}×{ih} but camera {i} is calibrated for {}×{}",
-                camera.width, camera.height
-            )));
-        }
-        let map = get(&d, "heatmap")?;
-        if !map.is_instance_of::<Float32Array>() {
-            return Err(error(format!("{what}: \"heatmap\" must be a Float32Array")));
-        }
-        // The overlay is exp(p − max p); its log is the logits up to a constant, which the
-        // triangulation's score ignores.
-        let logits: Vec<f32> = Float32Array::from(map)
-            .to_vec()
-            .iter()
-            .map(|v| v.max(1e-30).ln())
-            .collect();
-        let heatmap = Heatmap::new(w, h, logits).map_err(|e| error(format!("{what}: {e}")))?;
-        let point = Point2::new(number(&d, "x", &what)?, number(&d, "y", &what)?);
-        kept.push((i, heatmap, point));
-    }
-    let views: Vec<CameraDetection<'_>> = kept
+    let parts = detections
         .iter()
-        .map(|(i, heatmap, point)| CameraDetection {
-            camera: &cameras[*i],
-            heatmap,
-            point: *point,
+        .zip(&cameras)
+        .enumerate()
+        .map(|(i, (d, camera))| {
+            d.as_ref()
+                .map(|d| d.parts_in(camera))
+                .transpose()
+                .map_err(|e| error(format!("detection {i}: {e}")))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let views: Vec<Option<CameraDetection<'_>>> = parts
+        .iter()
+        .zip(&cameras)
+        .map(|(p, camera)| {
+            p.as_ref().map(|(point, heatmap)| CameraDetection {
+                camera,
+                heatmap,
+                point: *point,
+            })
         })
         .collect();
     let t = triangulate_detections(&views, &TriangulationConfig::default()).map_err(error)?;
-    let mut reprojected = vec![None; cameras.len()];
-    let mut reprojection_px = vec![None; cameras.len()];
-    for (k, (i, _, _)) in kept.iter().enumerate() {
-        reprojected[*i] = t.reprojected[k].map(|p| [p.x, p.y]);
-        reprojection_px[*i] = t.reprojection_px[k];
-    }
-    let result = TriangulatedJs {
-        point: [t.point.x, t.point.y, t.point.z],
-        cameras_used: t.cameras_used.iter().map(|&k| kept[k].0).collect(),
-        score: t.score,
-        reprojected,
-        reprojection_px,
-    };
-    result
-        .serialize(&serde_wasm_bindgen::Serializer::json_compatible())
-        .map_err(error)
+    to_js(&t)
 }

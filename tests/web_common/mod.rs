@@ -3,11 +3,11 @@
 //! triangulating, and every bad input coming back as a JS `Error` that leaves the module usable.
 
 use js_sys::{Array, Float32Array, Reflect, Uint8Array};
+use tack::calibration::to_tack_json;
 use tack::data::scene::{Scene, scene};
-use tack::io::to_tack_json;
 use tack::model::TackConfig;
 use tack::model::weights::{WeightsMeta, to_bytes};
-use tack::web::{Model, parse_cameras, triangulate};
+use tack::web::{Model, match_cameras_js, parse_cameras, triangulate};
 use wasm_bindgen::{JsCast, JsError, JsValue};
 
 /// A small random network's weights (the API does not care what the weights learned).
@@ -176,6 +176,43 @@ pub fn triangulates_the_sample_keypoint() {
     assert!(used.len() >= 2 && !used.contains(&2.0), "{used:?}");
 }
 
+/// The page matches cameras through this call, `tack detect` through the same Rust function:
+/// an exact name wins over a stem match earlier in the file (tests/cli.rs checks the CLI).
+pub fn cameras_match_by_exact_name_first() {
+    let task = sample();
+    let mut calibration = task.calibration.clone();
+    for c in &mut calibration.cameras {
+        c.name = format!("{}.png", c.name);
+    }
+    let mut decoy = calibration.cameras[1].clone();
+    decoy.name = "view0.jpg".into();
+    calibration.cameras.insert(0, decoy);
+    let cameras = parse_cameras(&to_tack_json(&calibration), "tack", None)
+        .map_err(JsValue::from)
+        .unwrap();
+    let images = Array::new();
+    for i in 0..4 {
+        let o = js_sys::Object::new();
+        set(&o, "name", format!("view{i}.png").into());
+        set(&o, "width", 160.into());
+        set(&o, "height", 120.into());
+        images.push(&o);
+    }
+    let m = match_cameras_js(images.clone().into(), cameras.clone())
+        .map_err(JsValue::from)
+        .unwrap();
+    let found: Vec<f64> = Array::from(&field(&m, "cameras"))
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert_eq!(found, [1.0, 2.0, 3.0, 4.0]);
+    assert_eq!(field(&m, "byOrder").as_bool(), Some(false));
+    // One camera for two images is refused, with both names.
+    let twice = Array::of2(&images.get(0), &images.get(0));
+    let e = match_cameras_js(twice.into(), cameras).err().unwrap();
+    assert!(message(e).contains("matches two images"));
+}
+
 pub async fn bad_input_is_an_error_and_the_module_lives_on() {
     let model = model().await;
     let task = sample();
@@ -196,7 +233,18 @@ pub async fn bad_input_is_an_error_and_the_module_lives_on() {
     let m = message(e);
     assert!(m.contains("CPU build") || m.starts_with("WebGPU"), "{m}");
     let e = model.embed(JsValue::from(3)).await.err().unwrap();
-    assert!(message(e).contains("must be an array"));
+    let m = message(e);
+    assert!(
+        m.starts_with("annotations (an array of {image, x, y})"),
+        "{m}"
+    );
+    let e = model
+        .embed(Array::of1(&annotation(JsValue::from("cat.png"), 1.0, 1.0)).into())
+        .await
+        .err()
+        .unwrap();
+    let m = message(e);
+    assert!(m.contains("annotation 0") && m.contains("ImageData"), "{m}");
     let outside = Array::of1(&annotation(image_data(&task, 0), 500.0, 10.0));
     let e = model.embed(outside.into()).await.err().unwrap();
     assert!(
@@ -224,7 +272,13 @@ pub async fn bad_input_is_an_error_and_the_module_lives_on() {
         .unwrap();
     assert!(message(e).contains("calibration"));
     let e = parse_cameras("hello", "auto", None).err().unwrap();
-    assert!(message(e).contains("not tack JSON"));
+    assert!(message(e).contains("not a calibration tack reads"));
+    let e = parse_cameras("{}", "yaml", None).err().unwrap();
+    assert!(message(e).starts_with("format (\"auto\""), "{}", "yaml");
+    let e = parse_cameras("1 PINHOLE 640 480 1 1 1 1\n", "colmap", None)
+        .err()
+        .unwrap();
+    assert!(message(e).contains("images.txt is missing"));
     let e = triangulate(Array::of1(&JsValue::NULL).into(), sample_cameras(&task))
         .err()
         .unwrap();

@@ -7,18 +7,19 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use image::{Rgb, RgbImage as Picture};
 use serde::Serialize;
 
-use tack::data::preview::{PREDICTION, PREDICTION_MARK, TARGET_MARK, draw_cross};
+use tack::calibration::Calibration;
 use tack::detect::{
-    Annotation, CameraDetection, Detection, Detector, RgbImage, triangulate_detections,
+    Annotation, CameraDetection, CameraMatch, Detection, Detector, ImageInfo, PlanarRgb,
+    Triangulation, match_cameras, triangulate_detections,
 };
-use tack::geometry::TriangulationConfig;
-use tack::io::Calibration;
+use tack::figure::{
+    PREDICTION, PREDICTION_MARK, REPROJECTION_MARK, TARGET_MARK, blend_heatmap, draw_cross, picture,
+};
 
-use super::backend::{BackendArg, device};
-use super::{Triangulated, calibration_at, triangulation_config};
+use crate::backend::{BackendArg, device};
+use crate::triangulate::{RayArgs, calibration_at};
 
 /// The shipped weights, so that `tack detect` works from any folder without a path.
 const SHIPPED_WEIGHTS: &[u8] = include_bytes!("../../../weights/tack.tack");
@@ -41,12 +42,8 @@ pub struct DetectArgs {
     /// counts agree.
     #[arg(long)]
     cameras: Option<PathBuf>,
-    /// Reprojection error (pixels) under which a camera agrees with the point.
-    #[arg(long, default_value_t = TriangulationConfig::default().inlier_threshold_px)]
-    inlier_px: f64,
-    /// Rays closer to parallel than this many degrees do not define a point.
-    #[arg(long, default_value_t = TriangulationConfig::default().min_ray_angle_deg)]
-    min_angle_deg: f64,
+    #[command(flatten)]
+    rays: RayArgs,
     /// Write a PNG per image into this folder: heatmap (red overlay), detection (red cross),
     /// annotation (blue), triangulated point reprojected (green).
     #[arg(long)]
@@ -85,9 +82,9 @@ struct Output {
     /// The task embedding (mean over the annotations).
     embedding: Vec<f32>,
     detections: Vec<DetectionOut>,
-    /// Present with `--cameras`.
+    /// Present with `--cameras`: per-view lists follow `detections`.
     #[serde(skip_serializing_if = "Option::is_none")]
-    triangulation: Option<Triangulated>,
+    triangulation: Option<Triangulation<String>>,
     timing_ms: Timing,
 }
 
@@ -116,22 +113,22 @@ fn milliseconds(since: Instant) -> f64 {
     since.elapsed().as_secs_f64() * 1e3
 }
 
-fn read_image(path: &Path) -> Result<RgbImage> {
+fn read_image(path: &Path) -> Result<PlanarRgb> {
     let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
-    RgbImage::decode(&bytes).with_context(|| format!("{}", path.display()))
+    PlanarRgb::decode(&bytes).with_context(|| format!("{}", path.display()))
 }
 
 /// Runs `tack detect`.
 pub fn run(args: &DetectArgs) -> Result<()> {
-    let config = triangulation_config(args.inlier_px, args.min_angle_deg)?;
+    let config = args.rays.config()?;
     // Everything that can be wrong with the input is found before the network runs.
-    let images: Vec<RgbImage> = args
+    let images: Vec<PlanarRgb> = args
         .images
         .iter()
         .map(|p| read_image(p))
         .collect::<Result<_>>()?;
     // An annotated image that is also searched is decoded once.
-    let annotated: Vec<Cow<'_, RgbImage>> = args
+    let annotated: Vec<Cow<'_, PlanarRgb>> = args
         .annotations
         .iter()
         .map(|a| match args.images.iter().position(|p| *p == a.image) {
@@ -140,7 +137,7 @@ pub fn run(args: &DetectArgs) -> Result<()> {
         })
         .collect::<Result<_>>()?;
     let cameras = match &args.cameras {
-        Some(path) => Some(match_cameras(path, &args.images, &images)?),
+        Some(path) => Some(match_images(path, &args.images, &images)?),
         None => None,
     };
 
@@ -175,19 +172,26 @@ pub fn run(args: &DetectArgs) -> Result<()> {
     let embed = milliseconds(start);
 
     let start = Instant::now();
-    let detections: Vec<Detection> = images
-        .iter()
-        .zip(&args.images)
-        .map(|(image, path)| {
-            futures_lite::future::block_on(detector.detect(&embedding, image))
-                .with_context(|| format!("{}", path.display()))
-        })
-        .collect::<Result<_>>()?;
+    let all: Vec<&PlanarRgb> = images.iter().collect();
+    let detections = futures_lite::future::block_on(detector.detect_many(&embedding, &all))?;
     let detect_per_view = milliseconds(start) / images.len() as f64;
 
     let triangulation = match &cameras {
         Some((calibration, matched)) => {
-            Some(triangulate(calibration, matched, &detections, &config)?)
+            let views: Vec<Option<CameraDetection<'_>>> = matched
+                .cameras
+                .iter()
+                .zip(&detections)
+                .map(|(c, d)| {
+                    c.map(|c| CameraDetection {
+                        camera: &calibration.cameras[c].camera,
+                        heatmap: &d.heatmap,
+                        point: d.point,
+                    })
+                })
+                .collect();
+            let t = triangulate_detections(&views, &config).context("cannot triangulate")?;
+            Some(t.named(|i| camera_name(calibration, matched, i)))
         }
         None => None,
     };
@@ -209,10 +213,10 @@ pub fn run(args: &DetectArgs) -> Result<()> {
                 height: images[i].height(),
                 camera: cameras
                     .as_ref()
-                    .map(|(c, matched)| c.cameras[matched[i]].name.clone()),
+                    .map(|(c, matched)| camera_name(c, matched, i)),
             })
             .collect(),
-        triangulation: triangulation.map(|(t, _)| t),
+        triangulation,
         timing_ms: Timing {
             load,
             embed,
@@ -239,29 +243,40 @@ fn annotation_error(e: tack::detect::DetectError, annotations: &[AnnotationArg])
     }
 }
 
-/// The calibration and, per image, the index of its camera (whose size must be the image's).
-fn match_cameras(
+/// The name of image `i`'s camera (every image has one: [`match_images`] makes sure).
+fn camera_name(calibration: &Calibration, matched: &CameraMatch, i: usize) -> String {
+    matched.cameras[i].map_or_else(String::new, |c| calibration.cameras[c].name.clone())
+}
+
+/// The calibration and its cameras paired with the images ([`match_cameras`]'s rule, as the
+/// page's); on the command line every image must find its camera.
+fn match_images(
     path: &Path,
     paths: &[PathBuf],
-    images: &[RgbImage],
-) -> Result<(Calibration, Vec<usize>)> {
+    images: &[PlanarRgb],
+) -> Result<(Calibration, CameraMatch)> {
     let calibration = calibration_at(path)?;
-    let by_name: Vec<Option<usize>> = paths
+    let infos: Vec<ImageInfo> = paths
         .iter()
-        .map(|p| calibration.for_image(&p.display().to_string()))
+        .zip(images)
+        .map(|(p, image)| ImageInfo {
+            name: p.display().to_string(),
+            width: image.width() as u32,
+            height: image.height() as u32,
+        })
         .collect();
-    let matched: Vec<usize> = if by_name.iter().all(Option::is_some) {
-        by_name.into_iter().flatten().collect()
-    } else if by_name.iter().all(Option::is_none) && calibration.cameras.len() == paths.len() {
+    let matched =
+        match_cameras(&calibration, &infos).with_context(|| format!("{}", path.display()))?;
+    if matched.by_order {
         eprintln!(
             "tack: warning: no camera of {} is named like an image; pairing them in order",
             path.display()
         );
-        (0..paths.len()).collect()
-    } else {
+    }
+    if matched.matched() < paths.len() {
         let missing: Vec<String> = paths
             .iter()
-            .zip(&by_name)
+            .zip(&matched.cameras)
             .filter(|(_, m)| m.is_none())
             .map(|(p, _)| p.display().to_string())
             .collect();
@@ -276,86 +291,38 @@ fn match_cameras(
             missing.join(", "),
             names.join(", ")
         );
-    };
-    for (i, &c) in matched.iter().enumerate() {
-        if matched[..i].contains(&c) {
-            bail!(
-                "{}: camera {:?} matches two images",
-                path.display(),
-                calibration.cameras[c].name
-            );
-        }
-        let camera = &calibration.cameras[c];
-        let (w, h) = (images[i].width(), images[i].height());
-        if (camera.camera.width as usize, camera.camera.height as usize) != (w, h) {
-            bail!(
-                "{}: camera {:?} is {}×{} but {} is {w}×{h}",
-                path.display(),
-                camera.name,
-                camera.camera.width,
-                camera.camera.height,
-                paths[i].display()
-            );
-        }
     }
-    if matched.len() < 2 {
+    if matched.matched() < 2 {
         bail!("triangulation needs at least two calibrated images");
     }
     Ok((calibration, matched))
 }
 
-/// The paper's robust triangulation over the detections, and the reprojected point per image.
-fn triangulate(
-    calibration: &Calibration,
-    matched: &[usize],
-    detections: &[Detection],
-    config: &TriangulationConfig,
-) -> Result<(Triangulated, Vec<Option<nalgebra::Point2<f64>>>)> {
-    let views: Vec<CameraDetection<'_>> = matched
-        .iter()
-        .zip(detections)
-        .map(|(&c, d)| CameraDetection {
-            camera: &calibration.cameras[c].camera,
-            heatmap: &d.heatmap,
-            point: d.point,
-        })
-        .collect();
-    let t = triangulate_detections(&views, config).context("cannot triangulate")?;
-    let name = |i: usize| calibration.cameras[matched[i]].name.clone();
-    Ok((
-        Triangulated {
-            point: [t.point.x, t.point.y, t.point.z],
-            cameras_used: t.cameras_used.iter().map(|&i| name(i)).collect(),
-            reprojection_px: (0..matched.len())
-                .map(|i| (name(i), t.reprojection_px[i]))
-                .collect(),
-        },
-        t.reprojected,
-    ))
-}
-
 fn write_overlays(
     dir: &Path,
     args: &DetectArgs,
-    images: &[RgbImage],
+    images: &[PlanarRgb],
     detections: &[Detection],
-    triangulation: Option<&(Triangulated, Vec<Option<nalgebra::Point2<f64>>>)>,
+    triangulation: Option<&Triangulation<String>>,
 ) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
     for (i, (image, detection)) in images.iter().zip(detections).enumerate() {
-        let mut picture = overlay(image, detection);
+        let (w, h) = (image.width() as u32, image.height() as u32);
+        let mut img = picture(w, h, image.planar());
+        let size = (detection.heatmap.width(), detection.heatmap.height());
+        blend_heatmap(&mut img, &detection.overlay(), size, PREDICTION);
         for a in args
             .annotations
             .iter()
             .filter(|a| a.image == args.images[i])
         {
-            draw_cross(&mut picture, a.x, a.y, TARGET_MARK);
+            draw_cross(&mut img, a.x, a.y, TARGET_MARK);
         }
-        if let Some(Some(p)) = triangulation.map(|(_, reprojected)| reprojected[i]) {
-            draw_cross(&mut picture, p.x, p.y, [40, 220, 80]);
+        if let Some([x, y]) = triangulation.and_then(|t| t.reprojected[i]) {
+            draw_cross(&mut img, x, y, REPROJECTION_MARK);
         }
         draw_cross(
-            &mut picture,
+            &mut img,
             detection.point.x,
             detection.point.y,
             PREDICTION_MARK,
@@ -365,32 +332,12 @@ fn write_overlays(
             .map_or_else(|| format!("image{i}"), |s| s.to_string_lossy().into_owned());
         let path = dir.join(format!("{i:02}-{stem}.png"));
         let mut png = Vec::new();
-        picture.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
+        img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
         tack::io::atomic::write_atomically(&path, &png)
             .with_context(|| format!("{}: cannot write", path.display()))?;
     }
     eprintln!("tack: wrote {} overlays to {}", images.len(), dir.display());
     Ok(())
-}
-
-/// The image with the detection's heatmap (peak scaled to 1) blended in red, the heatmap
-/// stretched over the whole image as [`Detection::heatmap`] lines up with it.
-fn overlay(image: &RgbImage, detection: &Detection) -> Picture {
-    let (w, h) = (image.width(), image.height());
-    let heat = detection.overlay();
-    let (hw, hh) = (detection.heatmap.width(), detection.heatmap.height());
-    let plane = image.planar();
-    Picture::from_fn(w as u32, h as u32, |x, y| {
-        let (x, y) = (x as usize, y as usize);
-        let hx = ((x * hw) / w).min(hw - 1);
-        let hy = ((y * hh) / h).min(hh - 1);
-        let t = 0.6 * heat[hy * hw + hx];
-        let i = y * w + x;
-        Rgb(std::array::from_fn(|c| {
-            let v = plane[c * w * h + i] * (1.0 - t) + PREDICTION[c] * t;
-            (v.clamp(0.0, 1.0) * 255.0).round() as u8
-        }))
-    })
 }
 
 #[cfg(test)]

@@ -6,39 +6,26 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 
 use tack::data::source::DataSource;
+use tack::detect::Detector;
 use tack::eval::{ErrorStats, detection_grid, evaluate};
 use tack::model::weights;
 
 use crate::backend::{BackendArg, device};
 
-/// Options of `tack eval`.
+/// Options of `tack eval`. The data options are `tack train`'s, but on the held-out shoes
+/// unless `--split train` is given.
 #[derive(Args)]
+#[command(mut_arg("split", |a| a.default_value("eval")))]
 pub struct EvalArgs {
     /// Weights file (.tack).
     #[arg(long)]
     weights: PathBuf,
-    /// Procedural shoes: eval (held out) or train.
-    #[arg(long, default_value = "eval")]
-    split: String,
-    /// Evaluate on real meshes instead: a folder with one sub-folder (e.g. NAME/meshes/model.obj)
-    /// or mesh file per object.
-    #[arg(long)]
-    meshes: Option<PathBuf>,
     /// Number of tasks.
     #[arg(long, default_value_t = 500)]
     tasks: usize,
     /// Annotated views per task (L).
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = DataSource::default().conditioning_views)]
     annotations: usize,
-    /// Move keypoints off the surface by N(0, σ²) per axis, metres.
-    #[arg(long)]
-    off_surface: Option<f64>,
-    /// σ of each view's orientation noise (paper: 0.2); the shipped numbers use the default.
-    #[arg(long, default_value_t = DataSource::default().orientation_sigma)]
-    orientation_sigma: f64,
-    /// Largest in-plane rotation of a view, degrees (paper: 180).
-    #[arg(long, default_value_t = DataSource::default().max_roll_deg)]
-    max_roll: f64,
     /// Print one JSON object on stdout instead of the table.
     #[arg(long)]
     json: bool,
@@ -51,6 +38,8 @@ pub struct EvalArgs {
     /// Compute backend.
     #[arg(long, value_enum, default_value_t = BackendArg::Flex)]
     backend: BackendArg,
+    #[command(flatten)]
+    data: DataSource,
 }
 
 /// Runs `tack eval`.
@@ -63,15 +52,12 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let device = device(args.backend)?;
     let (model, config, meta) = weights::from_bytes(&bytes, &device)
         .with_context(|| format!("{}", args.weights.display()))?;
+    let steps = meta.steps;
+    let detector = Detector::new(model, config, meta, device, args.backend.name());
     let source = DataSource {
-        split: args.split.clone(),
-        meshes: args.meshes.clone(),
-        off_surface: args.off_surface,
         conditioning_views: args.annotations,
         validation_views: 1,
-        orientation_sigma: args.orientation_sigma,
-        max_roll_deg: args.max_roll,
-        ..DataSource::default()
+        ..args.data.clone()
     };
     let (sampler, description) = crate::sampler_of(&source)?;
     let bar = indicatif::ProgressBar::new(args.tasks as u64).with_style(
@@ -80,12 +66,10 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     );
     let mut shown = Vec::new();
     let report = evaluate(
-        &model,
-        &config,
+        &detector,
         &sampler,
         args.tasks,
         args.annotations,
-        &device,
         &mut |i, task, dets| {
             if i < args.figure_tasks {
                 shown.push((task.clone(), dets.to_vec()));
@@ -97,14 +81,14 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let figure = args.figure.clone().unwrap_or_else(|| {
         PathBuf::from(format!(
             "eval-{}.png",
-            if args.meshes.is_some() {
+            if args.data.meshes.is_some() {
                 "meshes"
             } else {
-                &args.split
+                args.data.split.name()
             }
         ))
     });
-    detection_grid(&shown, &config, 2)
+    detection_grid(&shown, 2)
         .save(&figure)
         .with_context(|| format!("{}: cannot write", figure.display()))?;
     if args.json {
@@ -113,7 +97,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         println!(
             "{} ({} steps) on {description}: {} tasks, L = {}, pixels of {}×{}",
             args.weights.display(),
-            meta.steps,
+            steps,
             report.tasks,
             report.annotations,
             report.frame.0,

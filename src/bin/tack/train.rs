@@ -10,8 +10,32 @@ use tack::model::TackConfig;
 use tack::train::run::{Start, read_config, train};
 use tack::train::{LossWeights, TrainConfig};
 
-use crate::SourceArgs;
+use tack::data::source::DataSource;
+
 use crate::backend::{BackendArg, device};
+
+/// The model presets of `--preset`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum Preset {
+    /// The paper's network: base 32, 5 stages, 160×120.
+    Paper,
+    /// Base 16, 4 stages, channels capped at 128, 160×120.
+    Compact,
+    /// Base 8, 4 stages, channels capped at 128, 80×60.
+    Small,
+}
+
+/// The loss terms of `--losses`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+enum Losses {
+    /// L_adapt + L_auto-enc (the paper).
+    #[value(name = "adapt+autoenc")]
+    Both,
+    /// L_adapt only.
+    Adapt,
+    /// L_auto-enc only.
+    Autoenc,
+}
 
 /// Options of `tack train`. Unset options keep the value of `--config` (or its default).
 #[derive(Args)]
@@ -26,10 +50,9 @@ pub struct TrainArgs {
     /// Start from this training config (JSON, as written to config.json).
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Model preset: paper (base 32, 5 stages, 160×120), compact (base 16, 4 stages, cap 128,
-    /// 160×120) or small (the default: base 8, 4 stages, cap 128, 80×60).
-    #[arg(long)]
-    preset: Option<String>,
+    /// Model preset (default small).
+    #[arg(long, value_enum)]
+    preset: Option<Preset>,
     /// Model input width.
     #[arg(long)]
     width: Option<usize>,
@@ -74,9 +97,9 @@ pub struct TrainArgs {
     /// (--width/--height may change: the layers do not depend on the input size).
     #[arg(long)]
     init: Option<PathBuf>,
-    /// Loss terms: adapt+autoenc (paper), adapt or autoenc.
-    #[arg(long)]
-    losses: Option<String>,
+    /// Loss terms (default adapt+autoenc, the paper's).
+    #[arg(long, value_enum)]
+    losses: Option<Losses>,
     /// Stop after this many steps of the run are done (resume later to finish).
     #[arg(long)]
     stop_at: Option<u64>,
@@ -84,7 +107,7 @@ pub struct TrainArgs {
     #[arg(long, value_enum, default_value_t = BackendArg::Flex)]
     backend: BackendArg,
     #[command(flatten)]
-    source: SourceArgs,
+    data: DataSource,
 }
 
 impl TrainArgs {
@@ -107,10 +130,15 @@ impl TrainArgs {
             || self.data_seed.is_some()
             || self.losses.is_some()
             || self.init.is_some()
-            || self.source.given()
+            || self.data_given()
     }
 
-    /// The config: `--config` or the compact preset, with the given options applied.
+    /// Whether any data option differs from its default.
+    fn data_given(&self) -> bool {
+        self.data != DataSource::default()
+    }
+
+    /// The config: `--config` or the small preset, with the given options applied.
     fn config(&self) -> Result<TrainConfig> {
         let mut c = match &self.config {
             Some(path) => {
@@ -129,12 +157,11 @@ impl TrainArgs {
             c.model = config;
             c.init_from = Some(path.clone());
         }
-        if let Some(p) = &self.preset {
-            c.model = match p.as_str() {
-                "paper" => TackConfig::paper(),
-                "compact" => TackConfig::compact(),
-                "small" => TackConfig::small(),
-                other => bail!("--preset must be paper, compact or small, not {other:?}"),
+        if let Some(p) = self.preset {
+            c.model = match p {
+                Preset::Paper => TackConfig::paper(),
+                Preset::Compact => TackConfig::compact(),
+                Preset::Small => TackConfig::small(),
             };
         }
         let m = &mut c.model;
@@ -151,19 +178,20 @@ impl TrainArgs {
         c.keep_checkpoints = self.keep.unwrap_or(c.keep_checkpoints);
         c.init_seed = self.init_seed.unwrap_or(c.init_seed);
         c.data_seed = self.data_seed.unwrap_or(c.data_seed);
-        if let Some(l) = &self.losses {
+        if let Some(l) = self.losses {
             let d = LossWeights::default();
-            c.loss = match l.as_str() {
-                "adapt+autoenc" => d,
-                "adapt" => LossWeights { autoenc: 0.0, ..d },
-                "autoenc" => LossWeights { adapt: 0.0, ..d },
-                other => bail!("--losses must be adapt+autoenc, adapt or autoenc, not {other:?}"),
+            c.loss = match l {
+                Losses::Both => d,
+                Losses::Adapt => LossWeights { autoenc: 0.0, ..d },
+                Losses::Autoenc => LossWeights { adapt: 0.0, ..d },
             };
         }
-        if self.source.given() || self.config.is_none() {
-            let views = (c.data.conditioning_views, c.data.validation_views);
-            c.data = self.source.source();
-            (c.data.conditioning_views, c.data.validation_views) = views;
+        if self.data_given() || self.config.is_none() {
+            c.data = DataSource {
+                conditioning_views: c.data.conditioning_views,
+                validation_views: c.data.validation_views,
+                ..self.data.clone()
+            };
         }
         c.validate()?;
         Ok(c)
@@ -200,7 +228,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         config.model.max_channels,
         config.batch_tasks,
         config.steps,
-        config.data.split
+        config.data.split.name()
     );
     let bar = indicatif::ProgressBar::new(end).with_style(
         indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}  ETA {eta}")

@@ -50,6 +50,11 @@ impl Letterbox {
         )
     }
 
+    /// A length in source pixels (a σ, a radius) in model pixels, by the horizontal scale.
+    pub fn length_to_model(&self, length: f32) -> f32 {
+        length * self.scale().0 as f32
+    }
+
     /// A source pixel position in model pixels.
     pub fn to_model(&self, p: Point2<f64>) -> Point2<f64> {
         let (sx, sy) = self.scale();

@@ -19,77 +19,118 @@ use crate::geometry::camera::{Camera, Intrinsics};
 /// Rotation tolerance: our files are written with full precision.
 const RIGID_TOLERANCE: f64 = 1e-6;
 
-#[derive(Serialize, Deserialize)]
+/// tack's calibration JSON as data: what the file holds, and what the browser API hands to and
+/// takes back from JavaScript (there with the parser's `warnings`), so neither side goes through
+/// JSON text.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct File {
-    cameras: Vec<Entry>,
+pub struct CalibrationRecord {
+    /// The cameras, in file order.
+    pub cameras: Vec<CameraRecord>,
+    /// What the parser read but does not use; never required on input.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub warnings: Vec<String>,
 }
 
-#[derive(Serialize, Deserialize)]
+/// One camera of [`CalibrationRecord`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct Entry {
-    name: String,
-    width: u32,
-    height: u32,
-    fx: f64,
-    fy: f64,
-    cx: f64,
-    cy: f64,
-    world_from_camera: [[f64; 4]; 4],
+pub struct CameraRecord {
+    /// The name images and observations refer to it by.
+    pub name: String,
+    /// Image width, pixels.
+    pub width: u32,
+    /// Image height, pixels.
+    pub height: u32,
+    /// Focal length along x, pixels.
+    pub fx: f64,
+    /// Focal length along y, pixels.
+    pub fy: f64,
+    /// Principal point x, pixels (pixel centres at integers).
+    pub cx: f64,
+    /// Principal point y, pixels.
+    pub cy: f64,
+    /// The rigid transform from OpenCV camera axes to the world, row-major.
+    pub world_from_camera: [[f64; 4]; 4],
 }
 
 /// Parses tack's calibration JSON; `file` names the source in errors.
 pub fn parse_tack_json(file: &str, text: &str) -> Result<Calibration, CalibError> {
-    let parsed: File = serde_json::from_str(text).map_err(|e| CalibError::json(file, &e))?;
-    if parsed.cameras.is_empty() {
-        return Err(CalibError::field(file, "cameras", "no cameras listed"));
-    }
-    let mut calibration = Calibration::default();
-    for (i, e) in parsed.cameras.into_iter().enumerate() {
-        let field = |name: &str| format!("cameras[{i}].{name}");
-        let m = Matrix4::from_fn(|r, c| e.world_from_camera[r][c]);
-        let pose = rigid_from_matrix(&m, RIGID_TOLERANCE)
-            .map_err(|msg| CalibError::field(file, field("world_from_camera"), msg))?;
-        let intrinsics = Intrinsics {
-            fx: e.fx,
-            fy: e.fy,
-            cx: e.cx,
-            cy: e.cy,
-        };
-        let camera = Camera::new(intrinsics, e.width, e.height, pose)
-            .map_err(|err| camera_error(file, format!("cameras[{i}]"), err))?;
-        calibration.push(
-            file,
-            field("name"),
-            NamedCamera {
-                name: e.name,
-                camera,
-            },
-        )?;
-    }
-    Ok(calibration)
+    let parsed: CalibrationRecord =
+        serde_json::from_str(text).map_err(|e| CalibError::json(file, &e))?;
+    Calibration::from_record(file, parsed)
 }
 
-/// Writes a calibration as tack's JSON (pretty-printed; it reads back to the same cameras).
+impl Calibration {
+    /// The cameras of a record, checked as a file's are (`file` names it in errors); the
+    /// record's warnings are kept.
+    pub fn from_record(file: &str, record: CalibrationRecord) -> Result<Self, CalibError> {
+        if record.cameras.is_empty() {
+            return Err(CalibError::field(file, "cameras", "no cameras listed"));
+        }
+        let mut calibration = Calibration {
+            cameras: Vec::with_capacity(record.cameras.len()),
+            warnings: record.warnings,
+        };
+        for (i, e) in record.cameras.into_iter().enumerate() {
+            let field = |name: &str| format!("cameras[{i}].{name}");
+            let m = Matrix4::from_fn(|r, c| e.world_from_camera[r][c]);
+            let pose = rigid_from_matrix(&m, RIGID_TOLERANCE)
+                .map_err(|msg| CalibError::field(file, field("world_from_camera"), msg))?;
+            let intrinsics = Intrinsics {
+                fx: e.fx,
+                fy: e.fy,
+                cx: e.cx,
+                cy: e.cy,
+            };
+            let camera = Camera::new(intrinsics, e.width, e.height, pose)
+                .map_err(|err| camera_error(file, format!("cameras[{i}]"), err))?;
+            calibration.push(
+                file,
+                field("name"),
+                NamedCamera {
+                    name: e.name,
+                    camera,
+                },
+            )?;
+        }
+        Ok(calibration)
+    }
+
+    /// The calibration as a record (it reads back to the same cameras), with its warnings.
+    pub fn to_record(&self) -> CalibrationRecord {
+        let cameras = self
+            .cameras
+            .iter()
+            .map(|NamedCamera { name, camera }| {
+                let m = camera.world_from_camera.to_homogeneous();
+                CameraRecord {
+                    name: name.clone(),
+                    width: camera.width,
+                    height: camera.height,
+                    fx: camera.intrinsics.fx,
+                    fy: camera.intrinsics.fy,
+                    cx: camera.intrinsics.cx,
+                    cy: camera.intrinsics.cy,
+                    world_from_camera: std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)])),
+                }
+            })
+            .collect();
+        CalibrationRecord {
+            cameras,
+            warnings: self.warnings.clone(),
+        }
+    }
+}
+
+/// Writes a calibration as tack's JSON (pretty-printed; it reads back to the same cameras). The
+/// warnings are the reader's business and are not written.
 pub fn to_tack_json(calibration: &Calibration) -> String {
-    let cameras = calibration
-        .cameras
-        .iter()
-        .map(|NamedCamera { name, camera }| {
-            let m = camera.world_from_camera.to_homogeneous();
-            Entry {
-                name: name.clone(),
-                width: camera.width,
-                height: camera.height,
-                fx: camera.intrinsics.fx,
-                fy: camera.intrinsics.fy,
-                cx: camera.intrinsics.cx,
-                cy: camera.intrinsics.cy,
-                world_from_camera: std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)])),
-            }
-        })
-        .collect();
-    serde_json::to_string_pretty(&File { cameras }).expect("plain numbers and strings serialise")
+    let record = CalibrationRecord {
+        warnings: Vec::new(),
+        ..calibration.to_record()
+    };
+    serde_json::to_string_pretty(&record).expect("plain numbers and strings serialise")
 }
 
 #[cfg(test)]

@@ -1,0 +1,74 @@
+//! `tack samples`: the demo page's sample scenes, rendered by this project's own renderer.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+
+use tack::calibration::to_tack_json;
+use tack::data::preview::plain_image;
+use tack::data::scene::scene;
+use tack::data::shoe::Split;
+use tack::io::atomic::write_atomically;
+
+/// Options of `tack samples`.
+#[derive(Args)]
+pub struct SamplesArgs {
+    /// Output folder (the page reads www/samples).
+    #[arg(long, default_value = "www/samples")]
+    out: PathBuf,
+    /// Number of scenes (one per evaluation shoe).
+    #[arg(long, default_value_t = 3)]
+    scenes: u64,
+}
+
+fn write(path: PathBuf, bytes: &[u8]) -> Result<()> {
+    write_atomically(&path, bytes).with_context(|| format!("{}: cannot write", path.display()))
+}
+
+/// Runs `tack samples`.
+pub fn run(args: &SamplesArgs) -> Result<()> {
+    let (out, scenes) = (args.out.as_path(), args.scenes);
+    if !(1..=Split::Eval.len()).contains(&scenes) {
+        bail!("--scenes must be 1 to {}", Split::Eval.len());
+    }
+    let mut index = Vec::new();
+    for i in 0..scenes {
+        index.push(write_scene(out, i)?);
+    }
+    let text = serde_json::to_string_pretty(&serde_json::json!({ "scenes": index }))?;
+    write(out.join("index.json"), text.as_bytes())?;
+    eprintln!("tack: wrote {scenes} scenes to {}", out.display());
+    Ok(())
+}
+
+/// Writes scene `i` into its folder under `out`; its entry of index.json.
+fn write_scene(out: &Path, i: u64) -> Result<serde_json::Value> {
+    let s = scene(i)?;
+    let name = format!("scene{i}");
+    let dir = out.join(&name);
+    std::fs::create_dir_all(&dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+    let mut views = Vec::new();
+    for (k, v) in s.views.iter().enumerate() {
+        let file = format!("view{k}.png");
+        let mut png = Vec::new();
+        plain_image(v).write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)?;
+        write(dir.join(&file), &png)?;
+        views.push(format!("{name}/{file}"));
+    }
+    write(
+        dir.join("cameras.json"),
+        to_tack_json(&s.calibration).as_bytes(),
+    )?;
+    write(
+        dir.join("truth.json"),
+        serde_json::to_string_pretty(&s.truth)?.as_bytes(),
+    )?;
+    Ok(serde_json::json!({
+        "name": name,
+        "shoe": format!("evaluation shoe {i}"),
+        "views": views,
+        "cameras": format!("{name}/cameras.json"),
+        "truth": format!("{name}/truth.json"),
+    }))
+}

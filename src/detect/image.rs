@@ -1,0 +1,157 @@
+//! The image type detection works on: RGB in `[0, 1]`, planar, from file bytes, a canvas's
+//! RGBA pixels or the renderer's planes, its size checked once here.
+
+use super::DetectError;
+
+/// The largest image side accepted, pixels: beyond it decoding alone would exhaust a page's
+/// memory, and the model sees at most its input size anyway.
+pub const MAX_IMAGE_SIDE: usize = 16_384;
+
+/// An RGB image in `[0, 1]`, planar `[3, height, width]`, as the model takes it. (Named for its
+/// layout, so it is not mistaken for `image::RgbImage`, the 8-bit interleaved pictures figures use.)
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlanarRgb {
+    width: usize,
+    height: usize,
+    planar: Vec<f32>,
+}
+
+impl PlanarRgb {
+    /// Decodes PNG, JPEG or WebP bytes (alpha is dropped).
+    pub fn decode(bytes: &[u8]) -> Result<Self, DetectError> {
+        let reader = image::ImageReader::new(std::io::Cursor::new(bytes))
+            .with_guessed_format()
+            .map_err(|e| DetectError::Decode(e.to_string()))?;
+        let (w, h) = reader
+            .into_dimensions()
+            .map_err(|e| DetectError::Decode(e.to_string()))?;
+        check_size(w as usize, h as usize)?;
+        let decoded = image::load_from_memory(bytes)
+            .map_err(|e| DetectError::Decode(e.to_string()))?
+            .into_rgb8();
+        let (w, h) = (decoded.width() as usize, decoded.height() as usize);
+        Self::from_interleaved(w, h, decoded.as_raw(), 3)
+    }
+
+    /// From 8-bit RGBA pixels, row-major (a canvas's `ImageData`); alpha is dropped.
+    pub fn from_rgba8(width: usize, height: usize, rgba: &[u8]) -> Result<Self, DetectError> {
+        check_size(width, height)?;
+        Self::from_interleaved(width, height, rgba, 4)
+    }
+
+    /// From planar RGB in `[0, 1]`, `[3, height, width]` (the renderer's format).
+    pub fn from_planar(width: usize, height: usize, planar: Vec<f32>) -> Result<Self, DetectError> {
+        check_size(width, height)?;
+        if planar.len() != 3 * width * height {
+            return Err(DetectError::Image(format!(
+                "{width}×{height} RGB needs {} values, got {}",
+                3 * width * height,
+                planar.len()
+            )));
+        }
+        if planar.iter().any(|v| !v.is_finite()) {
+            return Err(DetectError::Image("a pixel value is not finite".into()));
+        }
+        Ok(Self {
+            width,
+            height,
+            planar,
+        })
+    }
+
+    fn from_interleaved(
+        width: usize,
+        height: usize,
+        pixels: &[u8],
+        channels: usize,
+    ) -> Result<Self, DetectError> {
+        let plane = width * height;
+        if pixels.len() != channels * plane {
+            return Err(DetectError::Image(format!(
+                "{width}×{height} with {channels} channels needs {} bytes, got {}",
+                channels * plane,
+                pixels.len()
+            )));
+        }
+        let mut planar = vec![0.0f32; 3 * plane];
+        for (k, px) in pixels.chunks_exact(channels).enumerate() {
+            for c in 0..3 {
+                planar[c * plane + k] = f32::from(px[c]) / 255.0;
+            }
+        }
+        Ok(Self {
+            width,
+            height,
+            planar,
+        })
+    }
+
+    /// Width in pixels.
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    /// Height in pixels.
+    pub fn height(&self) -> usize {
+        self.height
+    }
+
+    /// Planar RGB in `[0, 1]`.
+    pub fn planar(&self) -> &[f32] {
+        &self.planar
+    }
+}
+
+fn check_size(width: usize, height: usize) -> Result<(), DetectError> {
+    if width == 0 || height == 0 {
+        return Err(DetectError::Image(format!(
+            "the image is empty ({width}×{height})"
+        )));
+    }
+    if width > MAX_IMAGE_SIDE || height > MAX_IMAGE_SIDE {
+        return Err(DetectError::Image(format!(
+            "{width}×{height} is larger than {MAX_IMAGE_SIDE} pixels on a side"
+        )));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+
+    /// A `width × height` colour ramp.
+    pub(crate) fn gradient(width: usize, height: usize) -> PlanarRgb {
+        let rgba: Vec<u8> = (0..width * height)
+            .flat_map(|k| {
+                let (x, y) = (k % width, k / width);
+                [(x * 255 / width) as u8, (y * 255 / height) as u8, 128, 255]
+            })
+            .collect();
+        PlanarRgb::from_rgba8(width, height, &rgba).unwrap()
+    }
+
+    #[test]
+    fn images_decode_from_png_and_rgba_alike() {
+        let img = gradient(7, 5);
+        let mut png = Vec::new();
+        let rgb = image::RgbImage::from_fn(7, 5, |x, y| {
+            image::Rgb([(x * 255 / 7) as u8, (y * 255 / 5) as u8, 128])
+        });
+        rgb.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+            .unwrap();
+        assert_eq!(PlanarRgb::decode(&png).unwrap(), img);
+        assert!(matches!(
+            PlanarRgb::decode(b"not an image"),
+            Err(DetectError::Decode(_))
+        ));
+        assert!(matches!(
+            PlanarRgb::decode(&png[..png.len() / 2]),
+            Err(DetectError::Decode(_))
+        ));
+        assert!(PlanarRgb::from_rgba8(0, 5, &[]).is_err());
+        assert!(PlanarRgb::from_rgba8(2, 2, &[0; 15]).is_err());
+        assert!(PlanarRgb::from_rgba8(MAX_IMAGE_SIDE + 1, 1, &[]).is_err());
+        assert!(PlanarRgb::from_planar(1, 1, vec![0.0, f32::NAN, 0.0]).is_err());
+    }
+}

@@ -1,0 +1,535 @@
+//! The detection pipeline: from images and clicked points to detections and a 3D point. The
+//! command line (`tack detect`, `tack triangulate`), the evaluation (`tack eval`), the browser
+//! API ([`crate::web`]) and through it the page all go this one way, and only adapt inputs and
+//! outputs:
+//!
+//! 1. images of any size ([`PlanarRgb`]) reach the model through a [`Letterbox`];
+//! 2. annotations become a task embedding ([`Detector::embed`]);
+//! 3. the embedding is found in other images ([`Detector::detect_many`]): a [`Detection`] in the
+//!    image's own pixels, with the heatmap over the image;
+//! 4. images are paired with calibrated cameras ([`match_cameras`]) and the detections
+//!    triangulated ([`triangulate_detections`]) into a [`Triangulation`].
+//!
+//! Reading results off the device is `async` because WebGPU allows no synchronous read-back;
+//! native callers block on the future (flex finishes it at once).
+
+mod cameras;
+mod image;
+mod letterbox;
+mod triangulation;
+
+pub use cameras::{CameraMatch, ImageInfo, MatchError, match_cameras};
+pub use image::{MAX_IMAGE_SIDE, PlanarRgb};
+pub use letterbox::Letterbox;
+pub use triangulation::{
+    CameraDetection, Triangulation, triangulate_detections, triangulate_observations,
+};
+
+use burn::tensor::{Device, Tensor, TensorData};
+use nalgebra::Point2;
+use serde::{Deserialize, Serialize};
+
+use crate::geometry::Camera;
+use crate::heatmap::{Heatmap, HeatmapError, gaussian_target};
+use crate::model::weights::{self, WeightsError, WeightsMeta};
+use crate::model::{Tack, TackConfig};
+
+/// Why an annotation or detection could not be made.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DetectError {
+    /// The bytes are not an image of a supported format.
+    #[error("not a readable PNG, JPEG or WebP image: {0}")]
+    Decode(String),
+    /// The image has no pixels, is too large, or its buffer does not match its size.
+    #[error("bad image: {0}")]
+    Image(String),
+    /// A detection handed back (for triangulation) is not one this pipeline made.
+    #[error("bad detection: {0}")]
+    Detection(String),
+    /// An annotated point lies outside its image.
+    #[error(
+        "annotation {index}: point ({x}, {y}) lies outside the {width}×{height} image (pixel centres run from 0 to size − 1)"
+    )]
+    PointOutside {
+        /// Which annotation.
+        index: usize,
+        /// Given x.
+        x: f64,
+        /// Given y.
+        y: f64,
+        /// Image width.
+        width: usize,
+        /// Image height.
+        height: usize,
+    },
+    /// No annotations were given.
+    #[error("at least one annotation is needed to embed a point")]
+    NoAnnotations,
+    /// An embedding of the wrong length (e.g. from another model).
+    #[error("the embedding has {got} values; this model's have {expected}")]
+    EmbeddingSize {
+        /// The model's K.
+        expected: usize,
+        /// Length given.
+        got: usize,
+    },
+    /// An embedding value is NaN or infinite.
+    #[error("the embedding contains a value that is not finite")]
+    EmbeddingNotFinite,
+    /// The weights file is unusable.
+    #[error(transparent)]
+    Weights(#[from] WeightsError),
+    /// The backend failed to compute or read back a result.
+    #[error("the {backend} backend failed: {message}")]
+    Backend {
+        /// Which backend.
+        backend: String,
+        /// Its message.
+        message: String,
+    },
+}
+
+/// One annotated point: the pixel of `image` (pixel-centre convention) where the keypoint is.
+#[derive(Debug, Clone, Copy)]
+pub struct Annotation<'a> {
+    /// The annotated image.
+    pub image: &'a PlanarRgb,
+    /// Column, pixels.
+    pub x: f64,
+    /// Row, pixels.
+    pub y: f64,
+}
+
+/// The keypoint found in one image.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Detection {
+    /// The soft-argmax, in the image's own pixels.
+    pub point: Point2<f64>,
+    /// Probability mass of the heatmap within 2σ of the point (σ = the paper's 5 px at
+    /// 160×120, scaled to the model input): near 1 for a sharp, single detection, low when the
+    /// model spreads its belief (an unsure or absent point).
+    pub score: f64,
+    /// The decoder's logits over the part of the model input the image fills: stretched over
+    /// the whole image, they line up with it.
+    pub heatmap: Heatmap,
+    /// How the image reached the model.
+    pub letterbox: Letterbox,
+}
+
+impl Detection {
+    /// The heatmap's probabilities scaled so the peak is 1, row-major: an overlay.
+    pub fn overlay(&self) -> Vec<f32> {
+        self.heatmap.overlay()
+    }
+
+    /// The detection as data (what the browser API returns).
+    pub fn record(&self) -> DetectionRecord {
+        DetectionRecord {
+            x: self.point.x,
+            y: self.point.y,
+            score: self.score,
+            heatmap: self.overlay(),
+            width: self.heatmap.width(),
+            height: self.heatmap.height(),
+            image_width: self.letterbox.source.0,
+            image_height: self.letterbox.source.1,
+        }
+    }
+}
+
+/// A [`Detection`] as data: the browser API returns it and takes it back to triangulate. The
+/// heatmap is the overlay (peak 1), which determines the logits up to a constant
+/// ([`Heatmap::from_probabilities`]), all the triangulation needs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "camelCase")]
+pub struct DetectionRecord {
+    /// Column of the detection, pixels of the image.
+    pub x: f64,
+    /// Row of the detection, pixels of the image.
+    pub y: f64,
+    /// [`Detection::score`]; not needed to triangulate (0 when absent).
+    #[serde(default)]
+    pub score: f64,
+    /// Probabilities scaled to peak 1, `width × height`, row-major, covering the whole image.
+    pub heatmap: Vec<f32>,
+    /// Heatmap width.
+    pub width: usize,
+    /// Heatmap height.
+    pub height: usize,
+    /// Width of the image it was found in.
+    pub image_width: usize,
+    /// Height of the image it was found in.
+    pub image_height: usize,
+}
+
+impl DetectionRecord {
+    /// The point and heatmap back, to triangulate in `camera`: checked that the point is finite,
+    /// the heatmap has its stated size, and the image is the size the camera is calibrated for.
+    pub fn parts_in(&self, camera: &Camera) -> Result<(Point2<f64>, Heatmap), DetectError> {
+        if (self.image_width, self.image_height) != (camera.width as usize, camera.height as usize)
+        {
+            return Err(DetectError::Detection(format!(
+                "the image is {}×{} but its camera is calibrated for {}×{}",
+                self.image_width, self.image_height, camera.width, camera.height
+            )));
+        }
+        if !(self.x.is_finite() && self.y.is_finite()) {
+            return Err(DetectError::Detection(format!(
+                "the point ({}, {}) is not finite",
+                self.x, self.y
+            )));
+        }
+        let heatmap = Heatmap::from_probabilities(self.width, self.height, &self.heatmap)
+            .map_err(|e: HeatmapError| DetectError::Detection(e.to_string()))?;
+        Ok((Point2::new(self.x, self.y), heatmap))
+    }
+}
+
+/// σ of the target heatmaps in a model's input pixels: the paper's σ of a 160×120 image
+/// ([`crate::heatmap::TARGET_SIGMA`]) scaled to the input. Annotations are drawn with it
+/// whatever the size of the annotated image, since this is the σ the network learnt.
+pub fn target_sigma(config: &TackConfig) -> f32 {
+    Letterbox::fit(crate::heatmap::TARGET_FRAME, (config.width, config.height))
+        .length_to_model(crate::heatmap::TARGET_SIGMA)
+}
+
+/// A trained model ready to embed annotations and detect points.
+#[derive(Debug)]
+pub struct Detector {
+    model: Tack,
+    config: TackConfig,
+    meta: WeightsMeta,
+    device: Device,
+    backend: String,
+}
+
+impl Detector {
+    /// Loads a `.tack` weights file onto `device`; `backend` names it in error messages.
+    pub fn from_weights(bytes: &[u8], device: Device, backend: &str) -> Result<Self, DetectError> {
+        let (model, config, meta) = weights::from_bytes(bytes, &device)?;
+        Ok(Self::new(model, config, meta, device, backend))
+    }
+
+    /// A detector of a model already on `device` (evaluation, training's checks).
+    pub fn new(
+        model: Tack,
+        config: TackConfig,
+        meta: WeightsMeta,
+        device: Device,
+        backend: &str,
+    ) -> Self {
+        Self {
+            model,
+            config,
+            meta,
+            device,
+            backend: backend.into(),
+        }
+    }
+
+    /// The network's configuration.
+    pub fn config(&self) -> &TackConfig {
+        &self.config
+    }
+
+    /// What the weights file says about its training.
+    pub fn meta(&self) -> &WeightsMeta {
+        &self.meta
+    }
+
+    /// The backend's name.
+    pub fn backend(&self) -> &str {
+        &self.backend
+    }
+
+    fn input(&self) -> (usize, usize) {
+        (self.config.width, self.config.height)
+    }
+
+    fn image_tensor(&self, image: &PlanarRgb) -> (Tensor<4>, Letterbox) {
+        let letterbox = Letterbox::fit((image.width(), image.height()), self.input());
+        let (w, h) = self.input();
+        (
+            Tensor::from_data(
+                TensorData::new(letterbox.rgb(image.planar()), [1, 3, h, w]),
+                &self.device,
+            ),
+            letterbox,
+        )
+    }
+
+    /// The task embedding of one or more annotations of the same keypoint: the mean of their
+    /// encodings (Eq. 1), `K` values.
+    pub async fn embed(&self, annotations: &[Annotation<'_>]) -> Result<Vec<f32>, DetectError> {
+        if annotations.is_empty() {
+            return Err(DetectError::NoAnnotations);
+        }
+        let (w, h) = self.input();
+        let mut images = Vec::with_capacity(annotations.len());
+        let mut targets = Vec::with_capacity(annotations.len());
+        for (index, a) in annotations.iter().enumerate() {
+            let (width, height) = (a.image.width(), a.image.height());
+            let inside = a.x.is_finite()
+                && a.y.is_finite()
+                && (-0.5..=width as f64 - 0.5).contains(&a.x)
+                && (-0.5..=height as f64 - 0.5).contains(&a.y);
+            if !inside {
+                return Err(DetectError::PointOutside {
+                    index,
+                    x: a.x,
+                    y: a.y,
+                    width,
+                    height,
+                });
+            }
+            let (image, letterbox) = self.image_tensor(a.image);
+            let p = letterbox.to_model(Point2::new(a.x, a.y));
+            let target = gaussian_target(w, h, p.x as f32, p.y as f32, target_sigma(&self.config));
+            images.push(image);
+            targets.push(Tensor::from_data(
+                TensorData::new(target, [1, 1, h, w]),
+                &self.device,
+            ));
+        }
+        let embedding = self
+            .model
+            .task_embedding(Tensor::cat(images, 0), Tensor::cat(targets, 0));
+        self.read(embedding).await
+    }
+
+    /// Finds the embedded keypoint in `image`.
+    pub async fn detect(
+        &self,
+        embedding: &[f32],
+        image: &PlanarRgb,
+    ) -> Result<Detection, DetectError> {
+        let mut found = self.detect_many(embedding, &[image]).await?;
+        Ok(found.remove(0))
+    }
+
+    /// Finds the embedded keypoint in each of `images` (one decoder pass over all of them).
+    pub async fn detect_many(
+        &self,
+        embedding: &[f32],
+        images: &[&PlanarRgb],
+    ) -> Result<Vec<Detection>, DetectError> {
+        let k = self.config.embedding_size;
+        if embedding.len() != k {
+            return Err(DetectError::EmbeddingSize {
+                expected: k,
+                got: embedding.len(),
+            });
+        }
+        if embedding.iter().any(|v| !v.is_finite()) {
+            return Err(DetectError::EmbeddingNotFinite);
+        }
+        if images.is_empty() {
+            return Ok(Vec::new());
+        }
+        let (inputs, letterboxes): (Vec<Tensor<4>>, Vec<Letterbox>) =
+            images.iter().map(|image| self.image_tensor(image)).unzip();
+        let c = Tensor::from_data(TensorData::new(embedding.to_vec(), [1, k]), &self.device);
+        let logits = self
+            .read(self.model.decode(c, Tensor::cat(inputs, 0)).heatmap)
+            .await?;
+        let plane = self.config.width * self.config.height;
+        logits
+            .chunks_exact(plane)
+            .zip(letterboxes)
+            .map(|(map, letterbox)| detection(map, letterbox, target_sigma(&self.config)))
+            .collect()
+    }
+
+    async fn read<const D: usize>(&self, t: Tensor<D>) -> Result<Vec<f32>, DetectError> {
+        let fail = |message: String| DetectError::Backend {
+            backend: self.backend.clone(),
+            message,
+        };
+        t.into_data_async()
+            .await
+            .map_err(|e| fail(format!("{e:?}")))?
+            .try_to_vec::<f32>()
+            .map_err(|e| fail(format!("{e:?}")))
+    }
+}
+
+/// The detection from the model-input logits: the heatmap is cropped to the letterbox's image
+/// area, the soft-argmax taken there and mapped to the image's pixels.
+fn detection(logits: &[f32], letterbox: Letterbox, sigma: f32) -> Result<Detection, DetectError> {
+    let (w, _) = letterbox.target;
+    let (cw, ch) = letterbox.scaled;
+    let (ox, oy) = letterbox.offset;
+    let cropped: Vec<f32> = (0..ch)
+        .flat_map(|y| {
+            logits[(oy + y) * w + ox..(oy + y) * w + ox + cw]
+                .iter()
+                .copied()
+        })
+        .collect();
+    let heatmap = Heatmap::new(cw, ch, cropped).map_err(|e| DetectError::Backend {
+        backend: "model".into(),
+        message: e.to_string(),
+    })?;
+    let (x, y) = heatmap.soft_argmax();
+    let probabilities = heatmap.softmax();
+    let radius = 2.0 * f64::from(sigma);
+    let score = probabilities
+        .iter()
+        .enumerate()
+        .filter(|(k, _)| {
+            let (dx, dy) = ((k % cw) as f64 - x, (k / cw) as f64 - y);
+            dx * dx + dy * dy <= radius * radius
+        })
+        .map(|(_, p)| f64::from(*p))
+        .sum();
+    let in_model = Point2::new(x + ox as f64, y + oy as f64);
+    Ok(Detection {
+        point: letterbox.to_source(in_model),
+        score,
+        heatmap,
+        letterbox,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::image::tests::gradient;
+    use super::*;
+    use crate::model::tests::tiny_config;
+
+    fn block<T>(f: impl std::future::Future<Output = T>) -> T {
+        futures_lite::future::block_on(f)
+    }
+
+    fn detector() -> Detector {
+        let dev = Device::flex();
+        let config = tiny_config();
+        let model = config.init(&dev).unwrap();
+        let bytes = weights::to_bytes(&model, &config, &WeightsMeta::default()).unwrap();
+        Detector::from_weights(&bytes, dev, "flex").unwrap()
+    }
+
+    #[test]
+    fn detections_come_back_in_the_images_own_pixels() {
+        let det = detector();
+        let embedding = block(det.embed(&[Annotation {
+            image: &gradient(40, 30),
+            x: 10.0,
+            y: 20.0,
+        }]))
+        .unwrap();
+        assert_eq!(embedding.len(), 4);
+        // A tall image letterboxes into the 20×15 input with bars left and right.
+        let tall = gradient(30, 90);
+        let d = block(det.detect(&embedding, &tall)).unwrap();
+        assert_eq!(d.letterbox.scaled, (5, 15));
+        assert_eq!((d.heatmap.width(), d.heatmap.height()), (5, 15));
+        let (mx, my) = d.heatmap.soft_argmax();
+        let back = d.letterbox.to_source(Point2::new(mx + 7.0, my));
+        assert!((back - d.point).norm() < 1e-9);
+        assert!((-0.5..=29.5).contains(&d.point.x) && (-0.5..=89.5).contains(&d.point.y));
+        assert!((0.0..=1.0 + 1e-9).contains(&d.score));
+        let overlay = d.overlay();
+        assert_eq!(overlay.len(), 75);
+        assert!((overlay.iter().copied().fold(0.0, f32::max) - 1.0).abs() < 1e-6);
+    }
+
+    #[test]
+    fn averaging_annotations_is_the_mean_of_single_embeddings() {
+        let det = detector();
+        let (a, b) = (gradient(40, 30), gradient(64, 48));
+        let one =
+            |image: &PlanarRgb, x, y| block(det.embed(&[Annotation { image, x, y }])).unwrap();
+        let ea = one(&a, 5.0, 5.0);
+        let eb = one(&b, 50.0, 40.0);
+        let both = block(det.embed(&[
+            Annotation {
+                image: &a,
+                x: 5.0,
+                y: 5.0,
+            },
+            Annotation {
+                image: &b,
+                x: 50.0,
+                y: 40.0,
+            },
+        ]))
+        .unwrap();
+        for k in 0..4 {
+            assert!((both[k] - (ea[k] + eb[k]) / 2.0).abs() < 1e-5);
+        }
+    }
+
+    #[test]
+    fn bad_input_is_an_error_not_a_panic() {
+        let det = detector();
+        let img = gradient(40, 30);
+        let err = block(det.embed(&[])).unwrap_err();
+        assert_eq!(err, DetectError::NoAnnotations);
+        for (x, y) in [(-1.0, 5.0), (40.0, 5.0), (5.0, 29.6), (f64::NAN, 1.0)] {
+            let err = block(det.embed(&[Annotation { image: &img, x, y }])).unwrap_err();
+            assert!(err.to_string().contains("outside the 40×30 image"), "{err}");
+        }
+        let err = block(det.detect(&[0.0; 3], &img)).unwrap_err();
+        assert!(err.to_string().contains("has 3 values"), "{err}");
+        let err = block(det.detect(&[0.0, f32::INFINITY, 0.0, 0.0], &img)).unwrap_err();
+        assert_eq!(err, DetectError::EmbeddingNotFinite);
+        let err = Detector::from_weights(b"garbage", Device::flex(), "flex").unwrap_err();
+        assert!(matches!(err, DetectError::Weights(_)), "{err}");
+    }
+
+    fn embed_one(det: &Detector, image: &PlanarRgb, x: f64, y: f64) -> Vec<f32> {
+        block(det.embed(&[Annotation { image, x, y }])).unwrap()
+    }
+
+    #[test]
+    fn detecting_many_images_at_once_is_detecting_each() {
+        let det = detector();
+        let a = gradient(40, 30);
+        let embedding = embed_one(&det, &a, 12.0, 7.0);
+        let (b, c) = (gradient(30, 90), gradient(64, 48));
+        let many = block(det.detect_many(&embedding, &[&a, &b, &c])).unwrap();
+        for (image, d) in [&a, &b, &c].into_iter().zip(&many) {
+            let one = block(det.detect(&embedding, image)).unwrap();
+            assert!((one.point - d.point).norm() < 1e-4, "{one:?} {d:?}");
+            assert_eq!(one.letterbox, d.letterbox);
+        }
+        assert!(block(det.detect_many(&embedding, &[])).unwrap().is_empty());
+    }
+
+    #[test]
+    fn a_record_gives_back_the_point_and_heatmap() {
+        let det = detector();
+        let embedding = embed_one(&det, &gradient(40, 30), 3.0, 4.0);
+        let d = block(det.detect(&embedding, &gradient(80, 30))).unwrap();
+        let record = d.record();
+        assert_eq!((record.image_width, record.image_height), (80, 30));
+        let camera = |width, height| {
+            let k = crate::geometry::Intrinsics {
+                fx: 50.0,
+                fy: 50.0,
+                cx: 39.5,
+                cy: 14.5,
+            };
+            Camera::new(k, width, height, nalgebra::Isometry3::identity()).unwrap()
+        };
+        let camera = camera(80, 30);
+        let (point, heatmap) = record.parts_in(&camera).unwrap();
+        assert_eq!(point, d.point);
+        let (x, y) = heatmap.soft_argmax();
+        let (x0, y0) = d.heatmap.soft_argmax();
+        assert!((x - x0).abs() < 1e-4 && (y - y0).abs() < 1e-4);
+        let err = |bad: &DetectionRecord| bad.parts_in(&camera).unwrap_err().to_string();
+        let mut bad = record.clone();
+        bad.heatmap.pop();
+        assert!(err(&bad).contains("needs"), "{}", err(&bad));
+        let mut bad = record.clone();
+        bad.x = f64::NAN;
+        assert!(err(&bad).contains("not finite"));
+        let mut bad = record.clone();
+        bad.heatmap[0] = -1.0;
+        assert!(err(&bad).contains("not a probability"));
+        bad.image_width = 81;
+        assert!(err(&bad).contains("calibrated for 80×30"), "{}", err(&bad));
+    }
+}

@@ -1,0 +1,293 @@
+//! The last step of the pipeline: detections (or plain observations) in calibrated cameras to
+//! one 3D point, with the paper's robust subset selection, reported per view in the order the
+//! views were given — views without a detection included, as `None`.
+
+use nalgebra::Point2;
+use serde::{Deserialize, Serialize};
+
+use crate::geometry::{
+    Camera, HeatmapView, RobustPoint, TriangulationConfig, TriangulationError,
+    triangulate_heatmaps, triangulate_points,
+};
+use crate::heatmap::Heatmap;
+
+/// One camera's detection, for [`triangulate_detections`].
+#[derive(Debug, Clone, Copy)]
+pub struct CameraDetection<'a> {
+    /// The calibrated camera of the image (its size must be the image's).
+    pub camera: &'a Camera,
+    /// The decoder's logits stretched over the whole image ([`super::Detection::heatmap`]).
+    pub heatmap: &'a Heatmap,
+    /// The detection in the image's pixels ([`super::Detection::point`]).
+    pub point: Point2<f64>,
+}
+
+/// A triangulated keypoint, per view in the order given. `Id` is how views are named in
+/// [`Triangulation::cameras_used`]: their index (the browser API), or a camera name (the
+/// command line, [`Triangulation::named`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "camelCase")]
+pub struct Triangulation<Id = usize> {
+    /// World coordinates.
+    pub point: [f64; 3],
+    /// The views whose rays made the point.
+    pub cameras_used: Vec<Id>,
+    /// The paper's detection score S of the chosen subset (0 to the number of views) for
+    /// detections; the number of inlier views for observations.
+    pub score: f64,
+    /// Per view: where the point reprojects, pixels of the view's image; `None` for a view
+    /// without a detection or one that sees the point from behind.
+    pub reprojected: Vec<Option<[f64; 2]>>,
+    /// Per view: pixel distance between the reprojection and the view's detection.
+    pub reprojection_px: Vec<Option<f64>>,
+}
+
+impl Triangulation {
+    /// The same result with the views in `cameras_used` named by `name(index)`.
+    pub fn named(self, name: impl Fn(usize) -> String) -> Triangulation<String> {
+        Triangulation {
+            point: self.point,
+            cameras_used: self.cameras_used.into_iter().map(name).collect(),
+            score: self.score,
+            reprojected: self.reprojected,
+            reprojection_px: self.reprojection_px,
+        }
+    }
+}
+
+/// The paper's robust triangulation of detections made on full-size images, over the views that
+/// have one (`None` for a view without a detection or a camera). Each heatmap is matched with its
+/// camera resized to the heatmap's size, every subset of two or more cameras proposes a point and
+/// all vote ([`triangulate_heatmaps`]); reprojections are reported in each image's own pixels.
+/// Error indices refer to `views`.
+pub fn triangulate_detections(
+    views: &[Option<CameraDetection<'_>>],
+    config: &TriangulationConfig,
+) -> Result<Triangulation, TriangulationError> {
+    let present: Vec<(usize, &CameraDetection<'_>)> = views
+        .iter()
+        .enumerate()
+        .filter_map(|(i, v)| v.as_ref().map(|v| (i, v)))
+        .collect();
+    // A heatmap is never empty, so resizing fails only for a camera that is not finite.
+    let resized: Vec<Camera> = present
+        .iter()
+        .map(|(index, v)| {
+            v.camera
+                .resized(v.heatmap.width() as u32, v.heatmap.height() as u32)
+                .map_err(|_| TriangulationError::NonFinite { index: *index })
+        })
+        .collect::<Result<_, _>>()?;
+    let heatmap_views: Vec<HeatmapView<'_>> = present
+        .iter()
+        .zip(&resized)
+        .map(|((_, v), camera)| HeatmapView {
+            camera,
+            heatmap: v.heatmap,
+        })
+        .collect();
+    let robust =
+        triangulate_heatmaps(&heatmap_views, config).map_err(|e| reindexed(e, |k| present[k].0))?;
+    let observed: Vec<(usize, &Camera, Point2<f64>)> = present
+        .iter()
+        .map(|(i, v)| (*i, v.camera, v.point))
+        .collect();
+    Ok(per_view(views.len(), &observed, &robust))
+}
+
+/// The robust triangulation of plain 2D observations (pixels of each camera's full image): every
+/// subset proposes a point, the one with the most views agreeing within
+/// `config.inlier_threshold_px` wins ([`triangulate_points`]).
+pub fn triangulate_observations(
+    observations: &[(&Camera, Point2<f64>)],
+    config: &TriangulationConfig,
+) -> Result<Triangulation, TriangulationError> {
+    let robust = triangulate_points(observations, config)?;
+    let observed: Vec<(usize, &Camera, Point2<f64>)> = observations
+        .iter()
+        .enumerate()
+        .map(|(i, (camera, point))| (i, *camera, *point))
+        .collect();
+    Ok(per_view(observations.len(), &observed, &robust))
+}
+
+/// A result over the `observed` views (index among all `views`, camera, detection) spread back
+/// over all views: reprojections in each image's pixels, `None` where a view had no detection.
+fn per_view(
+    views: usize,
+    observed: &[(usize, &Camera, Point2<f64>)],
+    robust: &RobustPoint,
+) -> Triangulation {
+    let mut reprojected = vec![None; views];
+    let mut reprojection_px = vec![None; views];
+    for (index, camera, point) in observed {
+        let pixel = camera
+            .project(&robust.point)
+            .filter(|p| !p.is_behind())
+            .map(|p| p.pixel);
+        reprojected[*index] = pixel.map(|p| [p.x, p.y]);
+        reprojection_px[*index] = pixel.map(|p| (p - point).norm());
+    }
+    Triangulation {
+        point: [robust.point.x, robust.point.y, robust.point.z],
+        cameras_used: robust.cameras_used.iter().map(|&k| observed[k].0).collect(),
+        score: robust.score,
+        reprojected,
+        reprojection_px,
+    }
+}
+
+/// An error about the `k`-th present view, renumbered to its index among all views.
+fn reindexed(e: TriangulationError, index: impl Fn(usize) -> usize) -> TriangulationError {
+    match e {
+        TriangulationError::NonFinite { index: k } => {
+            TriangulationError::NonFinite { index: index(k) }
+        }
+        TriangulationError::BehindCamera { index: k } => {
+            TriangulationError::BehindCamera { index: index(k) }
+        }
+        other => other,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::Intrinsics;
+    use nalgebra::{Point3, Vector3};
+
+    /// Gaussian logits (σ in heatmap pixels) at the point where `camera` sees `world`, on a
+    /// `w × h` heatmap covering the camera's whole image.
+    fn heatmap_at(camera: &Camera, world: &Point3<f64>, w: usize, h: usize) -> Heatmap {
+        let small = camera.resized(w as u32, h as u32).unwrap();
+        let p = small.project(world).unwrap().pixel;
+        let logits = (0..w * h)
+            .map(|k| {
+                let (dx, dy) = ((k % w) as f64 - p.x, (k / w) as f64 - p.y);
+                (-(dx * dx + dy * dy) / (2.0 * 1.5f64.powi(2))) as f32
+            })
+            .collect();
+        Heatmap::new(w, h, logits).unwrap()
+    }
+
+    fn rig() -> Vec<Camera> {
+        let k = Intrinsics {
+            fx: 500.0,
+            fy: 500.0,
+            cx: 319.5,
+            cy: 239.5,
+        };
+        [
+            (1.0, 0.0, 0.2),
+            (0.0, 1.0, 0.3),
+            (-1.0, 0.1, 0.2),
+            (0.1, -1.0, 0.5),
+        ]
+        .iter()
+        .map(|&(x, y, z)| {
+            Camera::look_at(
+                k,
+                640,
+                480,
+                Point3::new(x, y, z),
+                Point3::origin(),
+                Vector3::z(),
+            )
+            .unwrap()
+        })
+        .collect()
+    }
+
+    /// The soft-argmax of an 80×60 heatmap over a 640×480 image, in image pixels:
+    /// x = (x' + ½)/s − ½.
+    fn image_point(heatmap: &Heatmap) -> Point2<f64> {
+        let (x, y) = heatmap.soft_argmax();
+        Point2::new((x + 0.5) * 8.0 - 0.5, (y + 0.5) * 8.0 - 0.5)
+    }
+
+    #[test]
+    fn votes_out_a_wrong_camera_and_reports_in_image_pixels() {
+        let truth = Point3::new(0.05, -0.02, 0.1);
+        let cameras = rig();
+        let mut heatmaps: Vec<Heatmap> = cameras
+            .iter()
+            .map(|c| heatmap_at(c, &truth, 80, 60))
+            .collect();
+        // Camera 2 detects something else, 0.3 m away.
+        heatmaps[2] = heatmap_at(&cameras[2], &Point3::new(0.3, 0.2, 0.0), 80, 60);
+        let views: Vec<Option<CameraDetection<'_>>> = (0..4)
+            .map(|i| {
+                Some(CameraDetection {
+                    camera: &cameras[i],
+                    heatmap: &heatmaps[i],
+                    point: image_point(&heatmaps[i]),
+                })
+            })
+            .collect();
+        let t = triangulate_detections(&views, &TriangulationConfig::default()).unwrap();
+        assert_eq!(t.cameras_used, vec![0, 1, 3]);
+        let point = Point3::from(t.point);
+        assert!((point - truth).norm() < 2e-3, "{point:?}");
+        for i in [0, 1, 3] {
+            let e = t.reprojection_px[i].unwrap();
+            assert!(e < 2.0, "camera {i}: {e} px");
+            let want = cameras[i].project(&truth).unwrap().pixel;
+            let got = t.reprojected[i].unwrap();
+            assert!((Point2::new(got[0], got[1]) - want).norm() < 2.0);
+        }
+        assert!(t.reprojection_px[2].unwrap() > 50.0);
+    }
+
+    #[test]
+    fn views_without_a_detection_keep_their_place() {
+        let truth = Point3::new(0.0, 0.03, 0.05);
+        let cameras = rig();
+        let heatmaps: Vec<Heatmap> = cameras
+            .iter()
+            .map(|c| heatmap_at(c, &truth, 80, 60))
+            .collect();
+        let view = |i: usize| {
+            Some(CameraDetection {
+                camera: &cameras[i],
+                heatmap: &heatmaps[i],
+                point: image_point(&heatmaps[i]),
+            })
+        };
+        let t = triangulate_detections(
+            &[None, view(1), None, view(3)],
+            &TriangulationConfig::default(),
+        )
+        .unwrap();
+        assert_eq!(t.cameras_used, vec![1, 3]);
+        assert_eq!(t.reprojected.len(), 4);
+        assert!(t.reprojected[0].is_none() && t.reprojection_px[2].is_none());
+        assert!(t.reprojection_px[1].unwrap() < 2.0 && t.reprojection_px[3].unwrap() < 2.0);
+        let named = t.named(|i| format!("cam{i}"));
+        assert_eq!(named.cameras_used, ["cam1", "cam3"]);
+        let json = serde_json::to_value(&named).unwrap();
+        assert_eq!(json["camerasUsed"][1], "cam3");
+        assert!(json["reprojectionPx"][0].is_null());
+
+        let err =
+            triangulate_detections(&[None, view(1)], &TriangulationConfig::default()).unwrap_err();
+        assert!(
+            matches!(err, TriangulationError::TooFewRays { .. }),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn observations_triangulate_like_detections() {
+        let truth = Point3::new(0.02, 0.01, 0.04);
+        let cameras = rig();
+        let observations: Vec<(&Camera, Point2<f64>)> = cameras
+            .iter()
+            .map(|c| (c, c.project(&truth).unwrap().pixel))
+            .collect();
+        let t = triangulate_observations(&observations, &TriangulationConfig::default()).unwrap();
+        assert!((Point3::from(t.point) - truth).norm() < 1e-9);
+        assert_eq!(t.cameras_used, vec![0, 1, 2, 3]);
+        assert_eq!(t.score, 4.0);
+        assert!(t.reprojection_px.iter().all(|e| e.unwrap() < 1e-6));
+    }
+}
