@@ -18,6 +18,7 @@ pub mod loss;
 pub mod metrics;
 pub mod plot;
 pub mod run;
+pub mod study;
 
 use serde::{Deserialize, Serialize};
 

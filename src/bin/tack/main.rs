@@ -14,6 +14,7 @@ mod detect;
 mod eval;
 mod render;
 mod samples;
+mod study;
 mod train;
 mod triangulate;
 
@@ -45,6 +46,8 @@ enum Command {
     /// Write the demo's sample scenes: calibrated views of held-out shoes (PNG), their cameras
     /// (tack JSON) and the keypoint's true 3D point and projections, with an index.json.
     Samples(samples::SamplesArgs),
+    /// Draw the learning-efficiency study's figure from its runs' evals.jsonl logs.
+    StudyPlot(study::StudyPlotArgs),
     /// Synthetic training data.
     Data {
         #[command(subcommand)]
@@ -60,6 +63,7 @@ fn main() -> ExitCode {
         Command::Train(args) => train::run(&args),
         Command::Eval(args) => eval::run(&args),
         Command::Samples(args) => samples::run(&args),
+        Command::StudyPlot(args) => study::run(&args),
         Command::Data { command } => data::run(&command),
     };
     match result {
