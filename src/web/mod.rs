@@ -263,11 +263,7 @@ pub fn parse_cameras(
     };
     let calibration =
         crate::calibration::parse_text(text, format, images_text.as_deref()).map_err(error)?;
-    let record = calibration.to_record();
-    to_js(&CalibrationRecord {
-        warnings: calibration.warnings,
-        ..record
-    })
+    to_js(&calibration.to_record())
 }
 
 /// The calibration of a [`parse_cameras`] result, or of its `cameras` array.
