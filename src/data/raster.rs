@@ -13,15 +13,36 @@ use crate::geometry::Camera;
 /// Geometry closer to the camera than this (metres) is clipped away.
 const NEAR: f32 = 1e-3;
 
-/// A directional light.
+/// The lighting of a scene: ambient light, a key light and an optional fill light, both
+/// directional, all of one colour.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Light {
-    /// World direction from the surface towards the light (need not be normalised).
+    /// World direction from the surface towards the key light (need not be normalised).
     pub direction: Vector3<f64>,
     /// Light reaching every surface, as a fraction of its albedo.
     pub ambient: f32,
-    /// Strength of the directional (Lambert) term.
+    /// Strength of the key light's Lambert term.
     pub diffuse: f32,
+    /// World direction towards the fill light.
+    pub fill_direction: Vector3<f64>,
+    /// Strength of the fill light's Lambert term (0: no second light).
+    pub fill: f32,
+    /// Colour of the light, multiplying every channel's intensity (white: `[1, 1, 1]`).
+    pub colour: [f32; 3],
+}
+
+impl Light {
+    /// White ambient plus one white key light, no fill.
+    pub fn key(direction: Vector3<f64>, ambient: f32, diffuse: f32) -> Self {
+        Self {
+            direction,
+            ambient,
+            diffuse,
+            fill_direction: Vector3::z(),
+            fill: 0.0,
+            colour: [1.0; 3],
+        }
+    }
 }
 
 /// One rendered image: colour, per-pixel camera depth and object ids.
@@ -142,11 +163,16 @@ impl Frame {
             .matrix()
             .cast();
         let translation: Vector3<f32> = camera_from_object.translation.vector.cast();
-        let to_light: Vector3<f32> = (camera.world_from_camera.rotation.inverse()
-            * light.direction)
-            .try_normalize(1e-12)
-            .unwrap_or(Vector3::z())
-            .cast();
+        let in_camera = |direction: &Vector3<f64>| -> Vector3<f32> {
+            (camera.world_from_camera.rotation.inverse() * direction)
+                .try_normalize(1e-12)
+                .unwrap_or(Vector3::z())
+                .cast()
+        };
+        let (to_light, to_fill) = (
+            in_camera(&light.direction),
+            in_camera(&light.fill_direction),
+        );
         let normals = mesh.vertex_normals();
         let vertices: Vec<Vertex> = mesh
             .positions
@@ -178,9 +204,10 @@ impl Frame {
             if normal.dot(position) > 0.0 {
                 normal = -normal;
             }
-            let lambert = normal.dot(&to_light).max(0.0);
-            let intensity = light.ambient + light.diffuse * lambert;
-            albedo.map(|a| (a * intensity).clamp(0.0, 1.0))
+            let intensity = light.ambient
+                + light.diffuse * normal.dot(&to_light).max(0.0)
+                + light.fill * normal.dot(&to_fill).max(0.0);
+            std::array::from_fn(|c| (albedo[c] * intensity * light.colour[c]).clamp(0.0, 1.0))
         };
         let k = camera.intrinsics;
         let (fx, fy, cx, cy) = (k.fx as f32, k.fy as f32, k.cx as f32, k.cy as f32);
@@ -334,11 +361,7 @@ mod tests {
     }
 
     fn unlit() -> Light {
-        Light {
-            direction: Vector3::z(),
-            ambient: 1.0,
-            diffuse: 0.0,
-        }
+        Light::key(Vector3::z(), 1.0, 0.0)
     }
 
     /// A square of side `s` at depth `z`, facing the camera, centred on (x, y).
@@ -461,17 +484,31 @@ mod tests {
         let mut frame = Frame::new(160, 120, [0.0; 3]);
         // Light from the camera's side at 60° from the normal: intensity 0.2 + 0.8·cos 60° = 0.6.
         let t = 60f64.to_radians();
-        let light = Light {
-            direction: Vector3::new(t.sin(), 0.0, -t.cos()),
-            ambient: 0.2,
-            diffuse: 0.8,
-        };
+        let light = Light::key(Vector3::new(t.sin(), 0.0, -t.cos()), 0.2, 0.8);
         frame
             .draw(&mesh, &Isometry3::identity(), &cam, &light, 1)
             .unwrap();
         let c = frame.rgb[60 * 160 + 80];
         assert!(
             (c[0] - 0.6).abs() < 1e-5 && (c[1] - 0.3).abs() < 1e-5 && (c[2] - 0.15).abs() < 1e-5,
+            "{c:?}"
+        );
+        // A fill light head-on adds 0.3·cos 0° = 0.3 and a warm colour scales each channel:
+        // albedo · 0.9 · (1, 0.8, 0.5).
+        let warm = Light {
+            fill_direction: -Vector3::z(),
+            fill: 0.3,
+            colour: [1.0, 0.8, 0.5],
+            ..light
+        };
+        let mut frame = Frame::new(160, 120, [0.0; 3]);
+        frame
+            .draw(&mesh, &Isometry3::identity(), &cam, &warm, 1)
+            .unwrap();
+        let c = frame.rgb[60 * 160 + 80];
+        let want = [0.9, 0.5 * 0.9 * 0.8, 0.25 * 0.9 * 0.5];
+        assert!(
+            c.iter().zip(want).all(|(a, b)| (a - b).abs() < 1e-5),
             "{c:?}"
         );
     }

@@ -84,6 +84,22 @@ pub struct ShoeParams {
     pub logo: bool,
     /// Strength of the mottled texture on the upper (0 = plain).
     pub mottle: f32,
+    /// How much the paint tells the shoe's parts and sides apart.
+    pub detail: ShoeDetail,
+}
+
+/// How much a procedural shoe's paint tells its parts apart.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(not(target_arch = "wasm32"), derive(clap::ValueEnum))]
+#[serde(rename_all = "lowercase")]
+pub enum ShoeDetail {
+    /// Toe cap, heel tab, laces; stripes on both sides and the logo on one.
+    #[default]
+    Classic,
+    /// Also sides and ends that differ: stripes and logo on the outer side only, a plain
+    /// overlay and a coloured arch on the inner side, a heel counter, a toe bumper and a dark
+    /// heel rubber, so toe from heel and inner from outer side can be told apart.
+    Sided,
 }
 
 impl ShoeParams {
@@ -132,6 +148,7 @@ impl ShoeParams {
             } else {
                 0.0
             },
+            detail: ShoeDetail::Classic,
         };
         match style {
             Style::Sneaker => {}
@@ -391,6 +408,9 @@ impl ShoeParams {
     /// Colour of a surface point: `u` heel-to-toe, `v` across (−1 right … 1 left, of the widest
     /// half-width), `h` height above the sole's bottom.
     fn paint(&self, u: f32, v: f32, h: f32, region: Region, seed: u32) -> [f32; 3] {
+        if self.detail == ShoeDetail::Sided {
+            return self.paint_sided(u, v, h, region, seed);
+        }
         let base = match region {
             // The lowest third of a thick sole is the darker, treaded outsole.
             Region::Sole if h < 0.35 * self.sole && self.sole > 0.02 => {
@@ -437,6 +457,73 @@ impl ShoeParams {
             }
         }
         c
+    }
+
+    /// [`ShoeDetail::Sided`]'s paint. The outer side is `v < 0` before mirroring (a right
+    /// shoe's right side), so a left shoe's mirror image keeps it outside.
+    fn paint_sided(&self, u: f32, v: f32, h: f32, region: Region, seed: u32) -> [f32; 3] {
+        let (outer, inner) = (v < 0.0, v > 0.0);
+        let dark_accent = self.accent.map(|x| x * 0.55);
+        let above_sole = h - self.sole;
+        match region {
+            Region::Sole => {
+                if u < 0.12 {
+                    // Heel rubber.
+                    return [0.1, 0.1, 0.1];
+                }
+                if u > 0.92 {
+                    // Toe bumper.
+                    return mix(self.sole_color, self.accent, 0.6);
+                }
+                if inner && (0.35..0.6).contains(&u) {
+                    // The arch, cut away under the inner side.
+                    return mix(self.sole_color, dark_accent, 0.7);
+                }
+                return self.classic().paint(u, v, h, region, seed);
+            }
+            Region::Inside => return self.classic().paint(u, v, h, region, seed),
+            Region::Side | Region::Top => {}
+        }
+        let mut c = self.classic().paint(u, v, h, region, seed);
+        if region != Region::Side {
+            return c;
+        }
+        if u < 0.18 && above_sole < 0.05 {
+            // Heel counter, both sides.
+            c = mix(c, dark_accent, 0.8);
+        }
+        if outer && self.stripes > 0 {
+            let s = (u - 0.28) * 6.0 + h * 25.0;
+            let n = s.floor();
+            if (0.0..self.stripes as f32).contains(&n)
+                && s.rem_euclid(1.0) < 0.45
+                && (0.25..0.75).contains(&u)
+            {
+                c = self.accent;
+            }
+        }
+        if outer {
+            let (du, dh) = ((u - 0.55) * 8.0, (above_sole - 0.02) * 60.0);
+            if du * du + dh * dh < 1.0 {
+                c = self.accent.map(|x| 1.0 - x);
+            }
+        }
+        if inner && (0.3..0.65).contains(&u) && above_sole < 0.035 {
+            // A plain overlay along the inner midfoot.
+            c = mix(self.upper, [0.92, 0.92, 0.9], 0.6);
+        }
+        c
+    }
+
+    /// The same shoe with [`ShoeDetail::Classic`] paint and no stripes or logo, the base the
+    /// sided paint draws over.
+    fn classic(&self) -> Self {
+        Self {
+            detail: ShoeDetail::Classic,
+            stripes: 0,
+            logo: false,
+            ..self.clone()
+        }
     }
 }
 
@@ -496,10 +583,18 @@ impl Split {
         }
     }
 
-    /// Shoe `index` of this split.
+    /// Shoe `index` of this split, with the classic paint.
     pub fn shoe(self, index: u64) -> (ShoeParams, Mesh) {
+        self.shoe_with(index, ShoeDetail::Classic)
+    }
+
+    /// Shoe `index` of this split with the paint of `detail`: the same shape and colours.
+    pub fn shoe_with(self, index: u64, detail: ShoeDetail) -> (ShoeParams, Mesh) {
         let seed = self.seed(index % self.len());
-        let params = ShoeParams::random(seed);
+        let params = ShoeParams {
+            detail,
+            ..ShoeParams::random(seed)
+        };
         let mesh = params.mesh(seed as u32);
         (params, mesh)
     }
@@ -539,6 +634,40 @@ mod tests {
                 assert!(volume > 1e-4, "volume {volume} ({:?})", p.style);
             }
         }
+    }
+
+    #[test]
+    fn sided_paint_keeps_the_shape_and_tells_the_sides_apart() {
+        use super::super::mesh::Appearance;
+        let colours = |mesh: &Mesh| match &mesh.appearance {
+            Appearance::VertexColors(c) => c.clone(),
+            other => panic!("{other:?}"),
+        };
+        // Mean colour of the side-wall vertices on one side (y > 0 or y < 0), mirrored shoes
+        // included: the sides differ in sided paint.
+        let mut differing = 0;
+        for i in 0..12 {
+            let (_, classic) = Split::Train.shoe(i);
+            let (p, sided) = Split::Train.shoe_with(i, ShoeDetail::Sided);
+            assert_eq!(classic.positions, sided.positions);
+            assert_eq!(classic.triangles, sided.triangles);
+            assert_eq!(p.detail, ShoeDetail::Sided);
+            let c = colours(&sided);
+            let side_mean = |sign: f32| {
+                let picked: Vec<[f32; 3]> = sided
+                    .positions
+                    .iter()
+                    .zip(&c)
+                    .filter(|(q, _)| q.y * sign > 0.02 && q.z > 0.03)
+                    .map(|(_, c)| *c)
+                    .collect();
+                let n = picked.len() as f32;
+                [0, 1, 2].map(|k| picked.iter().map(|c| c[k]).sum::<f32>() / n)
+            };
+            let (a, b) = (side_mean(1.0), side_mean(-1.0));
+            differing += usize::from((0..3).any(|k| (a[k] - b[k]).abs() > 0.01));
+        }
+        assert!(differing >= 10, "{differing} of 12 shoes");
     }
 
     #[test]

@@ -9,17 +9,49 @@ use std::path::PathBuf;
 use serde::{Deserialize, Serialize};
 
 use super::load::{MeshLoadError, load_background_images, load_mesh_dir};
-use super::shoe::Split;
-use super::task::{Background, TaskConfig, TaskError, TaskSampler};
+use super::shoe::{ShoeDetail, Split};
+use super::task::{Background, Lighting, TaskConfig, TaskError, TaskSampler};
 
-/// What lies behind the shoe when no `--backgrounds` folder is given.
+/// What lies behind the shoe.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "lowercase")]
 pub enum BackgroundKind {
     /// Black, as in the paper.
     Black,
+    /// White, as a product photo's.
+    White,
     /// A random plain colour, gradient, noise or stripe pattern per view.
     Random,
+    /// The training mix: black, greys to white, colours, gradients, textures, and the
+    /// --backgrounds photographs in 30 % of the views.
+    Mixed,
+}
+
+/// The range of the shoe's rendered width as a fraction of the image width, written `LO-HI`
+/// (`0.2-0.9`); JSON `[lo, hi]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct ShoeWidth(pub f64, pub f64);
+
+impl std::str::FromStr for ShoeWidth {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = || format!("expected LO-HI with 0 < LO ≤ HI < 2 (e.g. 0.2-0.9), not {s:?}");
+        let (lo, hi) = s.split_once('-').ok_or_else(bad)?;
+        let (lo, hi): (f64, f64) = (
+            lo.trim().parse().map_err(|_| bad())?,
+            hi.trim().parse().map_err(|_| bad())?,
+        );
+        (lo > 0.0 && lo <= hi && hi < 2.0)
+            .then_some(Self(lo, hi))
+            .ok_or_else(bad)
+    }
+}
+
+impl std::fmt::Display for ShoeWidth {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}-{}", self.0, self.1)
+    }
 }
 
 /// The data a sampler draws: shoes, backgrounds, distractors, keypoint placement and viewpoints.
@@ -34,12 +66,26 @@ pub struct DataSource {
     /// or mesh file per object.
     #[arg(long)]
     pub meshes: Option<PathBuf>,
-    /// Background behind every view; --backgrounds overrides it.
+    /// Background behind every view; --backgrounds replaces it, except in the mix.
     #[arg(long, value_enum, default_value_t = DataSource::default().background)]
     pub background: BackgroundKind,
-    /// Crop backgrounds from the images (PNG, JPEG, WebP) in this folder.
+    /// Crop backgrounds from the images (PNG, JPEG, WebP) in this folder: every view's, or
+    /// 30 % of the views' with --background mixed.
     #[arg(long)]
     pub backgrounds: Option<PathBuf>,
+    /// How each view is lit.
+    #[arg(long, value_enum, default_value_t = DataSource::default().lighting)]
+    pub lighting: Lighting,
+    /// Colour jitter, blur, sensor noise and JPEG compression on every view.
+    #[arg(long)]
+    pub camera_effects: bool,
+    /// The shoe's rendered width as a fraction of the image width, LO-HI (paper: 0.2-0.6).
+    #[arg(long, default_value_t = DataSource::default().shoe_width)]
+    pub shoe_width: ShoeWidth,
+    /// Paint of the procedural shoes: classic, or sided (inner and outer sides, toe and heel
+    /// painted apart).
+    #[arg(long, value_enum, default_value_t = DataSource::default().shoe_detail)]
+    pub shoe_detail: ShoeDetail,
     /// Up to this many occluding distractor objects per view.
     #[arg(long, default_value_t = DataSource::default().distractors)]
     pub distractors: usize,
@@ -58,6 +104,9 @@ pub struct DataSource {
     /// Largest in-plane rotation of a view, degrees (paper: 180); smaller is easier.
     #[arg(long = "max-roll", default_value_t = DataSource::default().max_roll_deg)]
     pub max_roll_deg: f64,
+    /// Tasks drawn from each rendered set of views, each with its own keypoint (paper: 1).
+    #[arg(long, default_value_t = DataSource::default().keypoints_per_render)]
+    pub keypoints_per_render: usize,
 }
 
 impl Default for DataSource {
@@ -69,12 +118,17 @@ impl Default for DataSource {
             meshes: None,
             background: BackgroundKind::Black,
             backgrounds: None,
+            lighting: task.lighting,
+            camera_effects: task.camera_effects,
+            shoe_width: ShoeWidth(task.size_fraction.0, task.size_fraction.1),
+            shoe_detail: ShoeDetail::Classic,
             distractors: task.max_distractors,
             off_surface: task.off_surface_sigma,
             conditioning_views: task.conditioning_views,
             validation_views: task.validation_views,
             orientation_sigma: task.orientation_sigma,
             max_roll_deg: task.max_roll_deg,
+            keypoints_per_render: task.keypoints_per_render,
         }
     }
 }
@@ -103,13 +157,24 @@ pub struct Sampled {
 impl DataSource {
     /// Builds the sampler at the paper's 160×120 resolution.
     pub fn sampler(&self) -> Result<Sampled, SourceError> {
-        let background = match (&self.backgrounds, self.background) {
-            (Some(dir), _) => Background::Images(load_background_images(dir)?),
+        let photos = self
+            .backgrounds
+            .as_ref()
+            .map(|dir| load_background_images(dir))
+            .transpose()?;
+        let background = match (photos, self.background) {
+            (photos, BackgroundKind::Mixed) => Background::Mixed(photos.unwrap_or_default()),
+            (Some(photos), _) => Background::Images(photos),
             (None, BackgroundKind::Black) => Background::Black,
+            (None, BackgroundKind::White) => Background::White,
             (None, BackgroundKind::Random) => Background::Random,
         };
         let config = TaskConfig {
             background,
+            lighting: self.lighting,
+            camera_effects: self.camera_effects,
+            size_fraction: (self.shoe_width.0, self.shoe_width.1),
+            keypoints_per_render: self.keypoints_per_render,
             max_distractors: self.distractors,
             off_surface_sigma: self.off_surface,
             conditioning_views: self.conditioning_views,
@@ -130,22 +195,38 @@ impl DataSource {
             }
             None => {
                 let split = self.split;
-                let meshes = (0..split.len()).map(|i| split.shoe(i).1).collect();
-                (meshes, format!("procedural {} split", split.name()))
+                let meshes = (0..split.len())
+                    .map(|i| split.shoe_with(i, self.shoe_detail).1)
+                    .collect();
+                let detail = format!("{:?}", self.shoe_detail).to_lowercase();
+                (
+                    meshes,
+                    format!("procedural {} split ({detail} paint)", split.name()),
+                )
             }
         };
+        let kind = format!("{:?}", self.background).to_lowercase();
         let description = format!(
-            "{from}; background {}; distractors ≤ {}; off-surface σ {}; orientation σ {}; roll ≤ {}°",
-            self.backgrounds
-                .as_ref()
-                .map_or(format!("{:?}", self.background).to_lowercase(), |d| {
-                    d.display().to_string()
-                }),
+            "{from}; background {}; {} lighting{}; shoe width {}; distractors ≤ {}; off-surface σ {}; orientation σ {}; roll ≤ {}°; {} keypoint(s) per render",
+            match (&self.backgrounds, self.background) {
+                (Some(d), BackgroundKind::Mixed) =>
+                    format!("mixed with photos from {}", d.display()),
+                (Some(d), _) => d.display().to_string(),
+                (None, _) => kind,
+            },
+            format!("{:?}", self.lighting).to_lowercase(),
+            if self.camera_effects {
+                ", camera effects"
+            } else {
+                ""
+            },
+            self.shoe_width,
             self.distractors,
             self.off_surface
                 .map_or("none (on the surface)".to_string(), |s| format!("{s} m")),
             self.orientation_sigma,
             self.max_roll_deg,
+            self.keypoints_per_render,
         );
         Ok(Sampled {
             sampler: TaskSampler::new(config, meshes)?,
@@ -183,6 +264,38 @@ mod tests {
         assert_eq!(parsed.data.split, Split::Eval);
         assert_eq!(parsed.data.background, BackgroundKind::Random);
         assert_eq!(parsed.data.max_roll_deg, 30.0);
+        let parsed = Cli::try_parse_from([
+            "tack",
+            "--background",
+            "mixed",
+            "--lighting",
+            "varied",
+            "--camera-effects",
+            "--shoe-width",
+            "0.2-0.9",
+            "--shoe-detail",
+            "sided",
+            "--keypoints-per-render",
+            "4",
+        ])
+        .unwrap();
+        let d = parsed.data;
+        assert_eq!(d.background, BackgroundKind::Mixed);
+        assert_eq!((d.lighting, d.camera_effects), (Lighting::Varied, true));
+        assert_eq!(d.shoe_width, ShoeWidth(0.2, 0.9));
+        assert_eq!(
+            (d.shoe_detail, d.keypoints_per_render),
+            (ShoeDetail::Sided, 4)
+        );
+        let config = d.sampler().unwrap().sampler.config().clone();
+        assert_eq!(config.size_fraction, (0.2, 0.9));
+        assert_eq!(config.background, Background::Mixed(Vec::new()));
+        for bad in ["0.9-0.2", "0.2", "a-b", "0-0.5", "0.2-2.5"] {
+            let err = Cli::try_parse_from(["tack", "--shoe-width", bad])
+                .err()
+                .unwrap();
+            assert!(err.to_string().contains("expected LO-HI"), "{bad}: {err}");
+        }
         let err = Cli::try_parse_from(["tack", "--split", "test"])
             .err()
             .unwrap();
@@ -197,7 +310,7 @@ mod tests {
         let parsed: DataSource = serde_json::from_str("{}").unwrap();
         assert_eq!(parsed, DataSource::default());
         assert!(serde_json::from_str::<DataSource>("{\"splt\":\"eval\"}").is_err());
-        assert!(serde_json::from_str::<DataSource>("{\"background\":\"white\"}").is_err());
+        assert!(serde_json::from_str::<DataSource>("{\"background\":\"purple\"}").is_err());
         // A run's config.json written before the options were enums reads the same.
         let old: DataSource =
             serde_json::from_str("{\"split\":\"eval\",\"background\":\"random\"}").unwrap();
@@ -205,5 +318,14 @@ mod tests {
             (old.split, old.background),
             (Split::Eval, BackgroundKind::Random)
         );
+        let round = DataSource {
+            shoe_width: ShoeWidth(0.25, 0.85),
+            shoe_detail: ShoeDetail::Sided,
+            lighting: Lighting::Varied,
+            ..DataSource::default()
+        };
+        let text = serde_json::to_string(&round).unwrap();
+        assert!(text.contains("\"shoe_width\":[0.25,0.85]"), "{text}");
+        assert_eq!(serde_json::from_str::<DataSource>(&text).unwrap(), round);
     }
 }

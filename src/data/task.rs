@@ -13,6 +13,7 @@ use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
 
 use super::mesh::{Appearance, Mesh, MeshError};
+use super::photometric::CameraEffects;
 use super::raster::{Frame, Light};
 use crate::geometry::{Camera, Intrinsics};
 use crate::heatmap::{TARGET_SIGMA, gaussian_target};
@@ -22,10 +23,29 @@ use crate::heatmap::{TARGET_SIGMA, gaussian_target};
 pub enum Background {
     /// Black, as in the paper.
     Black,
+    /// White, as a product photo's.
+    White,
     /// A random plain colour, gradient, noise or stripe pattern per view.
     Random,
     /// Random crops of these images (display RGB, any size).
     Images(Vec<BackgroundImage>),
+    /// The training mix, a fresh draw per view: black, plain greys from black to white, plain
+    /// colours, gradients, textures (stripes, noise, checks, clouds), and crops of these
+    /// photographs in 30 % of the views when there are any.
+    Mixed(Vec<BackgroundImage>),
+}
+
+/// How a scene is lit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(not(target_arch = "wasm32"), derive(clap::ValueEnum))]
+#[serde(rename_all = "lowercase")]
+pub enum Lighting {
+    /// White ambient light and one white light from the camera's side (the first renders).
+    #[default]
+    Simple,
+    /// A key light from any side (behind the shoe included), a fill light in half the views,
+    /// ambient from dim to bright, and a warm or cool tint.
+    Varied,
 }
 
 /// An image to crop backgrounds from.
@@ -70,6 +90,15 @@ pub struct TaskConfig {
     pub background: Background,
     /// Up to this many distractor objects per view, which may occlude the shoe.
     pub max_distractors: usize,
+    /// How each view is lit.
+    pub lighting: Lighting,
+    /// Colour jitter, blur, sensor noise and JPEG compression on every view
+    /// ([`CameraEffects::random`]).
+    pub camera_effects: bool,
+    /// Tasks drawn from one rendered set of views, each with its own keypoint: task `s` is
+    /// keypoint `s mod k` of render `⌊s / k⌋`, so consecutive tasks share their images and each
+    /// render feeds `k` tasks' gradients. 1 (the paper) renders every task anew.
+    pub keypoints_per_render: usize,
 }
 
 impl Default for TaskConfig {
@@ -88,6 +117,9 @@ impl Default for TaskConfig {
             pad: 8,
             background: Background::Black,
             max_distractors: 0,
+            lighting: Lighting::Simple,
+            camera_effects: false,
+            keypoints_per_render: 1,
         }
     }
 }
@@ -202,6 +234,9 @@ impl TaskSampler {
         if config.max_distractors > 8 {
             return Err(TaskError::Config("at most 8 distractors"));
         }
+        if !(1..=64).contains(&config.keypoints_per_render) {
+            return Err(TaskError::Config("keypoints_per_render must lie in 1..=64"));
+        }
         let shoes = meshes
             .into_iter()
             .enumerate()
@@ -252,35 +287,58 @@ impl TaskSampler {
         Camera::new(k, w as u32, h as u32, Isometry3::identity()).expect("checked config")
     }
 
-    /// Draws the tasks numbered `seeds`, in parallel on all cores; the result is the same as
-    /// drawing them one by one.
+    /// Draws the tasks numbered `seeds`, in parallel on all cores (each render once); the
+    /// result is the same as drawing them one by one.
     pub fn sample_many(&self, seeds: std::ops::Range<u64>) -> Result<Vec<Task>, TaskError> {
         use rayon::prelude::*;
-        seeds
+        if seeds.is_empty() {
+            return Ok(Vec::new());
+        }
+        let k = self.config.keypoints_per_render as u64;
+        let first = seeds.start / k;
+        let renders = (first..=(seeds.end - 1) / k)
             .into_par_iter()
-            .map(|seed| self.sample(seed))
-            .collect()
+            .map(|r| self.render(r))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(seeds
+            .map(|s| renders[(s / k - first) as usize].task((s % k) as usize, self.config.sigma))
+            .collect())
     }
 
     /// Draws task number `seed`.
     pub fn sample(&self, seed: u64) -> Result<Task, TaskError> {
+        let k = self.config.keypoints_per_render as u64;
+        Ok(self
+            .render(seed / k)?
+            .task((seed % k) as usize, self.config.sigma))
+    }
+
+    /// Render number `seed`: a shoe, its keypoints, and views that show all of them.
+    fn render(&self, seed: u64) -> Result<Render, TaskError> {
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
         let mesh = rng.random_range(0..self.shoes.len());
         let shoe = &self.shoes[mesh];
-        let surface_point = sample_surface(shoe, &mut rng);
-        let keypoint = match self.config.off_surface_sigma {
-            Some(sigma) => surface_point + Vector3::from_fn(|_, _| normal(&mut rng) * sigma),
-            None => surface_point,
-        };
+        let keypoints: Vec<(Point3<f64>, Point3<f64>)> = (0..self.config.keypoints_per_render)
+            .map(|_| {
+                let surface_point = sample_surface(shoe, &mut rng);
+                let keypoint = match self.config.off_surface_sigma {
+                    Some(sigma) => {
+                        surface_point + Vector3::from_fn(|_, _| normal(&mut rng) * sigma)
+                    }
+                    None => surface_point,
+                };
+                (keypoint, surface_point)
+            })
+            .collect();
         let q_task = random_quaternion(&mut rng);
+        let points: Vec<Point3<f64>> = keypoints.iter().map(|(k, _)| *k).collect();
         let count = self.config.conditioning_views + self.config.validation_views;
         let views = (0..count)
-            .map(|_| self.view(shoe, &keypoint, &q_task, &mut rng))
+            .map(|_| self.view(shoe, &points, &q_task, &mut rng))
             .collect::<Result<Vec<_>, _>>()?;
-        Ok(Task {
+        Ok(Render {
             mesh,
-            keypoint,
-            surface_point,
+            keypoints,
             views,
         })
     }
@@ -288,10 +346,10 @@ impl TaskSampler {
     fn view(
         &self,
         shoe: &Shoe,
-        keypoint: &Point3<f64>,
+        keypoints: &[Point3<f64>],
         q_task: &Quaternion<f64>,
         rng: &mut Xoshiro256PlusPlus,
-    ) -> Result<View, TaskError> {
+    ) -> Result<RenderedView, TaskError> {
         const TRIES: usize = 200;
         let camera = self.camera();
         let (w, h) = (self.config.width, self.config.height);
@@ -309,21 +367,23 @@ impl TaskSampler {
             let shifted = camera
                 .cropped(-dx, -dy, w as u32, h as u32)
                 .expect("same intrinsics, same size");
-            let world_point = pose * keypoint;
-            let Some(projection) = shifted.project(&world_point) else {
+            // Every keypoint projects into the image (it may be hidden).
+            let Some(pixels) = keypoints
+                .iter()
+                .map(|k| {
+                    let p = shifted.project(&(pose * k))?;
+                    (!p.is_behind() && shifted.contains(&p.pixel)).then_some(p.pixel)
+                })
+                .collect::<Option<Vec<_>>>()
+            else {
                 continue;
             };
-            if projection.is_behind() || !shifted.contains(&projection.pixel) {
-                continue;
-            }
-            let mut frame = match &self.config.background {
-                Background::Black => Frame::new(w, h, [0.0; 3]),
-                background => {
-                    Frame::with_background(w, h, background_pixels(background, w, h, rng))
-                        .expect("background made at frame size")
-                }
+            let background = match &self.config.background {
+                Background::Black => None,
+                background => Some(background_pixels(background, w, h, rng)),
             };
-            let light = random_light(rng);
+            let mut frame = Frame::new(w, h, [0.0; 3]);
+            let light = random_light(self.config.lighting, rng);
             frame
                 .draw(&shoe.mesh, &pose, &camera, &light, 1)
                 .expect("validated mesh, matching camera");
@@ -335,22 +395,28 @@ impl TaskSampler {
                     .expect("generated mesh, matching camera");
             }
             // Visibility uses the unshifted render, where the point projects without the shift.
-            let visible = frame.is_visible(&camera, &world_point, 0.005);
-            let mask = frame.mask(1);
-            let (image, mask) = shift(&frame.rgb, &mask, w, h, dx, dy);
-            let heatmap = gaussian_target(
-                w,
-                h,
-                projection.pixel.x as f32,
-                projection.pixel.y as f32,
-                self.config.sigma,
-            );
-            return Ok(View {
+            let points = keypoints
+                .iter()
+                .zip(pixels)
+                .map(|(k, pixel)| (pixel, frame.is_visible(&camera, &(pose * k), 0.005)))
+                .collect();
+            let (mut image, objects) = shift(&frame.rgb, &frame.object, w, h, dx, dy);
+            // The background goes behind the shifted objects, so the pad-and-crop border is
+            // background too, not a black frame around a light picture.
+            if let Some(background) = background {
+                composite(&mut image, &objects, &background);
+            }
+            if self.config.camera_effects {
+                CameraEffects::random(rng).apply(&mut image, w, h, rng);
+            }
+            let mask = objects
+                .iter()
+                .map(|&o| f32::from(u8::from(o == 1)))
+                .collect();
+            return Ok(RenderedView {
                 image,
-                heatmap,
                 mask,
-                point: projection.pixel,
-                visible,
+                points,
                 camera: shifted,
                 world_from_object: pose,
             });
@@ -417,6 +483,54 @@ impl TaskSampler {
         }
         let measured = (right - left) / w;
         (lo_f..=hi_f).contains(&measured).then_some(pose)
+    }
+}
+
+/// One set of rendered views of a shoe with several keypoints: the tasks of one render.
+struct Render {
+    mesh: usize,
+    /// Each keypoint and the surface point it was drawn around.
+    keypoints: Vec<(Point3<f64>, Point3<f64>)>,
+    views: Vec<RenderedView>,
+}
+
+/// One rendered view and where each of its render's keypoints is in it.
+struct RenderedView {
+    image: Vec<f32>,
+    mask: Vec<f32>,
+    /// Projection and visibility of each keypoint.
+    points: Vec<(Point2<f64>, bool)>,
+    camera: Camera,
+    world_from_object: Isometry3<f64>,
+}
+
+impl Render {
+    /// The task of keypoint `index`, with target heatmaps of `sigma`.
+    fn task(&self, index: usize, sigma: f32) -> Task {
+        let (keypoint, surface_point) = self.keypoints[index];
+        let views = self
+            .views
+            .iter()
+            .map(|v| {
+                let (point, visible) = v.points[index];
+                let (w, h) = (v.camera.width as usize, v.camera.height as usize);
+                View {
+                    image: v.image.clone(),
+                    heatmap: gaussian_target(w, h, point.x as f32, point.y as f32, sigma),
+                    mask: v.mask.clone(),
+                    point,
+                    visible,
+                    camera: v.camera.clone(),
+                    world_from_object: v.world_from_object,
+                }
+            })
+            .collect();
+        Task {
+            mesh: self.mesh,
+            keypoint,
+            surface_point,
+            views,
+        }
     }
 }
 
@@ -497,23 +611,86 @@ fn sample_surface(shoe: &Shoe, rng: &mut Xoshiro256PlusPlus) -> Point3<f64> {
     a + (b - a) * s + (c - a) * t
 }
 
-/// A light from the camera's side of the scene with random strength.
-fn random_light(rng: &mut Xoshiro256PlusPlus) -> Light {
-    let direction = Vector3::new(
-        rng.random_range(-1.0..1.0),
-        rng.random_range(-1.0..0.5),
-        rng.random_range(-1.0..-0.2),
-    );
-    Light {
-        direction,
-        ambient: rng.random_range(0.25..0.5),
-        diffuse: rng.random_range(0.5..0.9),
+/// The light of one view.
+fn random_light(lighting: Lighting, rng: &mut Xoshiro256PlusPlus) -> Light {
+    match lighting {
+        Lighting::Simple => {
+            let direction = Vector3::new(
+                rng.random_range(-1.0..1.0),
+                rng.random_range(-1.0..0.5),
+                rng.random_range(-1.0..-0.2),
+            );
+            Light::key(
+                direction,
+                rng.random_range(0.25..0.5),
+                rng.random_range(0.5..0.9),
+            )
+        }
+        Lighting::Varied => {
+            let mut direction = || Vector3::from_fn(|_, _| rng.random_range(-1.0..1.0));
+            let (direction, fill_direction) = (direction(), direction());
+            let ambient = rng.random_range(0.2..0.6);
+            let diffuse = rng.random_range(0.3..1.1);
+            let fill = if rng.random_bool(0.5) {
+                rng.random_range(0.1..0.5)
+            } else {
+                0.0
+            };
+            // Warm (reddish) to cool (bluish), the brightest channel at 1.
+            let tint = rng.random_range(-0.2..0.2f32);
+            let colour = [1.0 + tint, 1.0, 1.0 - tint];
+            let max = colour.iter().cloned().fold(0.0, f32::max);
+            Light {
+                direction,
+                ambient,
+                diffuse,
+                fill_direction,
+                fill,
+                colour: colour.map(|c| c / max),
+            }
+        }
     }
 }
 
 /// Background pixels for one view.
 fn background_pixels(
     background: &Background,
+    w: usize,
+    h: usize,
+    rng: &mut Xoshiro256PlusPlus,
+) -> Vec<[f32; 3]> {
+    match background {
+        Background::Black => vec![[0.0; 3]; w * h],
+        Background::White => vec![[1.0; 3]; w * h],
+        Background::Random => pattern(0..4, w, h, rng),
+        Background::Images(images) => photo_crop(images, w, h, rng),
+        Background::Mixed(images) => {
+            if !images.is_empty() && rng.random_bool(0.3) {
+                return photo_crop(images, w, h, rng);
+            }
+            match rng.random_range(0..10) {
+                0..=1 => vec![[0.0; 3]; w * h],
+                2..=3 => {
+                    // Any grey, white-ish in half of them (product photos).
+                    let g = if rng.random_bool(0.5) {
+                        rng.random_range(0.8..1.0)
+                    } else {
+                        rng.random_range(0.0..1.0)
+                    };
+                    vec![[g; 3]; w * h]
+                }
+                4 => pattern(0..1, w, h, rng),
+                5 => pattern(1..2, w, h, rng),
+                _ => pattern(2..6, w, h, rng),
+            }
+        }
+    }
+}
+
+/// A two-colour pattern of a kind drawn from `kinds`: 0 plain, 1 gradient, 2 stripes, 3 value
+/// noise, 4 checks, 5 clouds (three octaves of noise), at a random angle and scale.
+fn pattern(
+    kinds: std::ops::Range<u32>,
     w: usize,
     h: usize,
     rng: &mut Xoshiro256PlusPlus,
@@ -525,45 +702,60 @@ fn background_pixels(
             rng.random_range(0.0..1.0f32),
         ]
     };
-    match background {
-        Background::Black => vec![[0.0; 3]; w * h],
-        Background::Random => {
-            let (a, b) = (colour(), colour());
-            let kind = rng.random_range(0..4);
-            let angle: f32 = rng.random_range(0.0..std::f32::consts::TAU);
-            let period: f32 = rng.random_range(4.0..40.0);
-            let noise_seed: u32 = rng.random();
-            (0..w * h)
-                .map(|i| {
-                    let (x, y) = ((i % w) as f32, (i / w) as f32);
-                    let along = x * angle.cos() + y * angle.sin();
-                    let t = match kind {
-                        0 => 0.0,
-                        1 => (along / (w.max(h) as f32)).clamp(-1.0, 1.0) * 0.5 + 0.5,
-                        2 => f32::from(u8::from((along / period).rem_euclid(2.0) < 1.0)),
-                        _ => value_noise(x / period, y / period, noise_seed),
-                    };
-                    std::array::from_fn(|k| a[k] * (1.0 - t) + b[k] * t)
-                })
-                .collect()
-        }
-        Background::Images(images) => {
-            let img = &images[rng.random_range(0..images.len())];
-            // A random crop at a random scale, resampled to nearest pixels.
-            let scale = rng.random_range(0.5..1.0f64);
-            let cw = (img.width as f64 * scale).max(1.0);
-            let ch = (img.height as f64 * scale).max(1.0);
-            let x0 = rng.random_range(0.0..=(img.width as f64 - cw));
-            let y0 = rng.random_range(0.0..=(img.height as f64 - ch));
-            (0..w * h)
-                .map(|i| {
-                    let sx = (x0 + ((i % w) as f64 + 0.5) * cw / w as f64) as usize;
-                    let sy = (y0 + ((i / w) as f64 + 0.5) * ch / h as f64) as usize;
-                    img.pixels[sy.min(img.height - 1) * img.width + sx.min(img.width - 1)]
-                })
-                .collect()
-        }
-    }
+    let (a, b) = (colour(), colour());
+    let kind = rng.random_range(kinds);
+    let angle: f32 = rng.random_range(0.0..std::f32::consts::TAU);
+    let period: f32 = rng.random_range(4.0..40.0);
+    let noise_seed: u32 = rng.random();
+    let (cos, sin) = (angle.cos(), angle.sin());
+    (0..w * h)
+        .map(|i| {
+            let (x, y) = ((i % w) as f32, (i / w) as f32);
+            let along = x * cos + y * sin;
+            let across = y * cos - x * sin;
+            let t = match kind {
+                0 => 0.0,
+                1 => (along / (w.max(h) as f32)).clamp(-1.0, 1.0) * 0.5 + 0.5,
+                2 => f32::from(u8::from((along / period).rem_euclid(2.0) < 1.0)),
+                3 => value_noise(x / period, y / period, noise_seed),
+                4 => f32::from(u8::from(
+                    ((along / period).floor() + (across / period).floor()).rem_euclid(2.0) < 1.0,
+                )),
+                _ => {
+                    (0..3)
+                        .map(|o| {
+                            let f = (1 << o) as f32 / period;
+                            value_noise(x * f, y * f, noise_seed.wrapping_add(o)) / (1 << o) as f32
+                        })
+                        .sum::<f32>()
+                        / 1.75
+                }
+            };
+            std::array::from_fn(|k| a[k] * (1.0 - t) + b[k] * t)
+        })
+        .collect()
+}
+
+/// A random crop of one of `images` at a random scale, resampled to nearest pixels.
+fn photo_crop(
+    images: &[BackgroundImage],
+    w: usize,
+    h: usize,
+    rng: &mut Xoshiro256PlusPlus,
+) -> Vec<[f32; 3]> {
+    let img = &images[rng.random_range(0..images.len())];
+    let scale = rng.random_range(0.5..1.0f64);
+    let cw = (img.width as f64 * scale).max(1.0);
+    let ch = (img.height as f64 * scale).max(1.0);
+    let x0 = rng.random_range(0.0..=(img.width as f64 - cw));
+    let y0 = rng.random_range(0.0..=(img.height as f64 - ch));
+    (0..w * h)
+        .map(|i| {
+            let sx = (x0 + ((i % w) as f64 + 0.5) * cw / w as f64) as usize;
+            let sy = (y0 + ((i / w) as f64 + 0.5) * ch / h as f64) as usize;
+            img.pixels[sy.min(img.height - 1) * img.width + sx.min(img.width - 1)]
+        })
+        .collect()
 }
 
 /// Smooth value noise in `[0, 1]` on an integer lattice.
@@ -645,18 +837,19 @@ fn box_mesh(size: Vector3<f64>, colour: [f32; 3]) -> Mesh {
     }
 }
 
-/// Shifts a rendered image and mask by `(dx, dy)` pixels, filling with zeros: the pad-and-crop
-/// augmentation. Returns the image planar `[3, H, W]` and the mask `[H, W]`.
+/// Shifts a rendered image and its object ids by `(dx, dy)` pixels, filling with zeros (black,
+/// no object): the pad-and-crop augmentation. Returns the image planar `[3, H, W]` and the ids
+/// `[H, W]`.
 fn shift(
     rgb: &[[f32; 3]],
-    mask: &[f32],
+    object: &[u8],
     w: usize,
     h: usize,
     dx: i64,
     dy: i64,
-) -> (Vec<f32>, Vec<f32>) {
+) -> (Vec<f32>, Vec<u8>) {
     let mut image = vec![0.0; 3 * w * h];
-    let mut shifted_mask = vec![0.0; w * h];
+    let mut shifted = vec![0; w * h];
     for y in 0..h {
         let sy = y as i64 - dy;
         if !(0..h as i64).contains(&sy) {
@@ -672,10 +865,22 @@ fn shift(
             for c in 0..3 {
                 image[c * w * h + dst] = rgb[src][c];
             }
-            shifted_mask[dst] = mask[src];
+            shifted[dst] = object[src];
         }
     }
-    (image, shifted_mask)
+    (image, shifted)
+}
+
+/// Puts `background` wherever no object was drawn (id 0) in a planar `[3, H, W]` image.
+fn composite(image: &mut [f32], objects: &[u8], background: &[[f32; 3]]) {
+    let n = objects.len();
+    for (i, (&o, b)) in objects.iter().zip(background).enumerate() {
+        if o == 0 {
+            for c in 0..3 {
+                image[c * n + i] = b[c];
+            }
+        }
+    }
 }
 
 #[cfg(test)]
@@ -855,11 +1060,7 @@ mod tests {
                 // Re-render the unshifted view and shift it: must equal what the sampler made.
                 let cam = padded.camera();
                 let mut frame = Frame::new(160, 120, [0.0; 3]);
-                let light = Light {
-                    direction: Vector3::z(),
-                    ambient: 1.0,
-                    diffuse: 0.0,
-                };
+                let light = Light::key(Vector3::z(), 1.0, 0.0);
                 frame
                     .draw(
                         &padded.shoes[b.mesh].mesh,
@@ -869,7 +1070,8 @@ mod tests {
                         1,
                     )
                     .unwrap();
-                let (_, mask) = shift(&frame.rgb, &frame.mask(1), 160, 120, dx, dy);
+                let (_, objects) = shift(&frame.rgb, &frame.object, 160, 120, dx, dy);
+                let mask: Vec<f32> = objects.iter().map(|&o| f32::from(o)).collect();
                 assert_eq!(mask, v.mask, "seed {seed}");
                 // The image moved with the mask: lit shoe pixels wherever the mask is set.
                 let lit = |i: usize| (0..3).any(|c| v.image[c * 160 * 120 + i] > 0.0);
@@ -933,6 +1135,126 @@ mod tests {
             let non_black = t.views[0].image.iter().filter(|&&v| v > 0.0).count();
             assert!(non_black > 3 * 160 * 120 / 2, "{non_black}");
         }
+    }
+
+    #[test]
+    fn a_render_feeds_several_keypoints_and_batches_equal_single_draws() {
+        let s = sampler(TaskConfig {
+            keypoints_per_render: 4,
+            ..TaskConfig::default()
+        });
+        let batch = s.sample_many(6..14).unwrap();
+        for (task, seed) in batch.iter().zip(6..) {
+            assert_eq!(*task, s.sample(seed).unwrap(), "seed {seed}");
+        }
+        // Seeds 8–11 are render 2: the same images, four different keypoints, each with its
+        // own projection, heatmap and visibility.
+        let group = &batch[2..6];
+        for t in group {
+            assert_eq!(t.views[0].image, group[0].views[0].image);
+            assert_eq!(
+                t.views[3].world_from_object,
+                group[0].views[3].world_from_object
+            );
+            for v in &t.views {
+                assert!(v.camera.contains(&v.point));
+                let p = v
+                    .camera
+                    .project(&(v.world_from_object * t.keypoint))
+                    .unwrap();
+                assert!((p.pixel - v.point).norm() < 1e-9);
+            }
+        }
+        assert_ne!(group[0].keypoint, group[1].keypoint);
+        assert_ne!(group[0].views[0].heatmap, group[1].views[0].heatmap);
+        // Seed 7 belongs to the render before.
+        assert_ne!(batch[1].views[0].image, group[0].views[0].image);
+        // One keypoint per render is the paper's sampler: each seed its own render.
+        let single = sampler(TaskConfig::default());
+        assert_ne!(
+            single.sample(8).unwrap().views[0].image,
+            single.sample(9).unwrap().views[0].image
+        );
+        for bad in [0, 65] {
+            let config = TaskConfig {
+                keypoints_per_render: bad,
+                ..TaskConfig::default()
+            };
+            assert!(TaskSampler::new(config, vec![Split::Train.shoe(0).1]).is_err());
+        }
+    }
+
+    #[test]
+    fn the_background_fills_the_pad_and_crop_border_too() {
+        let s = sampler(TaskConfig {
+            background: Background::White,
+            ..TaskConfig::default()
+        });
+        for seed in 0..6 {
+            for v in &s.sample(seed).unwrap().views {
+                let n = 160 * 120;
+                // No pixel is black outside the shoe: the shifted-in border is white as well.
+                for i in 0..n {
+                    if v.mask[i] == 0.0 {
+                        assert!(
+                            (0..3).all(|c| v.image[c * n + i] == 1.0),
+                            "seed {seed} pixel {i}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn mixed_backgrounds_lighting_and_camera_effects_vary_and_repeat() {
+        let photo = BackgroundImage {
+            width: 8,
+            height: 6,
+            pixels: (0..48).map(|i| [i as f32 / 47.0, 0.5, 0.2]).collect(),
+        };
+        let s = sampler(TaskConfig {
+            background: Background::Mixed(vec![photo]),
+            lighting: Lighting::Varied,
+            camera_effects: true,
+            size_fraction: (0.2, 0.9),
+            ..TaskConfig::default()
+        });
+        let tasks = s.sample_many(0..24).unwrap();
+        assert_eq!(tasks[5], s.sample(5).unwrap());
+        let n = 160 * 120;
+        // Mean background brightness of each view: the mix spans dark to light.
+        let means: Vec<f32> = tasks
+            .iter()
+            .flat_map(|t| &t.views)
+            .map(|v| {
+                let bg: Vec<usize> = (0..n).filter(|&i| v.mask[i] == 0.0).collect();
+                bg.iter()
+                    .map(|&i| v.image[i] + v.image[n + i] + v.image[2 * n + i])
+                    .sum::<f32>()
+                    / (3 * bg.len()) as f32
+            })
+            .collect();
+        assert!(means.iter().any(|&m| m < 0.1), "{means:?}");
+        assert!(means.iter().any(|&m| m > 0.75), "{means:?}");
+        for t in &tasks {
+            for v in &t.views {
+                assert!(v.image.iter().all(|x| (0.0..=1.0).contains(x)));
+            }
+        }
+        // Widths up to 90 % of the image: some views draw the shoe wider than the paper's 60 %.
+        let wide = tasks
+            .iter()
+            .flat_map(|t| &t.views)
+            .filter(|v| {
+                let cols: Vec<usize> = (0..n)
+                    .filter(|&i| v.mask[i] > 0.0)
+                    .map(|i| i % 160)
+                    .collect();
+                cols.iter().max().unwrap_or(&0) - cols.iter().min().unwrap_or(&0) > 100
+            })
+            .count();
+        assert!(wide > 0);
     }
 
     #[test]

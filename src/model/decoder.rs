@@ -16,7 +16,11 @@ use burn::tensor::module::interpolate;
 use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 use burn::tensor::{Device, Tensor};
 
-use super::blocks::{ResidualBlock, ResidualBlockConfig, channel_schedule, conv3x3};
+use burn::nn::GroupNorm;
+
+use super::blocks::{
+    Norm, ResidualBlock, ResidualBlockConfig, channel_schedule, conv3x3, norm_layer,
+};
 use super::condition::{Condition, ConditionConfig, Conditioning, concat_embedding};
 
 /// Configuration of the [`Decoder`].
@@ -32,12 +36,16 @@ pub struct DecoderConfig {
     pub embedding_size: usize,
     /// How the embedding enters the network.
     pub conditioning: Conditioning,
+    /// Normalisation after each block's convolution and in its residual block.
+    #[config(default = "Norm::None")]
+    pub norm: Norm,
 }
 
-/// `conv → condition → residual → ReLU`, the unit of both halves of the U-Net.
+/// `conv → (norm) → condition → residual → ReLU`, the unit of both halves of the U-Net.
 #[derive(Module, Debug)]
 pub struct DecoderBlock {
     conv: Conv2d,
+    norm: Option<GroupNorm>,
     condition: Option<Condition>,
     residual: ResidualBlock,
 }
@@ -45,6 +53,9 @@ pub struct DecoderBlock {
 impl DecoderBlock {
     fn forward(&self, x: Tensor<4>, embedding: &Tensor<2>) -> Tensor<4> {
         let mut x = self.conv.forward(x);
+        if let Some(norm) = &self.norm {
+            x = norm.forward(x);
+        }
         if let Some(condition) = &self.condition {
             x = condition.forward(x, embedding.clone());
         }
@@ -77,9 +88,12 @@ impl DecoderConfig {
         let channels = channel_schedule(self.base_channels, self.stages + 1, self.max_channels);
         let block = |c_in: usize, c_out: usize, stride: usize| DecoderBlock {
             conv: conv3x3(c_in, c_out, stride).init(device),
+            norm: norm_layer(self.norm, c_out, device),
             condition: ConditionConfig::new(self.conditioning, self.embedding_size, c_out)
                 .init(device),
-            residual: ResidualBlockConfig::new(c_out).init(device),
+            residual: ResidualBlockConfig::new(c_out)
+                .with_norm(self.norm)
+                .init(device),
         };
         let concat = self.conditioning == Conditioning::Concat;
         let input_channels = 3 + if concat { self.embedding_size } else { 0 };

@@ -12,7 +12,9 @@ use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor};
 
-use super::blocks::{ResidualBlock, ResidualBlockConfig, channel_schedule, conv3x3, he_normal};
+use super::blocks::{
+    Norm, ResidualBlock, ResidualBlockConfig, channel_schedule, conv3x3, he_normal,
+};
 
 /// Configuration of the [`Encoder`].
 #[derive(Config, Debug)]
@@ -27,6 +29,9 @@ pub struct EncoderConfig {
     pub embedding_size: usize,
     /// Hidden width of the final MLP.
     pub mlp_hidden: usize,
+    /// Normalisation in the residual blocks.
+    #[config(default = "Norm::None")]
+    pub norm: Norm,
 }
 
 /// One encoder stage: residual block → ReLU → stride-2 convolution.
@@ -52,7 +57,9 @@ impl EncoderConfig {
         let stages = channels
             .windows(2)
             .map(|c| EncoderStage {
-                residual: ResidualBlockConfig::new(c[0]).init(device),
+                residual: ResidualBlockConfig::new(c[0])
+                    .with_norm(self.norm)
+                    .init(device),
                 down: conv3x3(c[0], c[1], 2).init(device),
             })
             .collect();

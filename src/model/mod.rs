@@ -14,6 +14,7 @@ use burn::config::Config;
 use burn::module::Module;
 use burn::tensor::{Device, Tensor};
 
+pub use blocks::Norm;
 pub use condition::Conditioning;
 pub use decoder::{Decoder, DecoderConfig, DecoderOutput};
 pub use encoder::{Encoder, EncoderConfig};
@@ -45,6 +46,33 @@ pub struct TackConfig {
     /// Decoder conditioning (paper: FiLM).
     #[config(default = "Conditioning::Film")]
     pub conditioning: Conditioning,
+    /// Normalisation in the blocks (paper: batch norm in the residual U-Net; here none or
+    /// group norm).
+    #[config(default = "Norm::None")]
+    pub norm: Norm,
+}
+
+impl TackConfig {
+    /// Reads a config as serde field attribute (`#[serde(deserialize_with = …)]`): fields that
+    /// a file written before they existed lacks (`norm`, say) take their defaults, so old
+    /// weights and runs keep loading.
+    pub fn deserialize_with_defaults<'de, D>(deserializer: D) -> Result<Self, D::Error>
+    where
+        D: serde::Deserializer<'de>,
+    {
+        use serde::Deserialize as _;
+        use serde::de::Error as _;
+        let given = serde_json::Value::deserialize(deserializer)?;
+        let serde_json::Value::Object(given) = given else {
+            return Err(D::Error::custom("a model config must be a JSON object"));
+        };
+        let mut merged = serde_json::to_value(Self::new()).map_err(D::Error::custom)?;
+        let fields = merged
+            .as_object_mut()
+            .ok_or_else(|| D::Error::custom("a model config serialises to an object"))?;
+        fields.extend(given);
+        serde_json::from_value(merged).map_err(D::Error::custom)
+    }
 }
 
 /// A configuration that cannot build a model.
@@ -158,6 +186,7 @@ impl TackConfig {
                 self.embedding_size,
                 self.mlp_hidden,
             )
+            .with_norm(self.norm)
             .init(device),
             decoder: DecoderConfig::new(
                 self.base_channels,
@@ -166,6 +195,7 @@ impl TackConfig {
                 self.embedding_size,
                 self.conditioning,
             )
+            .with_norm(self.norm)
             .init(device),
         })
     }

@@ -38,6 +38,7 @@ pub struct WeightsMeta {
 #[derive(Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct Header {
+    #[serde(deserialize_with = "TackConfig::deserialize_with_defaults")]
     config: TackConfig,
     #[serde(default)]
     meta: WeightsMeta,
@@ -133,6 +134,38 @@ mod tests {
         let a = model.encode(images.clone(), targets.clone()).into_data();
         let b = loaded.encode(images, targets).into_data();
         assert_eq!(a, b);
+    }
+
+    #[test]
+    fn headers_from_before_a_field_existed_take_its_default() {
+        // The header of a file written before `norm` existed, and a group-norm model's.
+        let dev = Device::flex();
+        let config = tiny();
+        let model = config.init(&dev).unwrap();
+        let mut json = serde_json::to_value(&config).unwrap();
+        json.as_object_mut().unwrap().remove("norm");
+        let header = serde_json::to_vec(&serde_json::json!({ "config": json })).unwrap();
+        let params = model.clone().into_record().into_bytes().unwrap();
+        let (old, _, _) = from_bytes(&FORMAT.write(&[&header, &params]), &dev).unwrap();
+        assert_eq!(old.encoder.num_params(), model.encoder.num_params());
+        assert_eq!(
+            read_header(&FORMAT.write(&[&header, &params])).unwrap().0,
+            config
+        );
+        let grouped = tiny().with_norm(crate::model::Norm::Group);
+        let gn = grouped.init(&dev).unwrap();
+        assert!(gn.num_params() > model.num_params());
+        let bytes = to_bytes(&gn, &grouped, &WeightsMeta::default()).unwrap();
+        let (_, back, _) = from_bytes(&bytes, &dev).unwrap();
+        assert_eq!(back.norm, crate::model::Norm::Group);
+        // A group-norm file's parameters do not fit a model without norms.
+        let header = serde_json::to_vec(&Header {
+            config: tiny(),
+            meta: WeightsMeta::default(),
+        })
+        .unwrap();
+        let gn_params = gn.into_record().into_bytes().unwrap();
+        assert!(from_bytes(&FORMAT.write(&[&header, &gn_params]), &dev).is_err());
     }
 
     #[test]

@@ -31,6 +31,7 @@ pub use loss::LossWeights;
 #[serde(deny_unknown_fields)]
 pub struct TrainConfig {
     /// The network to train.
+    #[serde(deserialize_with = "TackConfig::deserialize_with_defaults")]
     pub model: TackConfig,
     /// The tasks it trains on.
     #[serde(default)]
@@ -46,6 +47,11 @@ pub struct TrainConfig {
     /// Learning rate at the last step (paper: 1e-5).
     #[serde(default = "default_lr_end")]
     pub lr_end: f64,
+    /// Steps over which the learning rate ramps up linearly from zero to the schedule's
+    /// (0: none, the paper). A high starting rate on a fresh Adam, whose second-moment
+    /// estimates are still small, takes steps far larger than the rate says.
+    #[serde(default)]
+    pub warmup_steps: u64,
     /// Seed of the model's initial parameters.
     #[serde(default)]
     pub init_seed: u64,
@@ -103,6 +109,7 @@ impl TrainConfig {
             batch_tasks: default_batch(),
             lr_start: default_lr_start(),
             lr_end: default_lr_end(),
+            warmup_steps: 0,
             init_seed: 0,
             data_seed: 0,
             checkpoint_every: default_checkpoint_every(),
@@ -159,11 +166,17 @@ impl TrainConfig {
     }
 
     /// The learning rate of step `step`: log-linear from `lr_start` at step 0 to `lr_end` at the
-    /// last step (`steps − 1`), i.e. the same factor every step.
+    /// last step (`steps − 1`), i.e. the same factor every step; during the first
+    /// `warmup_steps` steps scaled by `(step + 1) / warmup_steps`.
     pub fn learning_rate(&self, step: u64) -> f64 {
         let last = self.steps.saturating_sub(1).max(1) as f64;
         let t = (step as f64 / last).clamp(0.0, 1.0);
-        self.lr_start * (self.lr_end / self.lr_start).powf(t)
+        let warmup = if step < self.warmup_steps {
+            (step + 1) as f64 / self.warmup_steps as f64
+        } else {
+            1.0
+        };
+        warmup * self.lr_start * (self.lr_end / self.lr_start).powf(t)
     }
 
     /// Seed of the first task of batch `step`.
@@ -194,6 +207,15 @@ mod tests {
         // Halfway in steps is halfway in log: √(1e-4 · 1e-5).
         assert!((c.learning_rate(50) - (1e-9f64).sqrt()).abs() < 1e-15);
         assert!(c.learning_rate(30) > c.learning_rate(31));
+        // Warm-up: a tenth of the schedule's rate at step 0, the full rate from step 9 on.
+        let warm = TrainConfig {
+            warmup_steps: 10,
+            ..c.clone()
+        };
+        assert!((warm.learning_rate(0) - 0.1 * c.learning_rate(0)).abs() < 1e-18);
+        assert!((warm.learning_rate(4) - 0.5 * c.learning_rate(4)).abs() < 1e-18);
+        assert_eq!(warm.learning_rate(9), c.learning_rate(9));
+        assert_eq!(warm.learning_rate(50), c.learning_rate(50));
     }
 
     #[test]

@@ -40,6 +40,9 @@ enum Command {
     /// Render one mesh (OBJ, glTF/GLB, PLY, or a folder holding one) from a random view.
     Render(render::RenderArgs),
     /// Train a model (start a run in a folder, or resume it), checkpointing as it goes.
+    // An option given twice takes its last value, so a script's fixed options can be
+    // overridden by the caller's (scripts/study).
+    #[command(args_override_self = true)]
     Train(Box<train::TrainArgs>),
     /// Measure a weights file: RMS pixel error in task adaptation and autoencoding.
     Eval(Box<eval::EvalArgs>),

@@ -6,7 +6,7 @@ use anyhow::{Context, Result, bail};
 use burn::module::Module as _;
 use clap::Args;
 
-use tack::model::TackConfig;
+use tack::model::{Norm, TackConfig};
 use tack::train::run::{Start, read_config, train};
 use tack::train::{LossWeights, TrainConfig};
 
@@ -68,6 +68,9 @@ pub struct TrainArgs {
     /// Cap on channels per level.
     #[arg(long)]
     max_channels: Option<usize>,
+    /// Normalisation in the blocks.
+    #[arg(long, value_enum)]
+    norm: Option<Norm>,
     /// Optimiser steps of the whole run.
     #[arg(long)]
     steps: Option<u64>,
@@ -80,6 +83,9 @@ pub struct TrainArgs {
     /// Learning rate at the last step (paper: 1e-5).
     #[arg(long)]
     lr_end: Option<f64>,
+    /// Steps of linear learning-rate warm-up from zero (paper: none).
+    #[arg(long)]
+    warmup: Option<u64>,
     /// Checkpoint every N steps.
     #[arg(long)]
     checkpoint_every: Option<u64>,
@@ -120,6 +126,8 @@ impl TrainArgs {
             || self.base_channels.is_some()
             || self.stages.is_some()
             || self.max_channels.is_some()
+            || self.norm.is_some()
+            || self.warmup.is_some()
             || self.steps.is_some()
             || self.batch.is_some()
             || self.lr_start.is_some()
@@ -170,10 +178,12 @@ impl TrainArgs {
         m.base_channels = self.base_channels.unwrap_or(m.base_channels);
         m.stages = self.stages.unwrap_or(m.stages);
         m.max_channels = self.max_channels.unwrap_or(m.max_channels);
+        m.norm = self.norm.unwrap_or(m.norm);
         c.steps = self.steps.unwrap_or(c.steps);
         c.batch_tasks = self.batch.unwrap_or(c.batch_tasks);
         c.lr_start = self.lr_start.unwrap_or(c.lr_start);
         c.lr_end = self.lr_end.unwrap_or(c.lr_end);
+        c.warmup_steps = self.warmup.unwrap_or(c.warmup_steps);
         c.checkpoint_every = self.checkpoint_every.unwrap_or(c.checkpoint_every);
         c.keep_checkpoints = self.keep.unwrap_or(c.keep_checkpoints);
         c.init_seed = self.init_seed.unwrap_or(c.init_seed);
