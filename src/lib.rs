@@ -16,6 +16,8 @@ pub mod data;
 pub mod detect;
 #[cfg(not(target_arch = "wasm32"))]
 pub mod eval;
+#[cfg(not(target_arch = "wasm32"))]
+pub mod experiment;
 pub mod figure;
 pub mod geometry;
 pub mod heatmap;

@@ -526,3 +526,129 @@ fn detect_prefers_a_cameras_exact_name_over_an_earlier_stem() {
         .collect();
     assert_eq!(named, ["view0.png", "view1.png", "view2.png", "view3.png"]);
 }
+
+#[test]
+fn experiment_annotations_runs_end_to_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let os = |s: &str| std::ffi::OsString::from(s);
+    let out = dir.path().join("annotations");
+    let weights = Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/tack.tack");
+    let (ok, err) = tack(&[
+        &os("experiment"),
+        &os("annotations"),
+        &os("--weights"),
+        weights.as_os_str(),
+        &os("--tasks"),
+        &os("2"),
+        &os("--out"),
+        out.as_os_str(),
+        &os("--max-roll"),
+        &os("30"),
+    ]);
+    assert!(ok, "{err}");
+    let results: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    let counts = results["counts"].as_array().unwrap();
+    let ls: Vec<u64> = counts
+        .iter()
+        .map(|c| c["annotations"].as_u64().unwrap())
+        .collect();
+    assert_eq!(ls, [1, 2, 3, 5, 8]);
+    assert!(counts.iter().all(|c| c["adapt"]["count"] == 2));
+    assert_eq!(
+        image::image_dimensions(out.join("annotations.png")).unwrap(),
+        (900, 560)
+    );
+    let command = std::fs::read_to_string(out.join("commands.txt")).unwrap();
+    assert!(
+        command.starts_with("tack experiment annotations"),
+        "{command}"
+    );
+    let (ok, err) = tack(&[
+        &os("experiment"),
+        &os("annotations"),
+        &os("--weights"),
+        weights.as_os_str(),
+        &os("--tasks"),
+        &os("1"),
+        &os("--out"),
+        out.as_os_str(),
+    ]);
+    assert!(!ok && err.contains("at least 2"), "{err}");
+    for (name, extra) in [
+        ("embedding-map", ["--tasks", "2"]),
+        ("interpolation", ["--tasks", "2"]),
+        ("saliency", ["--tasks", "2"]),
+    ] {
+        let out = dir.path().join(name);
+        let mut args = vec![
+            os("experiment"),
+            os(name),
+            os("--weights"),
+            weights.clone().into_os_string(),
+            os("--out"),
+            out.clone().into_os_string(),
+            os("--figure-tasks"),
+            os("1"),
+        ];
+        args.extend(extra.iter().map(|a| os(a)));
+        let refs: Vec<&std::ffi::OsStr> = args.iter().map(|a| a.as_os_str()).collect();
+        let (ok, err) = tack(&refs);
+        assert!(ok, "{name}: {err}");
+        let results: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap())
+                .unwrap();
+        assert!(results.is_object(), "{name}");
+        let (w, h) = image::image_dimensions(out.join(format!("{name}.png"))).unwrap();
+        assert!(w > 100 && h > 100, "{name}: {w}×{h}");
+    }
+}
+
+#[test]
+fn data_preview_shows_the_realistic_options() {
+    let dir = tempfile::tempdir().unwrap();
+    let os = |s: &str| std::ffi::OsString::from(s);
+    let photos = dir.path().join("photos");
+    std::fs::create_dir(&photos).unwrap();
+    image::RgbImage::from_fn(64, 48, |x, y| {
+        image::Rgb([(x * 4) as u8, (y * 5) as u8, 90])
+    })
+    .save(photos.join("wall.png"))
+    .unwrap();
+    let grid = dir.path().join("grid.png");
+    let (ok, err) = tack(&[
+        &os("data"),
+        &os("preview"),
+        &os("--out"),
+        grid.as_os_str(),
+        &os("--tasks"),
+        &os("2"),
+        &os("--background"),
+        &os("mixed"),
+        &os("--backgrounds"),
+        photos.as_os_str(),
+        &os("--lighting"),
+        &os("varied"),
+        &os("--camera-effects"),
+        &os("--shoe-width"),
+        &os("0.2-0.9"),
+        &os("--shoe-detail"),
+        &os("sided"),
+        &os("--keypoints-per-render"),
+        &os("2"),
+    ]);
+    assert!(ok, "{err}");
+    assert_eq!(
+        image::image_dimensions(&grid).unwrap(),
+        (2 * 8 * 162, 2 * 2 * 122)
+    );
+    let (ok, err) = tack(&[
+        &os("data"),
+        &os("preview"),
+        &os("--out"),
+        grid.as_os_str(),
+        &os("--shoe-width"),
+        &os("0.9-0.2"),
+    ]);
+    assert!(!ok && err.contains("expected LO-HI"), "{err}");
+}

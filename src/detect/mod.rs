@@ -16,6 +16,7 @@
 mod cameras;
 mod image;
 mod letterbox;
+pub mod rotation;
 mod triangulation;
 
 pub use cameras::{CameraMatch, ImageInfo, MatchError, match_cameras};
@@ -201,6 +202,8 @@ pub struct Detector {
     meta: WeightsMeta,
     device: Device,
     backend: String,
+    /// In-plane rotations tried ([`Detector::with_rotations`]); 1 is none.
+    rotations: usize,
 }
 
 impl Detector {
@@ -224,7 +227,18 @@ impl Detector {
             meta,
             device,
             backend: backend.into(),
+            rotations: 1,
         }
+    }
+
+    /// Embeds and detects at `n` in-plane rotations of the model input, evenly around the
+    /// circle ([`rotation::angles`]): an embedding is the mean over every annotation at every
+    /// rotation, and each image is decoded at every rotation, keeping the detection with the
+    /// highest [`Detection::score`]. A net that learnt upright views then finds points at any
+    /// roll, at `n` times the work. 1 (the default) is the plain pipeline.
+    pub fn with_rotations(mut self, n: usize) -> Self {
+        self.rotations = n.max(1);
+        self
     }
 
     /// The network's configuration.
@@ -246,16 +260,9 @@ impl Detector {
         (self.config.width, self.config.height)
     }
 
-    fn image_tensor(&self, image: &PlanarRgb) -> (Tensor<4>, Letterbox) {
-        let letterbox = Letterbox::fit((image.width(), image.height()), self.input());
+    fn tensor(&self, planar: Vec<f32>, channels: usize) -> Tensor<4> {
         let (w, h) = self.input();
-        (
-            Tensor::from_data(
-                TensorData::new(letterbox.rgb(image.planar()), [1, 3, h, w]),
-                &self.device,
-            ),
-            letterbox,
-        )
+        Tensor::from_data(TensorData::new(planar, [1, channels, h, w]), &self.device)
     }
 
     /// The task embedding of one or more annotations of the same keypoint: the mean of their
@@ -282,14 +289,16 @@ impl Detector {
                     height,
                 });
             }
-            let (image, letterbox) = self.image_tensor(a.image);
+            let letterbox = Letterbox::fit((width, height), (w, h));
+            let rgb = letterbox.rgb(a.image.planar());
             let p = letterbox.to_model(Point2::new(a.x, a.y));
-            let target = gaussian_target(w, h, p.x as f32, p.y as f32, target_sigma(&self.config));
-            images.push(image);
-            targets.push(Tensor::from_data(
-                TensorData::new(target, [1, 1, h, w]),
-                &self.device,
-            ));
+            for angle in rotation::angles(self.rotations) {
+                let q = rotation::rotate_point(p, w, h, angle);
+                let target =
+                    gaussian_target(w, h, q.x as f32, q.y as f32, target_sigma(&self.config));
+                images.push(self.tensor(rotation::rotate_planes(&rgb, w, h, angle, 0.0), 3));
+                targets.push(self.tensor(target, 1));
+            }
         }
         let embedding = self
             .model
@@ -326,18 +335,39 @@ impl Detector {
         if images.is_empty() {
             return Ok(Vec::new());
         }
-        let (inputs, letterboxes): (Vec<Tensor<4>>, Vec<Letterbox>) =
-            images.iter().map(|image| self.image_tensor(image)).unzip();
+        let (w, h) = self.input();
+        let angles = rotation::angles(self.rotations);
+        let mut inputs = Vec::with_capacity(images.len() * angles.len());
+        let mut letterboxes = Vec::with_capacity(images.len());
+        for image in images {
+            let letterbox = Letterbox::fit((image.width(), image.height()), (w, h));
+            let rgb = letterbox.rgb(image.planar());
+            for &angle in &angles {
+                inputs.push(self.tensor(rotation::rotate_planes(&rgb, w, h, angle, 0.0), 3));
+            }
+            letterboxes.push(letterbox);
+        }
         let c = Tensor::from_data(TensorData::new(embedding.to_vec(), [1, k]), &self.device);
         let logits = self
             .read(self.model.decode(c, Tensor::cat(inputs, 0)).heatmap)
             .await?;
-        let plane = self.config.width * self.config.height;
-        logits
-            .chunks_exact(plane)
-            .zip(letterboxes)
-            .map(|(map, letterbox)| detection(map, letterbox, target_sigma(&self.config)))
-            .collect()
+        let sigma = target_sigma(&self.config);
+        let mut found = Vec::with_capacity(images.len());
+        for (maps, letterbox) in logits.chunks_exact(w * h * angles.len()).zip(letterboxes) {
+            let mut best: Option<Detection> = None;
+            for (map, &angle) in maps.chunks_exact(w * h).zip(&angles) {
+                // Back into the image's frame; what the rotated input did not cover is as
+                // unlikely as the least likely pixel.
+                let low = map.iter().copied().fold(f32::INFINITY, f32::min);
+                let upright = rotation::rotate_plane(map, w, h, -angle, low);
+                let candidate = detection(&upright, letterbox, sigma)?;
+                if best.as_ref().is_none_or(|b| candidate.score > b.score) {
+                    best = Some(candidate);
+                }
+            }
+            found.push(best.expect("at least one rotation"));
+        }
+        Ok(found)
     }
 
     async fn read<const D: usize>(&self, t: Tensor<D>) -> Result<Vec<f32>, DetectError> {
@@ -407,6 +437,80 @@ mod tests {
         let model = config.init(&dev).unwrap();
         let bytes = weights::to_bytes(&model, &config, &WeightsMeta::default()).unwrap();
         Detector::from_weights(&bytes, dev, "flex").unwrap()
+    }
+
+    #[test]
+    fn with_rotations_a_quarter_turned_image_gives_the_quarter_turned_answer() {
+        // A square model input, so a quarter turn permutes pixels exactly.
+        // Seeded, with an MLP wide enough that the embedding varies with the input.
+        let dev = Device::flex();
+        dev.seed(7);
+        let config = tiny_config()
+            .with_width(16)
+            .with_height(16)
+            .with_mlp_hidden(32);
+        let model = config.init(&dev).unwrap();
+        let plain = Detector::new(
+            model.clone(),
+            config.clone(),
+            WeightsMeta::default(),
+            dev.clone(),
+            "flex",
+        );
+        let turned =
+            Detector::new(model, config, WeightsMeta::default(), dev, "flex").with_rotations(4);
+        let image = gradient(16, 16);
+        // The image turned a quarter clockwise: (x, y) → (15 − y, x).
+        let mut planar = vec![0.0; 3 * 256];
+        for c in 0..3 {
+            for y in 0..16 {
+                for x in 0..16 {
+                    planar[c * 256 + x * 16 + (15 - y)] = image.planar()[c * 256 + y * 16 + x];
+                }
+            }
+        }
+        let quarter = PlanarRgb::from_planar(16, 16, planar).unwrap();
+        let at = |det: &Detector, img: &PlanarRgb, x: f64, y: f64| {
+            block(det.embed(&[Annotation { image: img, x, y }])).unwrap()
+        };
+        let e = at(&turned, &image, 4.0, 11.0);
+        let e_quarter = at(&turned, &quarter, 15.0 - 11.0, 4.0);
+        for (a, b) in e.iter().zip(&e_quarter) {
+            assert!((a - b).abs() < 1e-4, "{e:?} vs {e_quarter:?}");
+        }
+        assert_ne!(e, at(&plain, &image, 4.0, 11.0));
+        let d = block(turned.detect(&e, &image)).unwrap();
+        let d_quarter = block(turned.detect(&e, &quarter)).unwrap();
+        let expected = Point2::new(15.0 - d.point.y, d.point.x);
+        assert!(
+            (d_quarter.point - expected).norm() < 1e-3,
+            "{} vs {expected}",
+            d_quarter.point
+        );
+        assert!((d.score - d_quarter.score).abs() < 1e-4);
+        // One rotation is the plain pipeline.
+        let one = Detector::new(
+            tiny_config().init(&Device::flex()).unwrap(),
+            tiny_config(),
+            WeightsMeta::default(),
+            Device::flex(),
+            "flex",
+        );
+        let img = gradient(20, 15);
+        let e1 = at(&one, &img, 3.0, 4.0);
+        let same = Detector::new(
+            one.model.clone(),
+            tiny_config(),
+            WeightsMeta::default(),
+            Device::flex(),
+            "flex",
+        )
+        .with_rotations(1);
+        assert_eq!(e1, at(&same, &img, 3.0, 4.0));
+        assert_eq!(
+            block(one.detect(&e1, &img)).unwrap().point,
+            block(same.detect(&e1, &img)).unwrap().point
+        );
     }
 
     #[test]

@@ -46,7 +46,8 @@ pub struct ErrorStats {
 }
 
 impl ErrorStats {
-    fn of(mut distances: Vec<f64>) -> Self {
+    /// The statistics of these distances, pixels.
+    pub fn of(mut distances: Vec<f64>) -> Self {
         if distances.is_empty() {
             return Self::default();
         }
@@ -95,7 +96,7 @@ pub struct Report {
 }
 
 /// A task's views as the detector takes them.
-fn task_images(task: &Task) -> Result<Vec<PlanarRgb>, DetectError> {
+pub fn task_images(task: &Task) -> Result<Vec<PlanarRgb>, DetectError> {
     task.views
         .iter()
         .map(|v| {
@@ -109,7 +110,7 @@ fn task_images(task: &Task) -> Result<Vec<PlanarRgb>, DetectError> {
 }
 
 /// The task embedding of the first `annotations` views of `task`, annotated at their true points.
-fn embed(
+pub fn embed(
     detector: &Detector,
     images: &[PlanarRgb],
     task: &Task,
@@ -128,7 +129,8 @@ fn embed(
     futures_lite::future::block_on(detector.embed(&annotated))
 }
 
-fn detect_all(
+/// `embedding` found in every one of `images`.
+pub fn detect_all(
     detector: &Detector,
     embedding: &[f32],
     images: &[PlanarRgb],

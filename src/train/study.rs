@@ -3,10 +3,9 @@
 
 use std::path::Path;
 
-use plotters::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use super::plot::ensure_font;
+use crate::experiment::chart::{Chart, Reference, Series};
 
 /// One measurement of a variant: its newest weights after `minutes` of training.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -37,111 +36,46 @@ pub fn read_study(file: &str, text: &str) -> Result<Vec<StudyPoint>, String> {
         .collect()
 }
 
-/// Colours of the variants' lines, in order.
-const PALETTE: [RGBColor; 6] = [
-    RGBColor(220, 50, 40),
-    RGBColor(40, 90, 220),
-    RGBColor(0, 140, 60),
-    RGBColor(200, 120, 0),
-    RGBColor(140, 60, 180),
-    RGBColor(0, 150, 160),
-];
-
-/// Draws each variant's error against minutes, the mean floor (dashed) and `bar_px` (the
-/// target, dotted); `note` (the budget and hardware) goes under the title.
+/// Draws each variant's error against minutes, the mean floor and `bar_px` (the target) as
+/// dashed lines; `note` (the budget and hardware) goes under the title.
 pub fn plot_study(
     variants: &[Vec<StudyPoint>],
     bar_px: f64,
     note: &str,
     path: &Path,
 ) -> Result<(), String> {
-    ensure_font();
     let points: Vec<&StudyPoint> = variants.iter().flatten().collect();
     if points.is_empty() {
         return Err("no measurements to plot".into());
     }
-    let err = |e: &dyn std::fmt::Display| format!("{}: cannot draw the plot: {e}", path.display());
-    let x_max = points.iter().map(|p| p.minutes).fold(1.0, f64::max);
     let floor = points.iter().map(|p| p.floor_rms_px).sum::<f64>() / points.len() as f64;
-    let y_max = points
-        .iter()
-        .map(|p| p.adapt_rms_px.max(p.floor_rms_px))
-        .fold(bar_px, f64::max)
-        * 1.1;
-    let root = BitMapBackend::new(path, (900, 560)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| err(&e))?;
-    let (top, body) = root.split_vertically(34);
-    top.draw(&Text::new(
-        note.to_string(),
-        (14, 10),
-        ("sans-serif", 14).into_font(),
-    ))
-    .map_err(|e| err(&e))?;
-    let mut chart = ChartBuilder::on(&body)
-        .caption(
-            "Held-out task-adaptation error against training time",
-            ("sans-serif", 18),
-        )
-        .margin(14)
-        .x_label_area_size(40)
-        .y_label_area_size(56)
-        .build_cartesian_2d(0f64..x_max * 1.02, 0f64..y_max)
-        .map_err(|e| err(&e))?;
-    chart
-        .configure_mesh()
-        .x_desc("training wall time, minutes")
-        .y_desc("adapt RMS, px of 160×120")
-        .label_style(("sans-serif", 13))
-        .draw()
-        .map_err(|e| err(&e))?;
-    for (k, variant) in variants.iter().enumerate() {
-        let Some(first) = variant.first() else {
-            continue;
-        };
-        let colour = PALETTE[k % PALETTE.len()];
-        let line: Vec<(f64, f64)> = variant
+    Chart {
+        title: "Held-out task-adaptation error against training time".into(),
+        note: note.into(),
+        x_label: "training wall time, minutes".into(),
+        y_label: "adapt RMS, px of 160×120".into(),
+        series: variants
             .iter()
-            .map(|p| (p.minutes, p.adapt_rms_px))
-            .collect();
-        chart
-            .draw_series(LineSeries::new(line.clone(), colour.stroke_width(2)))
-            .map_err(|e| err(&e))?
-            .label(first.name.clone())
-            .legend(move |(x, y)| {
-                PathElement::new(vec![(x, y), (x + 18, y)], colour.stroke_width(2))
-            });
-        chart
-            .draw_series(line.iter().map(|&p| Circle::new(p, 3, colour.filled())))
-            .map_err(|e| err(&e))?;
-    }
-    let grey = RGBColor(110, 110, 110);
-    let dashed = |y: f64, every: usize| {
-        (0..80)
-            .filter(move |i| i % every < every / 2)
-            .map(move |i| {
-                let x0 = x_max * i as f64 / 80.0;
-                PathElement::new(vec![(x0, y), (x0 + x_max / 80.0, y)], grey.stroke_width(1))
+            .filter_map(|v| {
+                Some(Series {
+                    name: v.first()?.name.clone(),
+                    points: v.iter().map(|p| (p.minutes, p.adapt_rms_px)).collect(),
+                })
             })
-    };
-    chart
-        .draw_series(dashed(floor, 4))
-        .map_err(|e| err(&e))?
-        .label(format!("floor: another task's embedding ({floor:.1} px)"))
-        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], grey.stroke_width(1)));
-    chart
-        .draw_series(dashed(bar_px, 2))
-        .map_err(|e| err(&e))?
-        .label(format!("the issue's bar ({bar_px} px)"))
-        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 6, y)], grey.stroke_width(1)));
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperRight)
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 13))
-        .draw()
-        .map_err(|e| err(&e))?;
-    root.present().map_err(|e| err(&e))
+            .collect(),
+        references: vec![
+            Reference {
+                name: format!("floor: another task's embedding ({floor:.1} px)"),
+                y: floor,
+            },
+            Reference {
+                name: format!("the issue's bar ({bar_px} px)"),
+                y: bar_px,
+            },
+        ],
+        paper: Vec::new(),
+    }
+    .draw(path)
 }
 
 #[cfg(test)]

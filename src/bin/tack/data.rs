@@ -6,9 +6,7 @@ use anyhow::{Context, Result, bail};
 use clap::Subcommand;
 
 use tack::data::preview::task_grid;
-use tack::data::shoe::Split;
 use tack::data::source::DataSource;
-use tack::data::task::{TaskConfig, TaskSampler};
 
 /// The subcommands of `tack data`.
 #[derive(Subcommand)]
@@ -33,6 +31,8 @@ pub enum DataCommand {
         /// Number of tasks (4 views each) per measurement.
         #[arg(long, default_value_t = 64)]
         tasks: u64,
+        #[command(flatten)]
+        data: DataSource,
     },
 }
 
@@ -45,7 +45,7 @@ pub fn run(command: &DataCommand) -> Result<()> {
             tasks,
             data,
         } => preview(out, *seed, *tasks, data),
-        DataCommand::Bench { tasks } => bench(*tasks),
+        DataCommand::Bench { tasks, data } => bench(*tasks, data),
     }
 }
 
@@ -62,21 +62,22 @@ fn preview(out: &std::path::Path, seed: u64, tasks: u64, data: &DataSource) -> R
     Ok(())
 }
 
-fn bench(tasks: u64) -> Result<()> {
+/// Frames per second of the sampler of `data`: one task after another on one thread, then all
+/// at once on every thread (as training's task stream makes them). With several keypoints per
+/// render the frames counted are the tasks' views, made from fewer renders.
+fn bench(tasks: u64, data: &DataSource) -> Result<()> {
     if tasks == 0 {
         bail!("--tasks must be positive");
     }
-    let meshes = (0..Split::Train.len())
-        .map(|i| Split::Train.shoe(i).1)
-        .collect();
-    let sampler = TaskSampler::new(TaskConfig::default(), meshes)?;
+    let (sampler, _) = crate::sampler_of(data)?;
     let views = tasks * sampler.config().conditioning_views as u64
         + tasks * sampler.config().validation_views as u64;
     // Warm up caches and the thread pool.
     sampler.sample_many(0..4)?;
     let start = std::time::Instant::now();
-    for seed in 0..tasks {
-        sampler.sample(seed)?;
+    let per_render = sampler.config().keypoints_per_render as u64;
+    for first in (0..tasks).step_by(per_render as usize) {
+        sampler.sample_many(first..(first + per_render).min(tasks))?;
     }
     let serial = start.elapsed().as_secs_f64();
     let start = std::time::Instant::now();

@@ -38,6 +38,10 @@ pub struct EvalArgs {
     /// Compute backend.
     #[arg(long, value_enum, default_value_t = BackendArg::Flex)]
     backend: BackendArg,
+    /// Embed and detect at this many in-plane rotations, keeping the most confident detection
+    /// (roll invariance at N times the work; 1: none).
+    #[arg(long, default_value_t = 1)]
+    rotations: usize,
     #[command(flatten)]
     data: DataSource,
 }
@@ -47,13 +51,17 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     if args.tasks == 0 || !(1..=64).contains(&args.annotations) {
         bail!("--tasks must be positive and --annotations 1 to 64");
     }
+    if !(1..=36).contains(&args.rotations) {
+        bail!("--rotations must be 1 to 36");
+    }
     let bytes = std::fs::read(&args.weights)
         .with_context(|| format!("{}: cannot read", args.weights.display()))?;
     let device = device(args.backend)?;
     let (model, config, meta) = weights::from_bytes(&bytes, &device)
         .with_context(|| format!("{}", args.weights.display()))?;
     let steps = meta.steps;
-    let detector = Detector::new(model, config, meta, device, args.backend.name());
+    let detector = Detector::new(model, config, meta, device, args.backend.name())
+        .with_rotations(args.rotations);
     let source = DataSource {
         conditioning_views: args.annotations,
         validation_views: 1,

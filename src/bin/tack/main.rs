@@ -12,6 +12,7 @@ mod backend;
 mod data;
 mod detect;
 mod eval;
+mod experiment;
 mod render;
 mod samples;
 mod study;
@@ -51,6 +52,12 @@ enum Command {
     Samples(samples::SamplesArgs),
     /// Draw the learning-efficiency study's figure from its runs' evals.jsonl logs.
     StudyPlot(study::StudyPlotArgs),
+    /// Rerun one of the paper's experiments into a folder: results.json, a PNG figure and the
+    /// command (docs/EXPERIMENTS.md).
+    Experiment {
+        #[command(subcommand)]
+        command: experiment::ExperimentCommand,
+    },
     /// Synthetic training data.
     Data {
         #[command(subcommand)]
@@ -67,6 +74,7 @@ fn main() -> ExitCode {
         Command::Eval(args) => eval::run(&args),
         Command::Samples(args) => samples::run(&args),
         Command::StudyPlot(args) => study::run(&args),
+        Command::Experiment { command } => experiment::run(&command),
         Command::Data { command } => data::run(&command),
     };
     match result {
