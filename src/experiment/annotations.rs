@@ -130,9 +130,8 @@ impl AnnotationsResult {
                 ),
                 y: self.floor.rms_px,
             }],
-            // The paper's figure has no numbers in its text; its trained-with-3 model is at
-            // 3.9 px with L = 3 (Table I).
-            paper: vec![(3.0, 3.9)],
+            // The paper's figure of this experiment gives no numbers.
+            paper: Vec::new(),
         }
     }
 }

@@ -79,13 +79,15 @@ impl Chart {
         let pad = ((x_max - x_min) * 0.04).max(0.5);
         let root = BitMapBackend::new(path, (900, 560)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| err(&e))?;
-        let (top, body) = root.split_vertically(34);
-        top.draw(&Text::new(
-            self.note.clone(),
-            (14, 10),
-            ("sans-serif", 14).into_font(),
-        ))
-        .map_err(|e| err(&e))?;
+        let (top, body) = root.split_vertically(44);
+        for (line, text) in wrap(&self.note, 120).iter().enumerate() {
+            top.draw(&Text::new(
+                text.clone(),
+                (14, 6 + 17 * line as i32),
+                ("sans-serif", 13).into_font(),
+            ))
+            .map_err(|e| err(&e))?;
+        }
         let mut chart = ChartBuilder::on(&body)
             .caption(&self.title, ("sans-serif", 18))
             .margin(14)
@@ -147,11 +149,11 @@ impl Chart {
                 .draw_series(
                     self.paper
                         .iter()
-                        .map(|&(x, y)| Rectangle::new([(x, y), (x, y)], BLACK.stroke_width(7))),
+                        .map(|&p| Cross::new(p, 7, BLACK.stroke_width(3))),
                 )
                 .map_err(|e| err(&e))?
                 .label("the paper")
-                .legend(|(x, y)| Rectangle::new([(x + 5, y - 4), (x + 13, y + 4)], BLACK));
+                .legend(|(x, y)| Cross::new((x + 9, y), 5, BLACK.stroke_width(2)));
         }
         chart
             .configure_series_labels()
@@ -163,6 +165,25 @@ impl Chart {
             .map_err(|e| err(&e))?;
         root.present().map_err(|e| err(&e))
     }
+}
+
+/// `text` in at most two lines of about `width` characters, broken at spaces (the rest of a
+/// longer text goes on the second line).
+fn wrap(text: &str, width: usize) -> Vec<String> {
+    if text.chars().count() <= width {
+        return vec![text.to_string()];
+    }
+    let cut = text
+        .char_indices()
+        .take_while(|(i, _)| text[..*i].chars().count() <= width)
+        .filter(|(_, c)| *c == ' ')
+        .map(|(i, _)| i)
+        .last()
+        .unwrap_or(text.len());
+    vec![
+        text[..cut].to_string(),
+        text[cut..].trim_start().to_string(),
+    ]
 }
 
 /// Smallest and largest finite value, if any.
@@ -206,5 +227,12 @@ mod tests {
             ..chart
         };
         assert!(empty.draw(&png).unwrap_err().contains("nothing to plot"));
+    }
+
+    #[test]
+    fn long_notes_wrap_at_a_space() {
+        assert_eq!(wrap("short", 10), vec!["short"]);
+        assert_eq!(wrap("aaaa bbbb cccc", 10), vec!["aaaa bbbb", "cccc"]);
+        assert_eq!(wrap("abcdefghijklmno", 10), vec!["abcdefghijklmno", ""]);
     }
 }
