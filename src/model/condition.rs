@@ -8,6 +8,7 @@ use burn::tensor::{Device, Tensor};
 
 /// How the decoder sees the task embedding `c`.
 #[derive(Config, Debug, Copy, PartialEq, Eq)]
+#[cfg_attr(not(target_arch = "wasm32"), derive(clap::ValueEnum))]
 pub enum Conditioning {
     /// `x · γ(c) + β(c)` before every residual block (the paper's choice).
     Film,

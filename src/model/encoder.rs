@@ -32,6 +32,9 @@ pub struct EncoderConfig {
     /// Normalisation in the residual blocks.
     #[config(default = "Norm::None")]
     pub norm: Norm,
+    /// Stride of the first convolution: 1 (the paper) or 2.
+    #[config(default = 1)]
+    pub stem_stride: usize,
 }
 
 /// One encoder stage: residual block → ReLU → stride-2 convolution.
@@ -65,7 +68,7 @@ impl EncoderConfig {
             .collect();
         let last = channels[self.stages];
         Encoder {
-            stem: conv3x3(4, self.base_channels, 1).init(device),
+            stem: conv3x3(4, self.base_channels, self.stem_stride).init(device),
             stages,
             mlp_hidden: LinearConfig::new(last, self.mlp_hidden)
                 .with_initializer(he_normal())

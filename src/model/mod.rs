@@ -8,6 +8,7 @@ pub mod blocks;
 pub mod condition;
 pub mod decoder;
 pub mod encoder;
+pub mod shared;
 pub mod weights;
 
 use burn::config::Config;
@@ -18,6 +19,18 @@ pub use blocks::Norm;
 pub use condition::Conditioning;
 pub use decoder::{Decoder, DecoderConfig, DecoderOutput};
 pub use encoder::{Encoder, EncoderConfig};
+pub use shared::{Shared, SharedConfig};
+
+/// Which image networks a model has.
+#[derive(Config, Debug, Copy, PartialEq, Eq)]
+#[cfg_attr(not(target_arch = "wasm32"), derive(clap::ValueEnum))]
+pub enum Trunk {
+    /// The paper's: an encoder of (image, heatmap) pairs and a conditioned U-Net decoder.
+    Separate,
+    /// One unconditioned U-Net whose features the encoder pools under the heatmap and a small
+    /// conditioned head decodes ([`shared`]).
+    Shared,
+}
 
 /// Architecture of a TACK model. The defaults are the paper's network.
 #[derive(Config, Debug, PartialEq)]
@@ -50,6 +63,13 @@ pub struct TackConfig {
     /// group norm).
     #[config(default = "Norm::None")]
     pub norm: Norm,
+    /// Stride of the first convolution: 1 (the paper), or 2 to take an input twice the
+    /// resolution at about the cost of one half its size (the logits are upsampled back).
+    #[config(default = 1)]
+    pub stem_stride: usize,
+    /// Separate encoder and decoder (the paper) or a shared image trunk.
+    #[config(default = "Trunk::Separate")]
+    pub trunk: Trunk,
 }
 
 impl TackConfig {
@@ -172,42 +192,83 @@ impl TackConfig {
             self.mlp_hidden,
             (1..=4096).contains(&self.mlp_hidden),
             "1 to 4096",
+        )?;
+        check(
+            "stem_stride",
+            self.stem_stride,
+            (1..=2).contains(&self.stem_stride),
+            "1 or 2",
         )
     }
 
     /// Builds a randomly initialised model on `device`.
     pub fn init(&self, device: &Device) -> Result<Tack, ModelError> {
         self.validate()?;
-        Ok(Tack {
-            encoder: EncoderConfig::new(
-                self.base_channels,
-                self.stages,
-                self.max_channels,
-                self.embedding_size,
-                self.mlp_hidden,
-            )
-            .with_norm(self.norm)
-            .init(device),
-            decoder: DecoderConfig::new(
-                self.base_channels,
-                self.stages,
-                self.max_channels,
-                self.embedding_size,
-                self.conditioning,
-            )
-            .with_norm(self.norm)
-            .init(device),
+        Ok(match self.trunk {
+            Trunk::Separate => Tack {
+                encoder: Some(
+                    EncoderConfig::new(
+                        self.base_channels,
+                        self.stages,
+                        self.max_channels,
+                        self.embedding_size,
+                        self.mlp_hidden,
+                    )
+                    .with_norm(self.norm)
+                    .with_stem_stride(self.stem_stride)
+                    .init(device),
+                ),
+                decoder: Some(
+                    DecoderConfig::new(
+                        self.base_channels,
+                        self.stages,
+                        self.max_channels,
+                        self.embedding_size,
+                        self.conditioning,
+                    )
+                    .with_norm(self.norm)
+                    .with_stem_stride(self.stem_stride)
+                    .init(device),
+                ),
+                shared: None,
+            },
+            Trunk::Shared => Tack {
+                encoder: None,
+                decoder: None,
+                shared: Some(
+                    SharedConfig::new(
+                        self.base_channels,
+                        self.stages,
+                        self.max_channels,
+                        self.embedding_size,
+                        self.mlp_hidden,
+                        self.conditioning,
+                    )
+                    .with_norm(self.norm)
+                    .with_stem_stride(self.stem_stride)
+                    .init(device),
+                ),
+            },
         })
     }
 }
 
-/// The TACK model.
+/// The TACK model: the paper's encoder and decoder, or a shared trunk ([`Trunk`]); exactly one
+/// of the two is present, as [`TackConfig::init`] builds it.
 #[derive(Module, Debug)]
 pub struct Tack {
     /// `Enc(I, t) → c`.
-    pub encoder: Encoder,
+    pub encoder: Option<Encoder>,
     /// `Dec(c, I) → p`.
-    pub decoder: Decoder,
+    pub decoder: Option<Decoder>,
+    /// Trunk, pooling encoder and head in one.
+    pub shared: Option<Shared>,
+}
+
+/// The networks of a [`Tack`], by architecture.
+enum Parts<'a> {
+    Separate(&'a Encoder, &'a Decoder),
+    Shared(&'a Shared),
 }
 
 /// Maps RGB in `[0, 1]` to `[−½, ½]`.
@@ -216,6 +277,14 @@ fn centre(images: Tensor<4>) -> Tensor<4> {
 }
 
 impl Tack {
+    fn parts(&self) -> Parts<'_> {
+        match (&self.encoder, &self.decoder, &self.shared) {
+            (_, _, Some(shared)) => Parts::Shared(shared),
+            (Some(encoder), Some(decoder), None) => Parts::Separate(encoder, decoder),
+            _ => unreachable!("TackConfig::init builds an encoder and a decoder, or a trunk"),
+        }
+    }
+
     /// Embeds each annotation: one (image, target heatmap) pair per row.
     ///
     /// # Shapes
@@ -223,7 +292,12 @@ impl Tack {
     /// - `targets`: `[n, 1, H, W]`, Gaussian targets (see [`crate::heatmap::gaussian_targets`])
     /// - output: `[n, K]`
     pub fn encode(&self, images: Tensor<4>, targets: Tensor<4>) -> Tensor<2> {
-        self.encoder.forward(centre(images), targets)
+        match self.parts() {
+            Parts::Separate(encoder, _) => encoder.forward(centre(images), targets),
+            Parts::Shared(shared) => {
+                shared.encode_features(shared.features(centre(images)), targets)
+            }
+        }
     }
 
     /// The task embedding `c = Σᵢ Enc(Iᵢ, tᵢ) / L` of Eq. 1: the mean over L annotations.
@@ -255,12 +329,57 @@ impl Tack {
             tasks > 0 && rows % tasks == 0,
             "{rows} annotations are not {tasks} tasks"
         );
-        let encodings = self.encode(images, targets);
-        let [_, k] = encodings.dims();
-        encodings
-            .reshape([tasks, rows / tasks, k])
-            .mean_dim(1)
-            .reshape([tasks, k])
+        mean_per_task(self.encode(images, targets), tasks)
+    }
+
+    /// One training episode of `tasks` tasks: the task embeddings from each task's first
+    /// `conditioning` views, and the detections in all its views with it (the conditioning
+    /// views for L_auto-enc, the rest for L_adapt). A shared trunk sees each image once.
+    ///
+    /// # Shapes
+    /// - `images`: `[tasks·V, 3, H, W]`, rows `t·V .. (t+1)·V` the V views of task `t`
+    /// - `targets`: `[tasks·V, 1, H, W]` (only the conditioning views' are read)
+    /// - output: embeddings `[tasks, K]`, and heatmap and segmentation logits `[tasks·V, 1, H, W]`
+    pub fn episode(
+        &self,
+        images: Tensor<4>,
+        targets: Tensor<4>,
+        tasks: usize,
+        conditioning: usize,
+    ) -> (Tensor<2>, DecoderOutput) {
+        let [n, _, h, w] = images.dims();
+        let views = n / tasks;
+        let first_views = |x: Tensor<4>| {
+            let [_, c, _, _] = x.dims();
+            x.reshape([tasks, views, c, h, w])
+                .narrow(1, 0, conditioning)
+                .reshape([tasks * conditioning, c, h, w])
+        };
+        let per_view = |embedding: Tensor<2>| {
+            let [_, k] = embedding.dims();
+            embedding
+                .reshape([tasks, 1, k])
+                .expand([tasks, views, k])
+                .reshape([n, k])
+        };
+        let cond_targets = first_views(targets);
+        match self.parts() {
+            Parts::Separate(..) => {
+                let embedding =
+                    self.task_embeddings(first_views(images.clone()), cond_targets, tasks);
+                let out = self.decode(per_view(embedding.clone()), images);
+                (embedding, out)
+            }
+            Parts::Shared(shared) => {
+                let features = shared.features(centre(images));
+                let embedding = mean_per_task(
+                    shared.encode_features(first_views(features.clone()), cond_targets),
+                    tasks,
+                );
+                let out = shared.decode_features(per_view(embedding.clone()), features, [h, w]);
+                (embedding, out)
+            }
+        }
     }
 
     /// Detects the embedded point in each image.
@@ -277,8 +396,27 @@ impl Tack {
         } else {
             embedding
         };
-        self.decoder.forward(embedding, centre(images))
+        match self.parts() {
+            Parts::Separate(_, decoder) => decoder.forward(embedding, centre(images)),
+            Parts::Shared(shared) => {
+                let [_, _, h, w] = images.dims();
+                shared.decode_features(embedding, shared.features(centre(images)), [h, w])
+            }
+        }
     }
+}
+
+/// The mean of each task's consecutive rows (Eq. 1's average over its L annotations).
+///
+/// # Shapes
+/// - `encodings`: `[tasks·L, K]`
+/// - output: `[tasks, K]`
+fn mean_per_task(encodings: Tensor<2>, tasks: usize) -> Tensor<2> {
+    let [rows, k] = encodings.dims();
+    encodings
+        .reshape([tasks, rows / tasks, k])
+        .mean_dim(1)
+        .reshape([tasks, k])
 }
 
 #[cfg(test)]
@@ -302,20 +440,58 @@ pub(crate) mod tests {
     }
 
     #[test]
-    fn shapes_hold_for_every_conditioning() {
+    fn shapes_hold_for_every_conditioning_trunk_and_stem() {
         let dev = Device::flex();
         for kind in [Conditioning::Film, Conditioning::Gate, Conditioning::Concat] {
-            let config = tiny(kind);
-            let model = config.init(&dev).unwrap();
-            let images = Tensor::<4>::random([3, 3, 15, 20], Distribution::Uniform(0.0, 1.0), &dev);
+            for trunk in [Trunk::Separate, Trunk::Shared] {
+                for stride in [1, 2] {
+                    let config = tiny(kind).with_trunk(trunk).with_stem_stride(stride);
+                    let model = config.init(&dev).unwrap();
+                    let images =
+                        Tensor::<4>::random([3, 3, 15, 20], Distribution::Uniform(0.0, 1.0), &dev);
+                    let targets =
+                        Tensor::<4>::random([3, 1, 15, 20], Distribution::Uniform(0.0, 1.0), &dev);
+                    assert_eq!(model.encode(images.clone(), targets.clone()).dims(), [3, 4]);
+                    let c = model.task_embedding(images.clone(), targets);
+                    assert_eq!(c.dims(), [1, 4]);
+                    let out = model.decode(c, images);
+                    let case = format!("{kind:?} {trunk:?} stride {stride}");
+                    assert_eq!(out.heatmap.dims(), [3, 1, 15, 20], "{case}");
+                    assert_eq!(out.segmentation.dims(), [3, 1, 15, 20], "{case}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn an_episode_is_the_embedding_of_the_first_views_decoded_in_all() {
+        // Two tasks of three views, the first two conditioning: the episode must agree with
+        // task_embeddings over rows 0, 1, 3, 4 and decode over all six rows.
+        let dev = Device::flex();
+        dev.seed(5);
+        for trunk in [Trunk::Separate, Trunk::Shared] {
+            let model = tiny(Conditioning::Film)
+                .with_mlp_hidden(32)
+                .with_trunk(trunk)
+                .init(&dev)
+                .unwrap();
+            let images = Tensor::<4>::random([6, 3, 15, 20], Distribution::Uniform(0.0, 1.0), &dev);
             let targets =
-                Tensor::<4>::random([3, 1, 15, 20], Distribution::Uniform(0.0, 1.0), &dev);
-            assert_eq!(model.encode(images.clone(), targets.clone()).dims(), [3, 4]);
-            let c = model.task_embedding(images.clone(), targets);
-            assert_eq!(c.dims(), [1, 4]);
-            let out = model.decode(c, images);
-            assert_eq!(out.heatmap.dims(), [3, 1, 15, 20], "{kind:?}");
-            assert_eq!(out.segmentation.dims(), [3, 1, 15, 20]);
+                Tensor::<4>::random([6, 1, 15, 20], Distribution::Uniform(0.0, 1.0), &dev);
+            let (embedding, out) = model.episode(images.clone(), targets.clone(), 2, 2);
+            let rows = |x: Tensor<4>| {
+                Tensor::cat([0, 1, 3, 4].map(|r| x.clone().narrow(0, r, 1)).to_vec(), 0)
+            };
+            let expected = model.task_embeddings(rows(images.clone()), rows(targets), 2);
+            let diff = |a: Tensor<2>, b: Tensor<2>| -> f32 { (a - b).abs().max().into_scalar() };
+            assert!(diff(embedding.clone(), expected) < 1e-5, "{trunk:?}");
+            let per_view = embedding
+                .reshape([2, 1, 4])
+                .expand([2, 3, 4])
+                .reshape([6, 4]);
+            let decoded = model.decode(per_view, images).heatmap;
+            let gap: f32 = (out.heatmap - decoded).abs().max().into_scalar();
+            assert!(gap < 1e-5, "{trunk:?}: {gap}");
         }
     }
 
@@ -385,5 +561,18 @@ pub(crate) mod tests {
         // Gate has one linear layer per block instead of two: 20 + 40 + 40 + 20 + 40 fewer.
         let gate = tiny(Conditioning::Gate).init(&Device::flex()).unwrap();
         assert_eq!(gate.decoder.num_params(), 7014 - 160);
+        // A stride-2 stem changes no parameter.
+        let strided = tiny(Conditioning::Film).with_stem_stride(2);
+        assert_eq!(
+            strided.init(&Device::flex()).unwrap().num_params(),
+            2600 + 7014
+        );
+        // Shared: the decoder's U-Net without FiLM (stem 3→4 112 + res 296; down 296 + 1168,
+        // 584 + 1168; up 436 + 296, 1160 + 1168: 6684), MLP 8→8 (72) and 8→4 (36), two
+        // head blocks 4→4 (148 + FiLM 40 + res 296 each: 968), 1×1 head 4→2 (10): 7770.
+        let shared = tiny(Conditioning::Film).with_trunk(Trunk::Shared);
+        let shared = shared.init(&Device::flex()).unwrap();
+        assert!(shared.encoder.is_none() && shared.decoder.is_none());
+        assert_eq!(shared.num_params(), 7770);
     }
 }

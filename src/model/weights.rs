@@ -118,36 +118,47 @@ mod tests {
     #[test]
     fn round_trip_keeps_config_and_outputs() {
         let dev = Device::flex();
-        let config = tiny();
-        let model = config.init(&dev).unwrap();
-        let meta = WeightsMeta {
-            steps: 7,
-            tasks: 28,
-            note: "test".into(),
-        };
-        let bytes = to_bytes(&model, &config, &meta).unwrap();
-        let (loaded, c2, m2) = from_bytes(&bytes, &dev).unwrap();
-        assert_eq!(c2, config);
-        assert_eq!(m2, meta);
-        let images = Tensor::<4>::random([2, 3, 15, 20], Distribution::Uniform(0.0, 1.0), &dev);
-        let targets = Tensor::<4>::random([2, 1, 15, 20], Distribution::Uniform(0.0, 1.0), &dev);
-        let a = model.encode(images.clone(), targets.clone()).into_data();
-        let b = loaded.encode(images, targets).into_data();
-        assert_eq!(a, b);
+        let shared = tiny()
+            .with_trunk(crate::model::Trunk::Shared)
+            .with_stem_stride(2);
+        for config in [tiny(), shared] {
+            let model = config.init(&dev).unwrap();
+            let meta = WeightsMeta {
+                steps: 7,
+                tasks: 28,
+                note: "test".into(),
+            };
+            let bytes = to_bytes(&model, &config, &meta).unwrap();
+            let (loaded, c2, m2) = from_bytes(&bytes, &dev).unwrap();
+            assert_eq!(c2, config);
+            assert_eq!(m2, meta);
+            let images = Tensor::<4>::random([2, 3, 15, 20], Distribution::Uniform(0.0, 1.0), &dev);
+            let targets =
+                Tensor::<4>::random([2, 1, 15, 20], Distribution::Uniform(0.0, 1.0), &dev);
+            let a = model.encode(images.clone(), targets.clone());
+            let b = loaded.encode(images.clone(), targets);
+            assert_eq!(a.clone().into_data(), b.into_data());
+            let p = model.decode(a.clone(), images.clone()).heatmap.into_data();
+            let q = loaded.decode(a, images).heatmap.into_data();
+            assert_eq!(p, q);
+        }
     }
 
     #[test]
     fn headers_from_before_a_field_existed_take_its_default() {
-        // The header of a file written before `norm` existed, and a group-norm model's.
+        // The header of a file written before `norm`, `stem_stride` and `trunk` existed, and a
+        // group-norm model's.
         let dev = Device::flex();
         let config = tiny();
         let model = config.init(&dev).unwrap();
         let mut json = serde_json::to_value(&config).unwrap();
-        json.as_object_mut().unwrap().remove("norm");
+        for field in ["norm", "stem_stride", "trunk"] {
+            json.as_object_mut().unwrap().remove(field);
+        }
         let header = serde_json::to_vec(&serde_json::json!({ "config": json })).unwrap();
         let params = model.clone().into_record().into_bytes().unwrap();
         let (old, _, _) = from_bytes(&FORMAT.write(&[&header, &params]), &dev).unwrap();
-        assert_eq!(old.encoder.num_params(), model.encoder.num_params());
+        assert_eq!(old.num_params(), model.num_params());
         assert_eq!(
             read_header(&FORMAT.write(&[&header, &params])).unwrap().0,
             config

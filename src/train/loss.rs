@@ -138,26 +138,16 @@ pub fn binary_cross_entropy_with_logits<const D: usize>(
     relu(logits.clone()) - logits.clone() * labels + logits.abs().neg().exp().add_scalar(1.0).log()
 }
 
-/// Computes the losses of a batch: one encoder pass over the conditioning views, one decoder pass
-/// over every view.
+/// Computes the losses of a batch from one [`Tack::episode`]: the embedding of each task's
+/// conditioning views, decoded in every view.
 pub fn losses(model: &Tack, batch: &Batch, weights: &LossWeights) -> Losses {
     let views = batch.conditioning + batch.validation;
-    let [n, _, h, w] = batch.images.dims();
-    // Conditioning views of every task: rows t·views + i for i < L.
-    let per_task = |x: Tensor<4>, c: usize| x.reshape([batch.tasks, views, c, h, w]);
-    let cond_images = per_task(batch.images.clone(), 3)
-        .narrow(1, 0, batch.conditioning)
-        .reshape([batch.tasks * batch.conditioning, 3, h, w]);
-    let cond_targets = per_task(batch.targets.clone(), 1)
-        .narrow(1, 0, batch.conditioning)
-        .reshape([batch.tasks * batch.conditioning, 1, h, w]);
-    let embedding = model.task_embeddings(cond_images, cond_targets, batch.tasks);
-    let [_, k] = embedding.dims();
-    let embedding = embedding
-        .reshape([batch.tasks, 1, k])
-        .expand([batch.tasks, views, k])
-        .reshape([n, k]);
-    let out = model.decode(embedding, batch.images.clone());
+    let (_, out) = model.episode(
+        batch.images.clone(),
+        batch.targets.clone(),
+        batch.tasks,
+        batch.conditioning,
+    );
     let kl = kl_divergence(batch.targets.clone(), out.heatmap).reshape([batch.tasks, views]);
     let device = batch.images.device();
     let sum_views = |start: usize, len: usize| {

@@ -6,7 +6,7 @@ use anyhow::{Context, Result, bail};
 use burn::module::Module as _;
 use clap::Args;
 
-use tack::model::{Norm, TackConfig};
+use tack::model::{Conditioning, Norm, TackConfig, Trunk};
 use tack::train::run::{Start, read_config, train};
 use tack::train::{LossWeights, TrainConfig};
 
@@ -71,6 +71,19 @@ pub struct TrainArgs {
     /// Normalisation in the blocks.
     #[arg(long, value_enum)]
     norm: Option<Norm>,
+    /// Stride of the first convolution (1, the paper's, or 2: e.g. an 80×60 input at about the
+    /// cost of a 40×30 one).
+    #[arg(long)]
+    stem_stride: Option<usize>,
+    /// Separate encoder and decoder (the paper's) or one shared image trunk.
+    #[arg(long, value_enum)]
+    trunk: Option<Trunk>,
+    /// How the decoder sees the embedding (paper: film).
+    #[arg(long, value_enum)]
+    conditioning: Option<Conditioning>,
+    /// Embedding size K (paper: 4).
+    #[arg(long)]
+    embedding_size: Option<usize>,
     /// Optimiser steps of the whole run.
     #[arg(long)]
     steps: Option<u64>,
@@ -127,6 +140,10 @@ impl TrainArgs {
             || self.stages.is_some()
             || self.max_channels.is_some()
             || self.norm.is_some()
+            || self.stem_stride.is_some()
+            || self.trunk.is_some()
+            || self.conditioning.is_some()
+            || self.embedding_size.is_some()
             || self.warmup.is_some()
             || self.steps.is_some()
             || self.batch.is_some()
@@ -179,6 +196,10 @@ impl TrainArgs {
         m.stages = self.stages.unwrap_or(m.stages);
         m.max_channels = self.max_channels.unwrap_or(m.max_channels);
         m.norm = self.norm.unwrap_or(m.norm);
+        m.stem_stride = self.stem_stride.unwrap_or(m.stem_stride);
+        m.trunk = self.trunk.unwrap_or(m.trunk);
+        m.conditioning = self.conditioning.unwrap_or(m.conditioning);
+        m.embedding_size = self.embedding_size.unwrap_or(m.embedding_size);
         c.steps = self.steps.unwrap_or(c.steps);
         c.batch_tasks = self.batch.unwrap_or(c.batch_tasks);
         c.lr_start = self.lr_start.unwrap_or(c.lr_start);
@@ -230,12 +251,14 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         .init(&burn::tensor::Device::flex())?
         .num_params();
     eprintln!(
-        "tack: training {}×{} base {} stages {} cap {} ({params} parameters), batch {} tasks, steps → {end} of {}; data: {}",
+        "tack: training {}×{} base {} stages {} cap {} {:?} trunk stem stride {} ({params} parameters), batch {} tasks, steps → {end} of {}; data: {}",
         config.model.width,
         config.model.height,
         config.model.base_channels,
         config.model.stages,
         config.model.max_channels,
+        config.model.trunk,
+        config.model.stem_stride,
         config.batch_tasks,
         config.steps,
         config.data.split.name()
