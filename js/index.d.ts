@@ -67,8 +67,11 @@ export interface LoadOptions {
   weights?: string | URL | Uint8Array | ArrayBuffer;
   backend?: Backend;
   onProgress?: (progress: { loaded: number; total: number }) => void;
-  /** Where the chosen build's `tack_bg.wasm` is, if not beside its glue in `pkg/` or `pkg-webgpu/`. */
-  wasmUrl?: string | URL;
+  /**
+   * The chosen build's `tack_bg.wasm`, as a URL or its bytes, if not the one beside its glue in
+   * `pkg/` or `pkg-webgpu/`. (In Node the defaults read the package's own files from disk.)
+   */
+  wasmUrl?: string | URL | BufferSource;
 }
 
 /** The two builds: `pkg/` (CPU, small) and `pkg-webgpu/` (adds WebGPU, larger, fetched only when used). */
@@ -78,7 +81,7 @@ export declare const DEFAULT_WEIGHTS_URL: URL;
 /** Whether a build's module can be fetched from beside the package (false when it is not built). */
 export declare function built(build?: Build): Promise<boolean>;
 /** Starts a build once; resolves to its wasm-bindgen exports. */
-export declare function start(build?: Build, wasmUrl?: string | URL): Promise<unknown>;
+export declare function start(build?: Build, wasmUrl?: string | URL | BufferSource): Promise<unknown>;
 
 export declare class Tack {
   static load(options?: LoadOptions): Promise<Tack>;

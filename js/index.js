@@ -19,6 +19,20 @@ const builds = {
 const started = {};
 
 /**
+ * Whether `url` names a local file: Node's fetch has no `file:` URLs, so there the package reads
+ * its own wasm and weights from disk (a browser never fetches `file:` URLs from a page either).
+ */
+function isFile(url) {
+  return (url instanceof URL || typeof url === 'string') && String(url).startsWith('file:');
+}
+
+/** The bytes of a `file:` URL, read with Node's file system. */
+async function readFile(url) {
+  const { readFile } = await import('node:fs/promises');
+  return new Uint8Array(await readFile(new URL(url)));
+}
+
+/**
  * Starts one build of the WebAssembly module once: "cpu" (default) or "webgpu", optionally from
  * another URL of its `tack_bg.wasm`. Resolves to the module's exports.
  */
@@ -28,7 +42,8 @@ export function start(build = 'cpu', wasmUrl) {
   started[build] ??= (async () => {
     if (build === 'webgpu') patchWebGpu();
     const module = await b.glue();
-    await module.default({ module_or_path: wasmUrl ?? b.wasm() });
+    const wasm = wasmUrl ?? b.wasm();
+    await module.default({ module_or_path: isFile(wasm) ? await readFile(wasm) : wasm });
     return module;
   })().catch((e) => {
     delete started[build]; // a failed start (say, a missing pkg-webgpu/) may be retried
@@ -45,6 +60,11 @@ export async function built(build = 'cpu') {
   const b = builds[build];
   if (!b) throw new Error(`build must be "cpu" or "webgpu", not ${JSON.stringify(build)}`);
   try {
+    if (isFile(b.wasm())) {
+      const { access } = await import('node:fs/promises');
+      await access(b.wasm());
+      return true;
+    }
     return (await fetch(b.wasm(), { method: 'HEAD', cache: 'no-store' })).ok;
   } catch {
     return false;
@@ -149,6 +169,11 @@ export const DEFAULT_WEIGHTS_URL = new URL('../weights/tack.tack', import.meta.u
 
 /** Fetches `url` as bytes, reporting `onProgress({loaded, total})` (total 0 when unknown). */
 async function fetchBytes(url, onProgress) {
+  if (isFile(url)) {
+    const bytes = await readFile(url);
+    onProgress?.({ loaded: bytes.length, total: bytes.length });
+    return bytes;
+  }
   const response = await fetch(url);
   if (!response.ok) throw new Error(`cannot fetch the weights from ${url}: HTTP ${response.status}`);
   const total = Number(response.headers.get('content-length')) || 0;
@@ -180,8 +205,10 @@ export class Tack {
    * Loads the weights (a URL, or the bytes of a `.tack` file; default: the shipped weights).
    * `backend`: "cpu" (the CPU build), "webgpu" (the WebGPU build; rejects where the browser has
    * no WebGPU) or "auto" (WebGPU on a hardware adapter, else the CPU). `onProgress({loaded,
-   * total})` follows the download. `wasmUrl`: where the chosen build's `tack_bg.wasm` is, if
-   * not beside its glue (then "auto" means the CPU build).
+   * total})` follows the download. `wasmUrl`: the chosen build's `tack_bg.wasm`, as a URL or
+   * its bytes (a Uint8Array, ArrayBuffer or Node Buffer), if not the one beside its glue (then
+   * "auto" means the CPU build). In Node (18 or later) the defaults work as in a browser: the
+   * package's own wasm and weights are read from disk.
    */
   static async load({ weights = DEFAULT_WEIGHTS_URL, backend = 'auto', onProgress, wasmUrl } = {}) {
     const bytes = weights instanceof Uint8Array ? weights

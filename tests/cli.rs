@@ -527,6 +527,80 @@ fn detect_prefers_a_cameras_exact_name_over_an_earlier_stem() {
     assert_eq!(named, ["view0.png", "view1.png", "view2.png", "view3.png"]);
 }
 
+/// Whether two JSON values are equal, numbers to a relative 1e-12.
+fn same_numbers(a: &serde_json::Value, b: &serde_json::Value) -> bool {
+    use serde_json::Value;
+    match (a, b) {
+        (Value::Number(x), Value::Number(y)) => {
+            let (x, y) = (x.as_f64().unwrap(), y.as_f64().unwrap());
+            (x - y).abs() <= 1e-12 * x.abs().max(y.abs())
+        }
+        (Value::Array(x), Value::Array(y)) => {
+            x.len() == y.len() && x.iter().zip(y).all(|(x, y)| same_numbers(x, y))
+        }
+        (Value::Object(x), Value::Object(y)) => {
+            x.len() == y.len()
+                && x.iter()
+                    .all(|(k, v)| y.get(k).is_some_and(|w| same_numbers(v, w)))
+        }
+        _ => a == b,
+    }
+}
+
+#[test]
+fn trained_experiments_run_end_to_end_and_resume() {
+    // A budget that one step of 2 tasks spends: every variant of each experiment trains, is
+    // measured on 2 held-out tasks and drawn; a second call finds every run done.
+    let dir = tempfile::tempdir().unwrap();
+    for (name, variants) in [("conditioning", 3), ("losses", 3), ("embedding-size", 5)] {
+        let out = dir.path().join(name);
+        let args = [
+            "experiment",
+            name,
+            "--budget-minutes",
+            "0.0001",
+            "--seeds",
+            "1",
+            "--measurements",
+            "1",
+            "--tasks",
+            "2",
+            "--batch",
+            "2",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        let os: Vec<std::ffi::OsString> = args.iter().map(std::ffi::OsString::from).collect();
+        let refs: Vec<&std::ffi::OsStr> = os.iter().map(|a| a.as_os_str()).collect();
+        let (ok, err) = tack(&refs);
+        assert!(ok, "{name}: {err}");
+        let read = || -> serde_json::Value {
+            serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap())
+                .unwrap()
+        };
+        let results = read();
+        let runs = results["runs"].as_array().unwrap();
+        assert_eq!(runs.len(), variants, "{name}");
+        for run in runs {
+            let m = &run["measurements"][0];
+            assert_eq!(m["steps"], 1, "{name}: {run}");
+            assert_eq!(m["adapt"]["count"], 2);
+        }
+        assert_eq!(
+            image::image_dimensions(out.join(format!("{name}.png"))).unwrap(),
+            (900, 560)
+        );
+        let (ok, err) = tack(&refs);
+        assert!(ok, "{name}, again: {err}");
+        // The second call reads the measurements back from the runs' logs (numbers equal to
+        // the last digit or so: JSON's text form of an f64).
+        assert!(
+            same_numbers(&read(), &results),
+            "{name}: something was retrained"
+        );
+    }
+}
+
 #[test]
 fn experiment_annotations_runs_end_to_end() {
     let dir = tempfile::tempdir().unwrap();
@@ -575,10 +649,15 @@ fn experiment_annotations_runs_end_to_end() {
         out.as_os_str(),
     ]);
     assert!(!ok && err.contains("at least 2"), "{err}");
+    let same_weights = weights.to_str().unwrap();
     for (name, extra) in [
-        ("embedding-map", ["--tasks", "2"]),
-        ("interpolation", ["--tasks", "2"]),
-        ("saliency", ["--tasks", "2"]),
+        ("embedding-map", vec!["--tasks", "2"]),
+        ("interpolation", vec!["--tasks", "2"]),
+        ("saliency", vec!["--tasks", "2"]),
+        (
+            "off-surface",
+            vec!["--tasks", "2", "--trained-off-surface", same_weights],
+        ),
     ] {
         let out = dir.path().join(name);
         let mut args = vec![

@@ -27,28 +27,8 @@ fn train_resume_and_eval() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
     let run_s = run.to_str().unwrap();
-    let tiny = [
-        "--width",
-        "40",
-        "--height",
-        "30",
-        "--base-channels",
-        "4",
-        "--stages",
-        "2",
-        "--max-channels",
-        "8",
-        "--batch",
-        "2",
-        "--steps",
-        "4",
-        "--checkpoint-every",
-        "2",
-        "--split",
-        "eval",
-    ];
-    let mut args = os(&["train", "--out", run_s, "--stop-at", "2"]);
-    args.extend(os(&tiny));
+    let mut args = tiny_run(&run, 4, 2);
+    args.extend(os(&["--stop-at", "2"]));
     let (ok, _, err) = tack(&args);
     assert!(ok, "{err}");
     assert!(err.contains("at step 2/4"), "{err}");
@@ -135,4 +115,172 @@ fn train_resume_and_eval() {
         "1",
     ]));
     assert!(!ok && err.contains("not a tack weights file"), "{err}");
+}
+
+/// `tack train` options of a tiny run in `out`: `steps` steps, a checkpoint every `every`.
+fn tiny_run(out: &std::path::Path, steps: u64, every: u64) -> Vec<OsString> {
+    let (steps, every) = (steps.to_string(), every.to_string());
+    os(&[
+        "train",
+        "--out",
+        out.to_str().unwrap(),
+        "--width",
+        "40",
+        "--height",
+        "30",
+        "--base-channels",
+        "4",
+        "--stages",
+        "2",
+        "--max-channels",
+        "8",
+        "--batch",
+        "2",
+        "--steps",
+        &steps,
+        "--checkpoint-every",
+        &every,
+        "--split",
+        "eval",
+    ])
+}
+
+/// What a weights file's network computes on a fixed input: equal exactly when the parameters
+/// are (the file's bytes also hold the run's folder and random parameter ids).
+fn parameters(path: &std::path::Path) -> Vec<f32> {
+    use burn::tensor::{Device, Tensor, TensorData};
+    let dev = Device::flex();
+    let bytes = std::fs::read(path).unwrap();
+    let (model, _, _) = tack::model::weights::from_bytes(&bytes, &dev).unwrap();
+    let wave = |n: usize, f: f32| -> Vec<f32> {
+        (0..n).map(|i| 0.5 + 0.5 * (i as f32 * f).sin()).collect()
+    };
+    let images = Tensor::<4>::from_data(
+        TensorData::new(wave(3 * 30 * 40, 0.37), [1, 3, 30, 40]),
+        &dev,
+    );
+    let targets =
+        Tensor::<4>::from_data(TensorData::new(wave(30 * 40, 0.11), [1, 1, 30, 40]), &dev);
+    let embedding = model.encode(images.clone(), targets);
+    let mut out: Vec<f32> = embedding.clone().into_data().try_to_vec().unwrap();
+    out.extend(
+        model
+            .decode(embedding, images)
+            .heatmap
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap(),
+    );
+    out
+}
+
+/// An uninterrupted tiny run of `steps` steps in `dir/whole`, and the checkpoints folder of a
+/// second run in `dir/name`, made so that a test can tamper with it first: (whole, second,
+/// second's checkpoints).
+fn uninterrupted_and(
+    dir: &std::path::Path,
+    name: &str,
+    steps: u64,
+) -> (std::path::PathBuf, std::path::PathBuf, std::path::PathBuf) {
+    let (whole, second) = (dir.join("whole"), dir.join(name));
+    let (ok, _, err) = tack(&tiny_run(&whole, steps, 2));
+    assert!(ok, "{err}");
+    let checkpoints = second.join("checkpoints");
+    std::fs::create_dir_all(&checkpoints).unwrap();
+    (whole, second, checkpoints)
+}
+
+/// Resumes the run in `out` to its end.
+fn finish(out: &std::path::Path) {
+    let (ok, _, err) = tack(&os(&["train", "--out", out.to_str().unwrap(), "--resume"]));
+    assert!(ok, "{err}");
+}
+
+#[test]
+fn training_killed_at_any_moment_resumes_to_the_uninterrupted_parameters() {
+    use std::process::Stdio;
+    use std::time::Duration;
+    let dir = tempfile::tempdir().unwrap();
+    let (whole, killed, checkpoints) = uninterrupted_and(dir.path(), "killed", 12);
+    // Killed inside a checkpoint write: the checkpoint of step 4 goes into a named pipe that
+    // takes a few kilobytes and then stops reading, so the writer is stuck mid-file when
+    // SIGKILL comes; what the pipe took is left as the torn temporary a crash leaves.
+    let torn = checkpoints.join("step-00000004.ckpt.tmp");
+    assert!(
+        Command::new("mkfifo")
+            .arg(&torn)
+            .status()
+            .unwrap()
+            .success()
+    );
+    let mut child = Command::new(env!("CARGO_BIN_EXE_tack"))
+        .args(tiny_run(&killed, 12, 2))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut head = vec![0u8; 4096];
+    {
+        use std::io::Read;
+        // Opening the pipe's reading end waits for the trainer to open its writing end.
+        let mut pipe = std::fs::File::open(&torn).unwrap();
+        pipe.read_exact(&mut head).unwrap();
+        child.kill().unwrap();
+        child.wait().unwrap();
+    }
+    std::fs::remove_file(&torn).unwrap();
+    std::fs::write(&torn, &head).unwrap();
+    assert!(!checkpoints.join("step-00000004.ckpt").exists());
+
+    // Then killed at moments drawn from a fixed seed, resuming each time.
+    let mut seed = 0x9E37_79B9_7F4A_7C15u64;
+    for _ in 0..4 {
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        let mut child = Command::new(env!("CARGO_BIN_EXE_tack"))
+            .args(os(&[
+                "train",
+                "--out",
+                killed.to_str().unwrap(),
+                "--resume",
+            ]))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(200 + seed % 1500));
+        let _ = child.kill();
+        child.wait().unwrap();
+    }
+    finish(&killed);
+    assert_eq!(
+        parameters(&killed.join("latest.tack")),
+        parameters(&whole.join("latest.tack")),
+        "the killed and resumed run ended with other parameters"
+    );
+}
+
+#[test]
+fn a_full_disk_during_a_checkpoint_keeps_the_previous_one_and_says_why() {
+    // The checkpoint of step 4 is written where every write fails with ENOSPC (/dev/full, as a
+    // full disk does): the run stops with the reason, the checkpoint of step 2 stays, and the
+    // run resumes from it to the uninterrupted run's parameters.
+    let dir = tempfile::tempdir().unwrap();
+    let (whole, full, checkpoints) = uninterrupted_and(dir.path(), "full", 6);
+    let doomed = checkpoints.join("step-00000004.ckpt.tmp");
+    std::os::unix::fs::symlink("/dev/full", &doomed).unwrap();
+    let (ok, _, err) = tack(&tiny_run(&full, 6, 2));
+    assert!(!ok, "a failed checkpoint write must fail the run");
+    assert!(
+        err.contains("step-00000004.ckpt") && err.to_lowercase().contains("no space left"),
+        "{err}"
+    );
+    assert!(checkpoints.join("step-00000002.ckpt").exists());
+    std::fs::remove_file(&doomed).unwrap();
+    finish(&full);
+    assert_eq!(
+        parameters(&full.join("latest.tack")),
+        parameters(&whole.join("latest.tack"))
+    );
 }

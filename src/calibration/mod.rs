@@ -294,9 +294,19 @@ fn frame_image_size(base: &std::path::Path, file_path: &str) -> Option<(u32, u32
         .ok()
 }
 
+/// How far from orthonormal (`|RᵀR − I|`, largest entry) a pose's rotation may be in any format:
+/// a rotation printed with 4 significant digits is off by up to ~1e-4, and hand-written files and
+/// other datasets' text files print no more. A scaled or sheared matrix is far beyond it.
+const RIGID_TOLERANCE: f64 = 1e-3;
+
+/// Rotations off by more than this are reported: float32 poses (~1e-7, every Blender export)
+/// are not worth a warning, rounded digits are.
+const ROUNDING_REPORTED: f64 = 1e-6;
+
 /// A rigid pose from a 4×4 matrix, checking that it is one: last row `0 0 0 1`, rotation part
-/// orthonormal with determinant +1 (to `tolerance`, for files written with few digits).
-fn rigid_from_matrix(m: &Matrix4<f64>, tolerance: f64) -> Result<Isometry3<f64>, String> {
+/// orthonormal with determinant +1 to [`RIGID_TOLERANCE`]. The rotation is replaced by the
+/// nearest rotation matrix; the second value is how far from orthonormal it was.
+fn rigid_from_matrix(m: &Matrix4<f64>) -> Result<(Isometry3<f64>, f64), String> {
     if m.iter().any(|v| !v.is_finite()) {
         return Err("matrix holds NaN or infinity".into());
     }
@@ -304,25 +314,55 @@ fn rigid_from_matrix(m: &Matrix4<f64>, tolerance: f64) -> Result<Isometry3<f64>,
     if (last - nalgebra::RowVector4::new(0.0, 0.0, 0.0, 1.0))
         .abs()
         .max()
-        > tolerance
+        > RIGID_TOLERANCE
     {
         return Err(format!("last row must be [0, 0, 0, 1], got {last}"));
     }
     let r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
     let orthogonality = (r.transpose() * r - Matrix3::identity()).abs().max();
-    if orthogonality > tolerance {
+    if orthogonality > RIGID_TOLERANCE {
         return Err(format!(
-            "rotation part is not orthonormal (|RᵀR − I| = {orthogonality:.2e}); scaled or sheared poses are not rigid"
+            "rotation part is not orthonormal (|RᵀR − I| = {orthogonality:.2e}, more than the {RIGID_TOLERANCE:.0e} that rounded digits explain); scaled or sheared poses are not rigid"
         ));
     }
     if r.determinant() < 0.0 {
         return Err("rotation part has determinant −1 (a reflection, not a rotation)".into());
     }
-    let rotation = Rotation3::from_matrix(&r);
-    Ok(Isometry3::from_parts(
-        Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]),
-        UnitQuaternion::from_rotation_matrix(&rotation),
+    // The nearest rotation (Müller et al.'s iteration, to machine precision).
+    let rotation = Rotation3::from_matrix_eps(&r, f64::EPSILON, 0, Rotation3::identity());
+    Ok((
+        Isometry3::from_parts(
+            Translation3::new(m[(0, 3)], m[(1, 3)], m[(2, 3)]),
+            UnitQuaternion::from_rotation_matrix(&rotation),
+        ),
+        orthogonality,
     ))
+}
+
+/// The rotations of one file that were orthonormal only to rounding, for a single warning.
+#[derive(Debug, Default)]
+struct RoundedRotations {
+    count: usize,
+    worst: f64,
+}
+
+impl RoundedRotations {
+    fn note(&mut self, orthogonality: f64) {
+        if orthogonality > ROUNDING_REPORTED {
+            self.count += 1;
+            self.worst = self.worst.max(orthogonality);
+        }
+    }
+
+    /// The warning for `file` with `total` poses, if any rotation was rounded.
+    fn warning(&self, file: &str, total: usize) -> Option<String> {
+        (self.count > 0).then(|| {
+            format!(
+                "{file}: {} of {total} rotations are orthonormal only to {:.1e} (rounded digits); each was replaced by the nearest rotation",
+                self.count, self.worst
+            )
+        })
+    }
 }
 
 fn camera_error(file: &str, field: String, e: CameraError) -> CalibError {
@@ -332,6 +372,7 @@ fn camera_error(file: &str, field: String, e: CameraError) -> CalibError {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
+    use nalgebra::{Point2, Point3, Vector3};
 
     /// Identical 160×120 cameras with these names.
     pub(crate) fn named_rig(names: &[&str]) -> Calibration {
@@ -358,6 +399,120 @@ pub(crate) mod tests {
                 .collect(),
             warnings: vec![],
         }
+    }
+
+    /// Four cameras on a ring around the origin, 2 m away, looking at it.
+    fn ring() -> Vec<Camera> {
+        use crate::geometry::camera::Intrinsics;
+        let k = Intrinsics {
+            fx: 800.0,
+            fy: 800.0,
+            cx: 319.5,
+            cy: 239.5,
+        };
+        (0..4)
+            .map(|i| {
+                let a = 0.4 + i as f64 * 1.3;
+                let eye = Point3::new(2.0 * a.cos(), 0.3 + 0.1 * i as f64, 2.0 * a.sin());
+                Camera::look_at(k, 640, 480, eye, Point3::origin(), Vector3::y()).unwrap()
+            })
+            .collect()
+    }
+
+    /// The ring as tack JSON with every pose entry printed to `digits` significant digits (a
+    /// published dataset's text file), the rotations scaled by `scale`.
+    fn printed_rig(digits: usize, scale: f64) -> String {
+        let cameras: Vec<String> = ring()
+            .iter()
+            .enumerate()
+            .map(|(i, c)| {
+                let m = c.world_from_camera.to_homogeneous();
+                let rows: Vec<String> = (0..4)
+                    .map(|r| {
+                        let row: Vec<String> = (0..4)
+                            .map(|col| {
+                                let v = if r < 3 && col < 3 {
+                                    m[(r, col)] * scale
+                                } else {
+                                    m[(r, col)]
+                                };
+                                format!("{:.*e}", digits - 1, v)
+                            })
+                            .collect();
+                        format!("[{}]", row.join(","))
+                    })
+                    .collect();
+                format!(
+                    r#"{{"name":"cam{i}","width":640,"height":480,"fx":800,"fy":800,"cx":319.5,"cy":239.5,"world_from_camera":[{}]}}"#,
+                    rows.join(",")
+                )
+            })
+            .collect();
+        format!(r#"{{"cameras":[{}]}}"#, cameras.join(","))
+    }
+
+    #[test]
+    fn rotations_rounded_to_few_digits_are_made_rotations_with_one_warning() {
+        use crate::geometry::triangulate::{TriangulationConfig, triangulate_points};
+        let exact = ring();
+        let point = Point3::new(0.05, -0.02, 0.1);
+        for digits in [4, 5, 6, 7] {
+            let text = printed_rig(digits, 1.0);
+            let rig =
+                parse_tack_json("rig.json", &text).unwrap_or_else(|e| panic!("{digits}: {e}"));
+            for c in &rig.cameras {
+                let r = c.camera.world_from_camera.rotation.to_rotation_matrix();
+                let off = (r.matrix().transpose() * r.matrix() - Matrix3::identity())
+                    .abs()
+                    .max();
+                assert!(off < 1e-12, "{digits} digits: still {off:.1e} off");
+            }
+            // One warning for the file, where the rounding is beyond float32's.
+            let worst = ring()
+                .iter()
+                .map(|c| {
+                    let m = c.world_from_camera.to_homogeneous();
+                    let r = Matrix3::from_fn(|i, j| {
+                        format!("{:.*e}", digits - 1, m[(i, j)])
+                            .parse::<f64>()
+                            .unwrap()
+                    });
+                    (r.transpose() * r - Matrix3::identity()).abs().max()
+                })
+                .fold(0.0, f64::max);
+            let expected = usize::from(worst > ROUNDING_REPORTED);
+            assert_eq!(rig.warnings.len(), expected, "{digits}: {:?}", rig.warnings);
+            if let Some(w) = rig.warnings.first() {
+                assert!(
+                    w.contains("nearest rotation") && w.contains("rig.json"),
+                    "{w}"
+                );
+            }
+            // The point seen by the exact cameras triangulates through the rounded ones.
+            let observations: Vec<(&Camera, Point2<f64>)> = rig
+                .cameras
+                .iter()
+                .zip(&exact)
+                .map(|(c, e)| (&c.camera, e.project(&point).unwrap().pixel))
+                .collect();
+            let found = triangulate_points(&observations, &TriangulationConfig::default())
+                .unwrap_or_else(|e| panic!("{digits}: {e}"));
+            let tolerance = 3.0 * 10f64.powi(1 - digits as i32);
+            assert!(
+                (found.point - point).norm() < tolerance,
+                "{digits} digits: {} m off",
+                (found.point - point).norm()
+            );
+        }
+        // The published rig of the report: 7 digits, |RᵀR − I| ≈ 1e-6, used to be refused.
+        assert!(parse_tack_json("rig.json", &printed_rig(7, 1.0)).is_ok());
+        // Scaled by 1 %: not a rotation at any number of digits, refused as before.
+        let e = parse_tack_json("rig.json", &printed_rig(7, 1.01)).unwrap_err();
+        assert!(e.to_string().contains("not orthonormal"), "{e}");
+        assert!(
+            e.to_string().contains("cameras[0].world_from_camera"),
+            "{e}"
+        );
     }
 
     #[test]

@@ -13,11 +13,10 @@
 use nalgebra::Matrix4;
 use serde::{Deserialize, Serialize};
 
-use super::{CalibError, Calibration, NamedCamera, camera_error, rigid_from_matrix};
+use super::{
+    CalibError, Calibration, NamedCamera, RoundedRotations, camera_error, rigid_from_matrix,
+};
 use crate::geometry::camera::{Camera, Intrinsics};
-
-/// Rotation tolerance: our files are written with full precision.
-const RIGID_TOLERANCE: f64 = 1e-6;
 
 /// tack's calibration JSON as data: what the file holds, and what the browser API hands to and
 /// takes back from JavaScript (there with the parser's `warnings`), so neither side goes through
@@ -72,11 +71,14 @@ impl Calibration {
             cameras: Vec::with_capacity(record.cameras.len()),
             warnings: record.warnings,
         };
+        let total = record.cameras.len();
+        let mut rounded = RoundedRotations::default();
         for (i, e) in record.cameras.into_iter().enumerate() {
             let field = |name: &str| format!("cameras[{i}].{name}");
             let m = Matrix4::from_fn(|r, c| e.world_from_camera[r][c]);
-            let pose = rigid_from_matrix(&m, RIGID_TOLERANCE)
+            let (pose, orthogonality) = rigid_from_matrix(&m)
                 .map_err(|msg| CalibError::field(file, field("world_from_camera"), msg))?;
+            rounded.note(orthogonality);
             let intrinsics = Intrinsics {
                 fx: e.fx,
                 fy: e.fy,
@@ -94,6 +96,7 @@ impl Calibration {
                 },
             )?;
         }
+        calibration.warnings.extend(rounded.warning(file, total));
         Ok(calibration)
     }
 

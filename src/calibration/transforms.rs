@@ -11,11 +11,10 @@
 use nalgebra::{Matrix4, Vector4};
 use serde::Deserialize;
 
-use super::{CalibError, Calibration, NamedCamera, camera_error, rigid_from_matrix};
+use super::{
+    CalibError, Calibration, NamedCamera, RoundedRotations, camera_error, rigid_from_matrix,
+};
 use crate::geometry::camera::{Camera, Intrinsics};
-
-/// Rotation tolerance: exporters write poses as float32 and with few digits.
-const RIGID_TOLERANCE: f64 = 1e-3;
 
 #[derive(Deserialize, Default, Clone, Copy)]
 struct Lens {
@@ -73,6 +72,7 @@ pub fn parse_transforms(
     }
     let gl_to_cv = Matrix4::from_diagonal(&Vector4::new(1.0, -1.0, -1.0, 1.0));
     let mut calibration = Calibration::default();
+    let mut rounded = RoundedRotations::default();
     for (i, frame) in parsed.frames.iter().enumerate() {
         let field = |name: &str| format!("frames[{i}].{name}");
         let lens = frame.lens.or(parsed.lens);
@@ -97,8 +97,9 @@ pub fn parse_transforms(
             )
         })?;
         let gl = Matrix4::from_fn(|r, c| frame.transform_matrix[r][c]);
-        let pose = rigid_from_matrix(&(gl * gl_to_cv), RIGID_TOLERANCE)
+        let (pose, orthogonality) = rigid_from_matrix(&(gl * gl_to_cv))
             .map_err(|msg| CalibError::field(file, field("transform_matrix"), msg))?;
+        rounded.note(orthogonality);
         let camera = Camera::new(intrinsics, width, height, pose)
             .map_err(|e| camera_error(file, format!("frames[{i}]"), e))?;
         calibration.push(
@@ -110,6 +111,9 @@ pub fn parse_transforms(
             },
         )?;
     }
+    calibration
+        .warnings
+        .extend(rounded.warning(file, parsed.frames.len()));
     Ok(calibration)
 }
 

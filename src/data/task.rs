@@ -268,6 +268,11 @@ impl TaskSampler {
         Ok(Self { config, shoes })
     }
 
+    /// Mesh `index` (a task's `mesh`) in its object frame, as the tasks' keypoints are.
+    pub fn mesh(&self, index: usize) -> Option<&Mesh> {
+        self.shoes.get(index).map(|s| &s.mesh)
+    }
+
     /// The configuration.
     pub fn config(&self) -> &TaskConfig {
         &self.config

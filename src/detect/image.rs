@@ -17,18 +17,27 @@ pub struct PlanarRgb {
 }
 
 impl PlanarRgb {
-    /// Decodes PNG, JPEG or WebP bytes (alpha is dropped).
+    /// Decodes PNG, JPEG or WebP bytes (alpha is dropped), turned upright as their EXIF
+    /// orientation says.
+    ///
+    /// Phones store a photo as the sensor read it and record in EXIF how to turn it; browsers
+    /// apply that (`createImageBitmap`, `<img>`), so the command line and the npm package's
+    /// bytes input must too, or a point clicked on the page lands elsewhere here.
     pub fn decode(bytes: &[u8]) -> Result<Self, DetectError> {
-        let reader = image::ImageReader::new(std::io::Cursor::new(bytes))
+        let failed = |e: image::ImageError| DetectError::Decode(e.to_string());
+        let mut decoder = image::ImageReader::new(std::io::Cursor::new(bytes))
             .with_guessed_format()
-            .map_err(|e| DetectError::Decode(e.to_string()))?;
-        let (w, h) = reader
-            .into_dimensions()
-            .map_err(|e| DetectError::Decode(e.to_string()))?;
-        check_size(w as usize, h as usize)?;
-        let decoded = image::load_from_memory(bytes)
             .map_err(|e| DetectError::Decode(e.to_string()))?
-            .into_rgb8();
+            .into_decoder()
+            .map_err(failed)?;
+        let (w, h) = image::ImageDecoder::dimensions(&decoder);
+        check_size(w as usize, h as usize)?;
+        // A damaged EXIF block is not worth refusing the picture for: it stays as stored.
+        let orientation = image::ImageDecoder::orientation(&mut decoder)
+            .unwrap_or(image::metadata::Orientation::NoTransforms);
+        let mut decoded = image::DynamicImage::from_decoder(decoder).map_err(failed)?;
+        decoded.apply_orientation(orientation);
+        let decoded = decoded.into_rgb8();
         let (w, h) = (decoded.width() as usize, decoded.height() as usize);
         Self::from_interleaved(w, h, decoded.as_raw(), 3)
     }
@@ -153,5 +162,73 @@ pub(crate) mod tests {
         assert!(PlanarRgb::from_rgba8(2, 2, &[0; 15]).is_err());
         assert!(PlanarRgb::from_rgba8(MAX_IMAGE_SIDE + 1, 1, &[]).is_err());
         assert!(PlanarRgb::from_planar(1, 1, vec![0.0, f32::NAN, 0.0]).is_err());
+    }
+
+    /// A JPEG of a 24×16 image, black but for its top-left 8×8 block, carrying an EXIF
+    /// orientation tag (an APP1 segment after the start marker, as cameras write it).
+    pub(crate) fn oriented_jpeg(orientation: u16) -> Vec<u8> {
+        let img = image::RgbImage::from_fn(24, 16, |x, y| {
+            if x < 8 && y < 8 {
+                image::Rgb([255, 255, 255])
+            } else {
+                image::Rgb([0, 0, 0])
+            }
+        });
+        let mut jpeg = Vec::new();
+        img.write_to(
+            &mut std::io::Cursor::new(&mut jpeg),
+            image::ImageFormat::Jpeg,
+        )
+        .unwrap();
+        // TIFF header (little-endian, IFD at 8), one IFD entry: tag 0x0112 SHORT ×1 = value,
+        // then no next IFD.
+        let mut tiff = b"II*\0\x08\0\0\0\x01\0\x12\x01\x03\0\x01\0\0\0".to_vec();
+        tiff.extend(orientation.to_le_bytes());
+        tiff.extend([0, 0, 0, 0, 0, 0]);
+        let mut app1 = b"Exif\0\0".to_vec();
+        app1.extend(tiff);
+        let mut segment = vec![0xFF, 0xE1];
+        segment.extend(((app1.len() + 2) as u16).to_be_bytes());
+        segment.extend(app1);
+        [&jpeg[..2], &segment, &jpeg[2..]].concat()
+    }
+
+    #[test]
+    fn every_exif_orientation_is_applied() {
+        // Where the white block of the stored 24×16 image (3×2 blocks of 8×8, white at column
+        // 0, row 0) ends up, by the EXIF orientations' definitions: 2 mirrors left-right, 3
+        // turns 180°, 4 mirrors top-bottom, 5 transposes, 6 turns 90° clockwise, 7 transposes
+        // across the other diagonal, 8 turns 90° anticlockwise.
+        let expected = [
+            (1, (24, 16), (0, 0)),
+            (2, (24, 16), (2, 0)),
+            (3, (24, 16), (2, 1)),
+            (4, (24, 16), (0, 1)),
+            (5, (16, 24), (0, 0)),
+            (6, (16, 24), (1, 0)),
+            (7, (16, 24), (1, 2)),
+            (8, (16, 24), (0, 2)),
+        ];
+        for (orientation, size, white) in expected {
+            let img = PlanarRgb::decode(&oriented_jpeg(orientation)).unwrap();
+            assert_eq!(
+                (img.width(), img.height()),
+                size,
+                "orientation {orientation}"
+            );
+            for row in 0..size.1 / 8 {
+                for col in 0..size.0 / 8 {
+                    let mean = (0..64)
+                        .map(|k| img.planar()[(row * 8 + k / 8) * img.width() + col * 8 + k % 8])
+                        .sum::<f32>()
+                        / 64.0;
+                    let is_white = (col, row) == white;
+                    assert!(
+                        if is_white { mean > 0.8 } else { mean < 0.2 },
+                        "orientation {orientation}: block ({col}, {row}) has mean {mean}"
+                    );
+                }
+            }
+        }
     }
 }

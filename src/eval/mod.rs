@@ -33,7 +33,7 @@ pub enum EvalError {
 }
 
 /// The error statistics of one setting.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, serde::Deserialize)]
 pub struct ErrorStats {
     /// Root mean squared distance, pixels.
     pub rms_px: f64,

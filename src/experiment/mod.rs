@@ -4,10 +4,12 @@
 //! them. Each experiment is a module with a `run` function and a result type that draws its
 //! chart; the command line only loads weights and data and writes the files.
 
+pub mod ablation;
 pub mod annotations;
 pub mod chart;
 pub mod embedding_map;
 pub mod interpolation;
+pub mod off_surface;
 pub mod saliency;
 
 use std::path::Path;

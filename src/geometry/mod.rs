@@ -1,6 +1,7 @@
 //! Cameras and triangulation, in f64 with nalgebra.
 
 pub mod camera;
+pub mod closest_point;
 pub mod triangulate;
 
 pub use camera::{Camera, CameraError, Intrinsics, Projection, Ray};

@@ -1,5 +1,7 @@
 //! File plumbing every writer and reader shares: the checked binary container of weights and
-//! checkpoints ([`container`]) and writes that never leave a torn file ([`atomic`]).
+//! checkpoints ([`container`]), writes that never leave a torn file ([`atomic`]) and the
+//! append-only logs ([`json_lines`]).
 
 pub mod atomic;
 pub mod container;
+pub mod json_lines;

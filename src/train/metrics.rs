@@ -1,11 +1,11 @@
 //! The run's metrics log: one JSON object per step in `metrics.jsonl`, appended as training goes.
 
-use std::io::Write;
 use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
 use crate::io::atomic::write_atomically;
+use crate::io::json_lines;
 
 /// What one step measured.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -30,25 +30,12 @@ pub struct StepMetrics {
 
 /// Appends one line.
 pub fn append(path: &Path, m: &StepMetrics) -> std::io::Result<()> {
-    let mut file = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(path)?;
-    let mut line = serde_json::to_string(m).map_err(std::io::Error::other)?;
-    line.push('\n');
-    file.write_all(line.as_bytes())
+    json_lines::append(path, m)
 }
 
 /// Reads the log; a torn last line (the process was killed mid-write) is skipped.
 pub fn read(path: &Path) -> std::io::Result<Vec<StepMetrics>> {
-    if !path.exists() {
-        return Ok(Vec::new());
-    }
-    let text = std::fs::read_to_string(path)?;
-    Ok(text
-        .lines()
-        .filter_map(|l| serde_json::from_str(l).ok())
-        .collect())
+    json_lines::read(path)
 }
 
 /// Drops the entries of steps at or after `step` — the steps a resumed run will redo — so the log
@@ -87,13 +74,6 @@ mod tests {
         for s in 0..5 {
             append(&path, &m(s)).unwrap();
         }
-        // A torn line from a killed process.
-        std::fs::OpenOptions::new()
-            .append(true)
-            .open(&path)
-            .unwrap()
-            .write_all(b"{\"step\":5,")
-            .unwrap();
         assert_eq!(read(&path).unwrap().len(), 5);
         truncate_from(&path, 3).unwrap();
         let left = read(&path).unwrap();

@@ -108,8 +108,35 @@ pub fn read_config(run: &Path) -> Result<TrainConfig, TrainError> {
     })
 }
 
+/// Where a call of [`train`] stops, if before the run's last step. The last step done is always
+/// checkpointed, so the run resumes from there.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Until {
+    /// Once this many steps of the run are done.
+    pub step: Option<u64>,
+    /// Once the run's training clock (`elapsed_s`: training wall time, resumes included) reaches
+    /// this many seconds: a budget of training minutes that survives being killed and resumed.
+    pub training_s: Option<f64>,
+}
+
+impl Until {
+    /// The run's last step.
+    pub const END: Until = Until {
+        step: None,
+        training_s: None,
+    };
+
+    /// Once `step` steps are done.
+    pub fn step(step: u64) -> Self {
+        Until {
+            step: Some(step),
+            training_s: None,
+        }
+    }
+}
+
 /// Trains the run in `run` on `device` (autodiff is added here) until its last step, or until
-/// `stop_at` steps are done if that comes first. `on_step` sees every step's metrics.
+/// `until` says so first. `on_step` sees every step's metrics.
 ///
 /// Killing the process loses at most the steps since the last checkpoint; [`Start::Resume`]
 /// then continues as if nothing happened.
@@ -117,7 +144,7 @@ pub fn train(
     run: &Path,
     start: Start,
     device: &Device,
-    stop_at: Option<u64>,
+    until: Until,
     on_step: &mut dyn FnMut(&StepMetrics, &TrainConfig),
 ) -> Result<Outcome, TrainError> {
     let output = |path: &Path, e: &dyn std::fmt::Display| TrainError::Output {
@@ -169,16 +196,17 @@ pub fn train(
         }
     };
     metrics::truncate_from(&metrics_path, state.step).map_err(|e| output(&metrics_path, &e))?;
-    let end = stop_at.map_or(config.steps, |s| s.min(config.steps));
+    let end = until.step.map_or(config.steps, |s| s.min(config.steps));
+    let over_budget = |elapsed_s: f64| until.training_s.is_some_and(|budget| elapsed_s >= budget);
     let started_at = state.step;
     let session = Instant::now();
     let base_elapsed = state.elapsed_s;
-    if state.step < end {
+    if state.step < end && !over_budget(state.elapsed_s) {
         let sampled = config.data.sampler()?;
         let sigma = sampled.sampler.config().sigma;
         let mut source = Tasks::new(sampled.sampler, &config, state.step)?;
         let input = (config.model.width, config.model.height);
-        while state.step < end {
+        while state.step < end && !over_budget(state.elapsed_s) {
             let step = state.step;
             let t0 = Instant::now();
             let tasks = source.batch(&config, step)?;
@@ -213,7 +241,10 @@ pub fn train(
             };
             metrics::append(&metrics_path, &m).map_err(|e| output(&metrics_path, &e))?;
             on_step(&m, &config);
-            if state.step % config.checkpoint_every == 0 || state.step == end {
+            if state.step % config.checkpoint_every == 0
+                || state.step == end
+                || over_budget(state.elapsed_s)
+            {
                 save_all(run, &state, &model, &optim)?;
             }
         }
@@ -420,6 +451,42 @@ mod tests {
     }
 
     #[test]
+    fn a_training_time_budget_stops_and_checkpoints_the_run_and_spans_resumes() {
+        // A budget already spent at the first step: one step is done, checkpointed, and a resume
+        // with the same budget trains nothing; a larger one goes on to the run's end.
+        let dir = tempfile::tempdir().unwrap();
+        let run = dir.path().join("run");
+        let dev = Device::flex();
+        let spent = Until {
+            step: None,
+            training_s: Some(1e-9),
+        };
+        let config = TrainConfig {
+            checkpoint_every: 100,
+            ..tiny_config(3)
+        };
+        let first = train(
+            &run,
+            Start::New(Box::new(config)),
+            &dev,
+            spent,
+            &mut |_, _| {},
+        )
+        .unwrap();
+        assert_eq!(first.state.step, 1);
+        assert_eq!(checkpoint::list(&run.join("checkpoints")).unwrap().len(), 1);
+        let again = train(&run, Start::Resume, &dev, spent, &mut |_, _| {}).unwrap();
+        assert_eq!(again.state.step, 1);
+        let ample = Until {
+            step: None,
+            training_s: Some(1e9),
+        };
+        let rest = train(&run, Start::Resume, &dev, ample, &mut |_, _| {}).unwrap();
+        assert_eq!(rest.state.step, 3);
+        assert!(rest.state.elapsed_s >= first.state.elapsed_s);
+    }
+
+    #[test]
     fn resumed_runs_match_uninterrupted_ones() {
         // Parameter init draws from Burn's global RNG, which parallel tests share, so both runs
         // start from one checkpoint: `a` then trains steps 1–4 in one go, `b` stops after step 2
@@ -432,7 +499,7 @@ mod tests {
             &a,
             Start::New(Box::new(config.clone())),
             &dev,
-            Some(1),
+            Until::step(1),
             &mut |_, _| {},
         )
         .unwrap();
@@ -444,10 +511,10 @@ mod tests {
         ] {
             std::fs::copy(a.join(f), b.join(f)).unwrap();
         }
-        train(&a, Start::Resume, &dev, None, &mut |_, _| {}).unwrap();
-        let half = train(&b, Start::Resume, &dev, Some(2), &mut |_, _| {}).unwrap();
+        train(&a, Start::Resume, &dev, Until::END, &mut |_, _| {}).unwrap();
+        let half = train(&b, Start::Resume, &dev, Until::step(2), &mut |_, _| {}).unwrap();
         assert_eq!(half.state.step, 2);
-        let rest = train(&b, Start::Resume, &dev, None, &mut |_, _| {}).unwrap();
+        let rest = train(&b, Start::Resume, &dev, Until::END, &mut |_, _| {}).unwrap();
         assert_eq!(
             (rest.started_at, rest.state.step, rest.state.tasks),
             (2, 4, 8)
@@ -479,7 +546,7 @@ mod tests {
             &a,
             Start::New(Box::new(tiny_config(2))),
             &dev,
-            None,
+            Until::END,
             &mut |_, _| {},
         )
         .unwrap();
@@ -491,7 +558,14 @@ mod tests {
             init_from: Some(earlier.clone()),
             ..tiny_config(1)
         };
-        train(&b, Start::New(Box::new(next)), &dev, None, &mut |_, _| {}).unwrap();
+        train(
+            &b,
+            Start::New(Box::new(next)),
+            &dev,
+            Until::END,
+            &mut |_, _| {},
+        )
+        .unwrap();
         assert_ne!(
             outputs(&load(&b)),
             outputs(&start),
@@ -520,13 +594,13 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let run = dir.path().join("r");
         let dev = Device::flex();
-        let err = train(&run, Start::Resume, &dev, None, &mut |_, _| {}).unwrap_err();
+        let err = train(&run, Start::Resume, &dev, Until::END, &mut |_, _| {}).unwrap_err();
         assert!(err.to_string().contains("no run to resume"), "{err}");
         train(
             &run,
             Start::New(Box::new(tiny_config(2))),
             &dev,
-            None,
+            Until::END,
             &mut |_, _| {},
         )
         .unwrap();
@@ -534,7 +608,7 @@ mod tests {
             &run,
             Start::New(Box::new(tiny_config(2))),
             &dev,
-            None,
+            Until::END,
             &mut |_, _| {},
         )
         .unwrap_err();
@@ -548,7 +622,7 @@ mod tests {
         let mid = bytes.len() / 2;
         bytes[mid] ^= 0xff;
         std::fs::write(&newest, &bytes).unwrap();
-        let err = train(&run, Start::Resume, &dev, None, &mut |_, _| {}).unwrap_err();
+        let err = train(&run, Start::Resume, &dev, Until::END, &mut |_, _| {}).unwrap_err();
         assert!(err.to_string().contains("corrupt"), "{err}");
     }
 
@@ -593,7 +667,7 @@ mod tests {
             &run,
             Start::New(Box::new(config.clone())),
             &dev,
-            None,
+            Until::END,
             &mut |m, _| losses.push(m.total),
         )
         .unwrap();

@@ -9,7 +9,10 @@ use clap::{Args, Subcommand};
 use tack::data::source::DataSource;
 use tack::data::task::TaskSampler;
 use tack::detect::Detector;
-use tack::experiment::{annotations, embedding_map, interpolation, saliency, write_outputs};
+use tack::experiment::ablation::{self, Ablation, Budget, Progress};
+use tack::experiment::{
+    annotations, embedding_map, interpolation, off_surface, saliency, write_outputs,
+};
 use tack::model::weights;
 
 use crate::backend::{BackendArg, device};
@@ -29,6 +32,57 @@ pub enum ExperimentCommand {
     /// Input-gradient maps of the encoder and of the detected position, and their share on the
     /// shoe's outline, inside and background.
     Saliency(Measured),
+    /// Keypoints off the surface (--off-surface σ, default 0.05 m): the error by distance to
+    /// the surface for --weights (and --trained-off-surface) and the closest-surface-point
+    /// oracle, visible and hidden points apart.
+    OffSurface(OffSurface),
+    /// Concat vs Gate vs FiLM conditioning, each trained from scratch for the same budget.
+    Conditioning(Trained),
+    /// L_adapt + L_auto-enc vs either alone, each trained from scratch for the same budget.
+    Losses(Trained),
+    /// Embedding sizes K = 1, 2, 4, 8, 16, each trained from scratch for the same budget.
+    EmbeddingSize(Trained),
+}
+
+/// Options of `tack experiment off-surface`.
+#[derive(Args)]
+pub struct OffSurface {
+    #[command(flatten)]
+    measured: Measured,
+    /// Weights trained on off-surface points (e.g. `tack train --init weights/tack.tack
+    /// --off-surface 0.05 …`), measured beside --weights.
+    #[arg(long)]
+    trained_off_surface: Option<PathBuf>,
+}
+
+/// Options of the experiments that train: every variant is trained from scratch on the data
+/// options (training shoes) and measured on held-out shoes of the same distribution. Calling the
+/// same command again resumes every unfinished run in --out.
+#[derive(Args)]
+#[command(mut_arg("orientation_sigma", |a| a.default_value("0.1")))]
+#[command(mut_arg("max_roll_deg", |a| a.default_value("30")))]
+pub struct Trained {
+    /// Output folder (results.json, NAME.png, commands.txt, and runs/ with every run).
+    #[arg(long)]
+    out: PathBuf,
+    /// Training minutes of each run (the trainer's clock: resumes add up, evaluation is not
+    /// counted).
+    #[arg(long, default_value_t = 10.0)]
+    budget_minutes: f64,
+    /// Runs of each variant, with different initial parameters and data.
+    #[arg(long, default_value_t = 3)]
+    seeds: u64,
+    /// Measurements of each run, evenly spaced over its budget.
+    #[arg(long, default_value_t = 3)]
+    measurements: usize,
+    /// Held-out tasks per measurement.
+    #[arg(long, default_value_t = 200)]
+    tasks: usize,
+    /// Tasks per training step (the recipe's: 16).
+    #[arg(long, default_value_t = 16)]
+    batch: usize,
+    #[command(flatten)]
+    data: DataSource,
 }
 
 /// Options of the experiments that measure a weights file; the data options are `tack eval`'s
@@ -62,6 +116,10 @@ pub fn run(command: &ExperimentCommand) -> Result<()> {
         ExperimentCommand::EmbeddingMap(args) => run_embedding_map(args),
         ExperimentCommand::Interpolation(args) => run_interpolation(args),
         ExperimentCommand::Saliency(args) => run_saliency(args),
+        ExperimentCommand::OffSurface(args) => run_off_surface(args),
+        ExperimentCommand::Conditioning(args) => run_trained(Ablation::Conditioning, args),
+        ExperimentCommand::Losses(args) => run_trained(Ablation::Losses, args),
+        ExperimentCommand::EmbeddingSize(args) => run_trained(Ablation::EmbeddingSize, args),
     }
 }
 
@@ -222,5 +280,144 @@ fn run_saliency(args: &Measured) -> Result<()> {
         );
     }
     eprintln!("tack: wrote {}", args.out.display());
+    Ok(())
+}
+
+fn run_trained(experiment: Ablation, args: &Trained) -> Result<()> {
+    if !(args.budget_minutes.is_finite() && args.budget_minutes > 0.0) {
+        bail!("--budget-minutes must be a positive number");
+    }
+    if args.seeds == 0 || args.measurements == 0 || args.tasks < 2 {
+        bail!("--seeds and --measurements must be positive and --tasks at least 2");
+    }
+    let train_data = DataSource {
+        split: tack::data::shoe::Split::Train,
+        ..args.data.clone()
+    };
+    let (eval, description) = crate::sampler_of(&DataSource {
+        split: tack::data::shoe::Split::Eval,
+        ..args.data.clone()
+    })?;
+    let mut variants = experiment.variants(&train_data, args.seeds);
+    for v in &mut variants {
+        v.config.batch_tasks = args.batch;
+    }
+    let budget = Budget {
+        minutes: args.budget_minutes,
+        measurements: args.measurements,
+        tasks: args.tasks,
+    };
+    let bar = indicatif::ProgressBar::new(variants.len() as u64).with_style(
+        indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} runs  {msg}")
+            .expect("valid template"),
+    );
+    let mut current = String::new();
+    let result = ablation::run(
+        &args.out,
+        experiment,
+        &variants,
+        budget,
+        &eval,
+        &mut |p| match p {
+            Progress::Training(name, minutes, of) => {
+                if current != name {
+                    if !current.is_empty() {
+                        bar.inc(1);
+                    }
+                    current = name.to_string();
+                }
+                bar.set_message(format!("{name}: training {minutes:.1} of {of} min"));
+            }
+            Progress::Measuring(name, index) => {
+                bar.set_message(format!("{name}: measurement {index}"))
+            }
+        },
+    )?;
+    bar.finish_and_clear();
+    write_outputs(&args.out, &result, &invocation())
+        .with_context(|| format!("{}: cannot write", args.out.display()))?;
+    let note = format!(
+        "each run trained from scratch for {} min on 2 CPU cores (paper: 1 M tasks on a GPU); {} held-out tasks; {description}",
+        args.budget_minutes, args.tasks
+    );
+    let figure = args.out.join(format!("{}.png", experiment.name()));
+    result.chart(&note).draw(&figure).map_err(|e| anyhow!(e))?;
+    println!(
+        "{:<16} {:>4} {:>8} {:>7} {:>12} {:>8} {:>14} {:>9}",
+        "variant",
+        "seed",
+        "minutes",
+        "steps",
+        "adapt RMS px",
+        "median",
+        "autoenc RMS px",
+        "floor px"
+    );
+    for run in &result.runs {
+        if let Some(m) = run.measurements.last() {
+            println!(
+                "{:<16} {:>4} {:>8.1} {:>7} {:>12.2} {:>8.2} {:>14.2} {:>9.2}",
+                run.name,
+                run.seed,
+                m.minutes,
+                m.steps,
+                m.adapt.rms_px,
+                m.adapt.median_px,
+                m.autoenc.rms_px,
+                m.floor.rms_px
+            );
+        }
+    }
+    eprintln!("tack: wrote {}", args.out.display());
+    Ok(())
+}
+
+fn run_off_surface(args: &OffSurface) -> Result<()> {
+    let m = &args.measured;
+    if m.tasks == 0 {
+        bail!("--tasks must be positive");
+    }
+    let mut detectors = vec![(m.weights.display().to_string(), m.detector()?)];
+    if let Some(path) = &args.trained_off_surface {
+        let bytes =
+            std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
+        let detector = Detector::from_weights(&bytes, device(m.backend)?, m.backend.name())
+            .map_err(|e| anyhow!("{}: {e}", path.display()))?;
+        detectors.push((path.display().to_string(), detector));
+    }
+    let data = DataSource {
+        off_surface: m.data.off_surface.or(Some(0.05)),
+        conditioning_views: off_surface::ANNOTATIONS,
+        validation_views: 1,
+        ..m.data.clone()
+    };
+    let (sampler, description) = crate::sampler_of(&data)?;
+    let named: Vec<(String, &Detector)> = detectors.iter().map(|(n, d)| (n.clone(), d)).collect();
+    let bar = progress(m.tasks);
+    let result = off_surface::run(&named, &sampler, m.tasks, &mut || bar.inc(1))?;
+    bar.finish_and_clear();
+    let figure = m.write("off-surface", &result)?;
+    let note = m.note(detectors[0].1.meta().tasks, &description);
+    result.chart(&note).draw(&figure).map_err(|e| anyhow!(e))?;
+    print!("{:<40} {:>9}", "method (RMS px by distance, cm)", "all");
+    for (i, lo) in off_surface::BIN_EDGES_CM.iter().enumerate() {
+        match off_surface::BIN_EDGES_CM.get(i + 1) {
+            Some(hi) => print!(" {:>8}", format!("{lo}-{hi}")),
+            None => print!(" {:>8}", format!("≥{lo}")),
+        }
+    }
+    println!(" {:>8} {:>8}", "visible", "hidden");
+    for method in &result.methods {
+        print!("{:<40} {:>9.2}", method.name, method.all.rms_px);
+        for s in &method.by_distance {
+            print!(" {:>8.2}", s.rms_px);
+        }
+        println!(
+            " {:>8.2} {:>8.2}",
+            method.visible.rms_px, method.occluded.rms_px
+        );
+    }
+    println!("tasks per bin: {:?}", result.tasks_per_bin);
+    eprintln!("tack: wrote {}", m.out.display());
     Ok(())
 }

@@ -7,7 +7,7 @@ use burn::module::Module as _;
 use clap::Args;
 
 use tack::model::{Conditioning, Norm, TackConfig, Trunk};
-use tack::train::run::{Start, read_config, train};
+use tack::train::run::{Start, Until, read_config, train};
 use tack::train::{LossWeights, TrainConfig};
 
 use tack::data::source::DataSource;
@@ -272,7 +272,10 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         &args.out,
         start,
         &device(args.backend)?,
-        args.stop_at,
+        Until {
+            step: args.stop_at,
+            training_s: None,
+        },
         &mut |m, _| {
             if first {
                 bar.set_position(m.step);

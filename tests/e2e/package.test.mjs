@@ -1,0 +1,66 @@
+// The npm package as a Node user gets it: packed (`npm pack`, without the prepack release build:
+// the pkg/ that scripts/build-wasm --dev made goes in), installed into an empty folder, imported
+// by name, and used with its defaults: `Tack.load()` must find the package's own wasm and weights
+// on disk, where Node's fetch has no file: URLs.
+import { test } from 'node:test';
+import assert from 'node:assert/strict';
+import { execFileSync } from 'node:child_process';
+import { mkdtempSync, readdirSync, rmSync, writeFileSync } from 'node:fs';
+import { tmpdir } from 'node:os';
+import { join } from 'node:path';
+
+const root = new URL('../../', import.meta.url).pathname;
+const samples = join(root, 'www/samples/scene0');
+
+const consumer = `
+import { readFileSync } from 'node:fs';
+import { Tack, parseCameras, triangulate } from 'tack-keypoints';
+const samples = process.argv[2];
+const views = [0, 1, 2, 3].map((i) => new Uint8Array(readFileSync(\`\${samples}/view\${i}.png\`)));
+const truth = JSON.parse(readFileSync(\`\${samples}/truth.json\`, 'utf8'));
+const tack = await Tack.load();
+const [x, y] = truth.pixels[0];
+const embedding = await tack.embed([{ image: views[0], x, y }]);
+const detections = [];
+for (const view of views) detections.push(await tack.detect(embedding, view));
+const cameras = await parseCameras(readFileSync(\`\${samples}/cameras.json\`, 'utf8'));
+const found = await triangulate(detections, cameras);
+const outside = await tack.detect(embedding, { width: 0, height: 0, data: new Uint8Array() })
+  .then(() => 'accepted', (e) => e.message);
+console.log(JSON.stringify({
+  backend: tack.backend,
+  embedding: [...embedding],
+  detections: detections.map((d) => [d.x, d.y]),
+  annotated: [x, y],
+  point: found.point,
+  outside,
+}));
+`;
+
+test('the packed package runs embed, detect and triangulate in Node with its defaults', () => {
+  const dir = mkdtempSync(join(tmpdir(), 'tack-npm-'));
+  try {
+    execFileSync('npm', ['pack', '--ignore-scripts', '--silent', '--pack-destination', dir], { cwd: root });
+    const tarball = readdirSync(dir).find((f) => f.endsWith('.tgz'));
+    assert.ok(tarball, 'npm pack wrote no tarball');
+    const app = join(dir, 'app');
+    execFileSync('mkdir', ['-p', app]);
+    writeFileSync(join(app, 'package.json'), '{"name": "consumer", "private": true, "type": "module"}');
+    execFileSync('npm', ['install', '--offline', '--no-audit', '--no-fund', '--silent', join(dir, tarball)], { cwd: app });
+    writeFileSync(join(app, 'main.mjs'), consumer);
+    const out = JSON.parse(execFileSync(process.execPath, ['main.mjs', samples], { cwd: app, encoding: 'utf8' }));
+    assert.equal(out.backend, 'cpu');
+    assert.equal(out.embedding.length, 4);
+    assert.ok(out.embedding.every(Number.isFinite));
+    assert.equal(out.detections.length, 4);
+    assert.ok(out.detections.flat().every(Number.isFinite));
+    // The annotated view's own detection is near the click (the autoencoder setting).
+    const [dx, dy] = [out.detections[0][0] - out.annotated[0], out.detections[0][1] - out.annotated[1]];
+    assert.ok(Math.hypot(dx, dy) < 20, `annotated view detected ${Math.hypot(dx, dy)} px away`);
+    assert.equal(out.point.length, 3);
+    assert.ok(out.point.every(Number.isFinite));
+    assert.match(out.outside, /empty/);
+  } finally {
+    rmSync(dir, { recursive: true, force: true });
+  }
+});
