@@ -24,22 +24,26 @@ impl PlanarRgb {
     /// apply that (`createImageBitmap`, `<img>`), so the command line and the npm package's
     /// bytes input must too, or a point clicked on the page lands elsewhere here.
     pub fn decode(bytes: &[u8]) -> Result<Self, DetectError> {
-        let failed = |e: image::ImageError| DetectError::Decode(e.to_string());
-        let mut decoder = image::ImageReader::new(std::io::Cursor::new(bytes))
-            .with_guessed_format()
-            .map_err(|e| DetectError::Decode(e.to_string()))?
-            .into_decoder()
-            .map_err(failed)?;
-        let (w, h) = image::ImageDecoder::dimensions(&decoder);
-        check_size(w as usize, h as usize)?;
-        // A damaged EXIF block is not worth refusing the picture for: it stays as stored.
-        let orientation = image::ImageDecoder::orientation(&mut decoder)
-            .unwrap_or(image::metadata::Orientation::NoTransforms);
-        let mut decoded = image::DynamicImage::from_decoder(decoder).map_err(failed)?;
+        let (decoder, orientation) = oriented_decoder(bytes)?;
+        let mut decoded = image::DynamicImage::from_decoder(decoder)
+            .map_err(|e| DetectError::Decode(e.to_string()))?;
         decoded.apply_orientation(orientation);
         let decoded = decoded.into_rgb8();
         let (w, h) = (decoded.width() as usize, decoded.height() as usize);
         Self::from_interleaved(w, h, decoded.as_raw(), 3)
+    }
+
+    /// The size [`Self::decode`] gives these bytes (upright), read from the header alone: a
+    /// batch of files is checked before any is decoded in full, and only one needs to be held
+    /// at a time (a 4000×3000 photo is 144 MB as planar floats).
+    pub fn probe(bytes: &[u8]) -> Result<(usize, usize), DetectError> {
+        use image::metadata::Orientation::{Rotate90, Rotate90FlipH, Rotate270, Rotate270FlipH};
+        let (decoder, orientation) = oriented_decoder(bytes)?;
+        let (w, h) = image::ImageDecoder::dimensions(&decoder);
+        Ok(match orientation {
+            Rotate90 | Rotate270 | Rotate90FlipH | Rotate270FlipH => (h as usize, w as usize),
+            _ => (w as usize, h as usize),
+        })
     }
 
     /// From 8-bit RGBA pixels, row-major (a canvas's `ImageData`); alpha is dropped.
@@ -109,6 +113,23 @@ impl PlanarRgb {
     pub fn planar(&self) -> &[f32] {
         &self.planar
     }
+}
+
+/// A decoder of PNG, JPEG or WebP bytes whose size is checked, and the image's EXIF orientation
+/// (none where the EXIF block is missing or damaged: not worth refusing the picture for).
+fn oriented_decoder(
+    bytes: &[u8],
+) -> Result<(impl image::ImageDecoder + '_, image::metadata::Orientation), DetectError> {
+    let mut decoder = image::ImageReader::new(std::io::Cursor::new(bytes))
+        .with_guessed_format()
+        .map_err(|e| DetectError::Decode(e.to_string()))?
+        .into_decoder()
+        .map_err(|e| DetectError::Decode(e.to_string()))?;
+    let (w, h) = image::ImageDecoder::dimensions(&decoder);
+    check_size(w as usize, h as usize)?;
+    let orientation = image::ImageDecoder::orientation(&mut decoder)
+        .unwrap_or(image::metadata::Orientation::NoTransforms);
+    Ok((decoder, orientation))
 }
 
 fn check_size(width: usize, height: usize) -> Result<(), DetectError> {

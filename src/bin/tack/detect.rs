@@ -117,31 +117,29 @@ fn milliseconds(since: Instant) -> f64 {
     since.elapsed().as_secs_f64() * 1e3
 }
 
+fn read_bytes(path: &Path) -> Result<Vec<u8>> {
+    std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))
+}
+
 fn read_image(path: &Path) -> Result<PlanarRgb> {
-    let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
-    PlanarRgb::decode(&bytes).with_context(|| format!("{}", path.display()))
+    PlanarRgb::decode(&read_bytes(path)?).with_context(|| format!("{}", path.display()))
 }
 
 /// Runs `tack detect`.
 pub fn run(args: &DetectArgs) -> Result<()> {
     let config = args.rays.config()?;
-    // Everything that can be wrong with the input is found before the network runs.
-    let images: Vec<PlanarRgb> = args
+    // Everything that can be wrong with the input is found before the network runs: every
+    // image's header is read here. The images themselves are decoded one at a time as they
+    // are used, so a dozen 12-megapixel photos never sit in memory together.
+    let sizes: Vec<(usize, usize)> = args
         .images
         .iter()
-        .map(|p| read_image(p))
+        .chain(args.annotations.iter().map(|a| &a.image))
+        .map(|p| PlanarRgb::probe(&read_bytes(p)?).with_context(|| format!("{}", p.display())))
         .collect::<Result<_>>()?;
-    // An annotated image that is also searched is decoded once.
-    let annotated: Vec<Cow<'_, PlanarRgb>> = args
-        .annotations
-        .iter()
-        .map(|a| match args.images.iter().position(|p| *p == a.image) {
-            Some(i) => Ok(Cow::Borrowed(&images[i])),
-            None => read_image(&a.image).map(Cow::Owned),
-        })
-        .collect::<Result<_>>()?;
+    let sizes = &sizes[..args.images.len()];
     let cameras = match &args.cameras {
-        Some(path) => Some(match_images(path, &args.images, &images)?),
+        Some(path) => Some(match_images(path, &args.images, sizes)?),
         None => None,
     };
 
@@ -162,12 +160,17 @@ pub fn run(args: &DetectArgs) -> Result<()> {
     let load = milliseconds(start);
 
     let start = Instant::now();
+    let annotated: Vec<PlanarRgb> = args
+        .annotations
+        .iter()
+        .map(|a| read_image(&a.image))
+        .collect::<Result<_>>()?;
     let annotations: Vec<Annotation<'_>> = args
         .annotations
         .iter()
         .zip(&annotated)
         .map(|(a, image)| Annotation {
-            image: image.as_ref(),
+            image,
             x: a.x,
             y: a.y,
         })
@@ -175,11 +178,21 @@ pub fn run(args: &DetectArgs) -> Result<()> {
     let embedding = futures_lite::future::block_on(detector.embed(&annotations))
         .map_err(|e| annotation_error(e, &args.annotations))?;
     let embed = milliseconds(start);
+    drop(annotations);
+    drop(annotated);
 
     let start = Instant::now();
-    let all: Vec<&PlanarRgb> = images.iter().collect();
-    let detections = futures_lite::future::block_on(detector.detect_many(&embedding, &all))?;
-    let detect_per_view = milliseconds(start) / images.len() as f64;
+    let detections: Vec<Detection> = args
+        .images
+        .iter()
+        .map(|path| {
+            let image = read_image(path)?;
+            let mut found =
+                futures_lite::future::block_on(detector.detect_many(&embedding, &[&image]))?;
+            Ok(found.remove(0))
+        })
+        .collect::<Result<_>>()?;
+    let detect_per_view = milliseconds(start) / args.images.len() as f64;
 
     let triangulation = match &cameras {
         Some((calibration, matched)) => {
@@ -201,7 +214,7 @@ pub fn run(args: &DetectArgs) -> Result<()> {
         None => None,
     };
     if let Some(dir) = &args.overlays {
-        write_overlays(dir, args, &images, &detections, triangulation.as_ref())?;
+        write_overlays(dir, args, &detections, triangulation.as_ref())?;
     }
     let out = Output {
         backend,
@@ -214,8 +227,8 @@ pub fn run(args: &DetectArgs) -> Result<()> {
                 x: d.point.x,
                 y: d.point.y,
                 score: d.score,
-                width: images[i].width(),
-                height: images[i].height(),
+                width: sizes[i].0,
+                height: sizes[i].1,
                 camera: cameras
                     .as_ref()
                     .map(|(c, matched)| camera_name(c, matched, i)),
@@ -258,16 +271,16 @@ fn camera_name(calibration: &Calibration, matched: &CameraMatch, i: usize) -> St
 fn match_images(
     path: &Path,
     paths: &[PathBuf],
-    images: &[PlanarRgb],
+    sizes: &[(usize, usize)],
 ) -> Result<(Calibration, CameraMatch)> {
     let calibration = calibration_at(path)?;
     let infos: Vec<ImageInfo> = paths
         .iter()
-        .zip(images)
-        .map(|(p, image)| ImageInfo {
+        .zip(sizes)
+        .map(|(p, &(width, height))| ImageInfo {
             name: p.display().to_string(),
-            width: image.width() as u32,
-            height: image.height() as u32,
+            width: width as u32,
+            height: height as u32,
         })
         .collect();
     let matched =
@@ -303,15 +316,16 @@ fn match_images(
     Ok((calibration, matched))
 }
 
+/// Draws each image's overlay, decoding the images again one at a time.
 fn write_overlays(
     dir: &Path,
     args: &DetectArgs,
-    images: &[PlanarRgb],
     detections: &[Detection],
     triangulation: Option<&Triangulation<String>>,
 ) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
-    for (i, (image, detection)) in images.iter().zip(detections).enumerate() {
+    for (i, detection) in detections.iter().enumerate() {
+        let image = read_image(&args.images[i])?;
         let (w, h) = (image.width() as u32, image.height() as u32);
         let mut img = picture(w, h, image.planar());
         let size = (detection.heatmap.width(), detection.heatmap.height());
@@ -341,7 +355,11 @@ fn write_overlays(
         tack::io::atomic::write_atomically(&path, &png)
             .with_context(|| format!("{}: cannot write", path.display()))?;
     }
-    eprintln!("tack: wrote {} overlays to {}", images.len(), dir.display());
+    eprintln!(
+        "tack: wrote {} overlays to {}",
+        detections.len(),
+        dir.display()
+    );
     Ok(())
 }
 

@@ -410,7 +410,10 @@ fn run_off_surface(args: &OffSurface) -> Result<()> {
     for method in &result.methods {
         print!("{:<40} {:>9.2}", method.name, method.all.rms_px);
         for s in &method.by_distance {
-            print!(" {:>8.2}", s.rms_px);
+            match s.count {
+                0 => print!(" {:>8}", "–"),
+                _ => print!(" {:>8.2}", s.rms_px),
+            }
         }
         println!(
             " {:>8.2} {:>8.2}",
