@@ -11,7 +11,7 @@ const DETECTION = '#ff4040';
 const OVERLAY_ALPHA = 0.6;
 
 const state = {
-  images: [], // {name, data: ImageData, id: the worker's copy, camera: index into cameras or -1}
+  images: [], // {name, data: ImageData, camera: index into cameras or -1}
   cameras: null, // parseCameras result
   keypoints: [], // {colour, annotations: [{image, x, y}], embedding, detections: [], triangulation}
   active: -1,
@@ -46,20 +46,6 @@ function call(type, args = {}, transfer = []) {
     pending.set(id, { resolve, reject });
     worker.postMessage({ id, type, ...args }, transfer);
   });
-}
-
-// The worker keeps a copy of each image's pixels, sent once when the image arrives; embedding
-// and detection name the image by id, so a 12-megapixel photo crosses to the worker once, not
-// on every click.
-let nextImageId = 1;
-
-/** Gives the worker `images`' pixels and their ids, forgetting every image not in `keep`. */
-async function shareImages(images, keep = []) {
-  await call('keepImages', { ids: keep.map((img) => img.id) });
-  for (const img of images) {
-    img.id = nextImageId++;
-    await call('addImage', { id: img.id, image: img.data });
-  }
 }
 
 // ---- status and errors ----------------------------------------------------------------------
@@ -139,7 +125,6 @@ async function decodeImage(blob, name) {
 
 function resetAll() {
   state.images = [];
-  shareImages([]).catch((e) => showError(e.message));
   state.cameras = null;
   state.keypoints = [];
   state.active = -1;
@@ -159,7 +144,6 @@ async function addImages(files) {
   }
   if (!added.length) return;
   if (state.scene) resetAll();
-  await shareImages(added, state.images);
   state.images.push(...added);
   await useCameras(state.cameras);
   render();
@@ -177,7 +161,6 @@ async function loadSample(scene) {
     const text = await (await fetch(`samples/${scene.cameras}`)).text();
     const cameras = await call('parseCameras', { text, format: 'tack' });
     resetAll();
-    await shareImages(images);
     state.scene = scene.name;
     state.images = images;
     await useCameras(cameras);
@@ -259,14 +242,14 @@ async function annotate(imageIndex, x, y) {
 async function refresh(k) {
   if (!state.ready || !k.annotations.length) return;
   await guarded('detection', async () => {
-    const annotations = k.annotations.map((a) => ({ imageId: state.images[a.image].id, x: a.x, y: a.y }));
+    const annotations = k.annotations.map((a) => ({ image: state.images[a.image].data, x: a.x, y: a.y }));
     const { embedding, ms } = await call('embed', { annotations });
     k.embedding = embedding;
     state.timings.embedMs = ms;
     state.timings.detectMs = [];
     k.detections = [];
     for (const img of state.images) {
-      const { detection, ms: dms } = await call('detect', { embedding, imageId: img.id });
+      const { detection, ms: dms } = await call('detect', { embedding, image: img.data });
       k.detections.push(detection);
       state.timings.detectMs.push(dms);
       render();

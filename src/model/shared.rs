@@ -118,10 +118,16 @@ impl Shared {
     /// - output: `[batch, K]`
     pub fn encode_features(&self, features: Tensor<4>, targets: Tensor<4>) -> Tensor<2> {
         let [batch, channels, height, width] = features.dims();
-        let weights = interpolate(
-            targets,
-            InterpolateOptions::new(InterpolateMode::Bilinear).with_output_size([height, width]),
-        );
+        let [_, _, target_height, target_width] = targets.dims();
+        let weights = if [target_height, target_width] == [height, width] {
+            targets
+        } else {
+            interpolate(
+                targets,
+                InterpolateOptions::new(InterpolateMode::Bilinear)
+                    .with_output_size([height, width]),
+            )
+        };
         let mass = weights.clone().sum_dims(&[2, 3]).clamp_min(1e-6);
         let at_point = (features.clone() * weights).sum_dims(&[2, 3]) / mass;
         let overall = features.mean_dims(&[2, 3]);

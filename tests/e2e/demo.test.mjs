@@ -64,18 +64,6 @@ for (const mode of [
       // detection take tens of seconds there.
       page.setDefaultTimeout(240_000);
       page.on('pageerror', (e) => errors.push(e.message));
-      // Counts the messages to the model worker that carry an image's pixels.
-      await page.addInitScript(() => {
-        const post = Worker.prototype.postMessage;
-        const pixels = (v) => v instanceof ImageData || v?.data instanceof Uint8ClampedArray;
-        window.pixelMessages = 0;
-        Worker.prototype.postMessage = function (message, transfer) {
-          if (pixels(message?.image) || (message?.annotations ?? []).some((a) => pixels(a.image))) {
-            window.pixelMessages += 1;
-          }
-          return post.call(this, message, transfer);
-        };
-      });
       await page.goto(url + mode.query);
       await page.waitForSelector('body[data-ready="true"]');
     });
@@ -154,7 +142,6 @@ for (const mode of [
 
     test('uploaded images with a calibration file are detected and triangulated', async () => {
       await page.click('#reset');
-      const sentBefore = await page.evaluate(() => window.pixelMessages);
       const views = [0, 1, 2, 3].map((i) => join(samples, `scene1/view${i}.png`));
       await page.setInputFiles('#files', views);
       await page.waitForFunction(() => window.tackState.images.length === 4);
@@ -166,9 +153,6 @@ for (const mode of [
       await page.waitForFunction(() => window.tackState.keypoints[0]?.triangulation);
       await idle();
       await page.screenshot({ path: join(results, `${mode.name}-upload.png`), fullPage: true });
-      // Each image's pixels went to the worker once; the embedding and the four detections
-      // named the images by id.
-      assert.equal(await page.evaluate(() => window.pixelMessages) - sentBefore, 4);
     });
 
     test('a non-image and a malformed calibration are reported and the page keeps working', async () => {
