@@ -9,6 +9,8 @@
 //! against each other.
 
 use burn::tensor::activation::log_softmax;
+use burn::tensor::module::interpolate;
+use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 use burn::tensor::{Device, Tensor, TensorData};
 
 /// σ of the target Gaussian, in pixels of a [`TARGET_FRAME`] image (paper, "Hyperparameters").
@@ -96,6 +98,28 @@ pub fn soft_argmax(logits: Tensor<4>) -> Tensor<2> {
         .reshape([batch, 1]);
     let ey = (probs * ys).sum_dim(2).sum_dim(1).reshape([batch, 1]);
     Tensor::cat(vec![ex, ey], 1)
+}
+
+/// The mean of each map's features weighted by its heatmap (resampled bilinearly to the
+/// features' size where they differ): what the features say at the annotated point, the
+/// Gaussian smoothing it over a few pixels. The heatmap's scale does not matter.
+///
+/// # Shapes
+/// - `features`: `[batch, C, h, w]`; `heatmaps`: `[batch, 1, H, W]`, non-negative
+/// - output: `[batch, C]`
+pub fn weighted_mean(features: Tensor<4>, heatmaps: Tensor<4>) -> Tensor<2> {
+    let [batch, channels, height, width] = features.dims();
+    let [_, _, map_height, map_width] = heatmaps.dims();
+    let weights = if [map_height, map_width] == [height, width] {
+        heatmaps
+    } else {
+        interpolate(
+            heatmaps,
+            InterpolateOptions::new(InterpolateMode::Bilinear).with_output_size([height, width]),
+        )
+    };
+    let mass = weights.clone().sum_dims(&[2, 3]).clamp_min(1e-6);
+    ((features * weights).sum_dims(&[2, 3]) / mass).reshape([batch, channels])
 }
 
 /// `KL(t̂ ‖ softmax(p))` per map, where `t̂` is the target normalised to sum to one (Eq. 1, 2).

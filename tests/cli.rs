@@ -552,7 +552,12 @@ fn trained_experiments_run_end_to_end_and_resume() {
     // A budget that one step of 2 tasks spends: every variant of each experiment trains, is
     // measured on 2 held-out tasks and drawn; a second call finds every run done.
     let dir = tempfile::tempdir().unwrap();
-    for (name, variants) in [("conditioning", 3), ("losses", 3), ("embedding-size", 5)] {
+    for (name, variants) in [
+        ("conditioning", 3),
+        ("losses", 3),
+        ("embedding-size", 5),
+        ("baseline-don", 2),
+    ] {
         let out = dir.path().join(name);
         let args = [
             "experiment",

@@ -1,7 +1,7 @@
 //! The trained experiments (the paper's appendix "Conditioning the Decoder", "Choosing the
-//! Embedding Size" and Section IV-A's loss ablation): variants of one training recipe, each
-//! trained from scratch for the same budget of training minutes and measured on the same
-//! held-out tasks at evenly spaced points of that budget.
+//! Embedding Size", Section IV-A's loss ablation, and the Dense Object Nets comparison):
+//! variants of one training recipe, each trained from scratch for the same budget of training
+//! minutes and measured on the same held-out tasks at evenly spaced points of that budget.
 //!
 //! The budget is the trainer's own clock (training wall time, resumes included), so an
 //! experiment killed at any moment resumes where it stopped: every run lives in
@@ -20,7 +20,7 @@ use crate::detect::Detector;
 use crate::eval::{ErrorStats, EvalError, evaluate};
 use crate::io::atomic::write_atomically;
 use crate::io::json_lines;
-use crate::model::{Conditioning, TackConfig};
+use crate::model::{Conditioning, TackConfig, Trunk};
 use crate::train::run::{Start, TrainError, Until, read_config, train};
 use crate::train::{LossWeights, TrainConfig};
 
@@ -77,7 +77,14 @@ pub enum Ablation {
     Losses,
     /// K = 1, 2, 4, 8, 16.
     EmbeddingSize,
+    /// TACK against a Dense Object Nets baseline: the recipe's network beside a dense
+    /// descriptor network of the same U-Net trained with the pixelwise contrastive loss.
+    BaselineDon,
 }
+
+/// The descriptor size of the DON baseline: DON's usual D = 3 (its descriptors are shown as
+/// RGB), one below TACK's K = 4.
+pub const DON_DESCRIPTOR_SIZE: usize = 3;
 
 impl Ablation {
     /// The experiment's name on the command line and in file names.
@@ -86,6 +93,7 @@ impl Ablation {
             Ablation::Conditioning => "conditioning",
             Ablation::Losses => "losses",
             Ablation::EmbeddingSize => "embedding-size",
+            Ablation::BaselineDon => "baseline-don",
         }
     }
 
@@ -112,6 +120,10 @@ impl Ablation {
             Ablation::EmbeddingSize => [1, 2, 4, 8, 16]
                 .map(|k| (format!("K={k}"), Change::EmbeddingSize(k)))
                 .to_vec(),
+            Ablation::BaselineDon => vec![
+                ("tack".to_string(), Change::Nothing),
+                ("don".to_string(), Change::Descriptors(DON_DESCRIPTOR_SIZE)),
+            ],
         };
         changes
             .iter()
@@ -134,6 +146,26 @@ impl Ablation {
                  fits the annotated views but not new ones"
             }
             Ablation::EmbeddingSize => "paper: K < 3 too small, 4 to 32 stable; K = 4 used",
+            Ablation::BaselineDon => {
+                "paper (64 keypoints, 8 shoes): TACK 3.9 px, DON 13.9 px, about 3 times worse"
+            }
+        }
+    }
+
+    /// The paper's values for the figure's dashed lines.
+    fn paper_references(self) -> Vec<Reference> {
+        match self {
+            Ablation::BaselineDon => vec![
+                Reference {
+                    name: "paper: TACK 3.9 px".into(),
+                    y: 3.9,
+                },
+                Reference {
+                    name: "paper: DON 13.9 px".into(),
+                    y: 13.9,
+                },
+            ],
+            _ => Vec::new(),
         }
     }
 }
@@ -141,17 +173,25 @@ impl Ablation {
 /// What a variant changes of the recipe.
 #[derive(Debug, Clone, Copy)]
 enum Change {
+    Nothing,
     Conditioning(Conditioning),
     Loss(LossWeights),
     EmbeddingSize(usize),
+    /// The DON baseline with descriptors of this size.
+    Descriptors(usize),
 }
 
 impl Change {
     fn apply(self, mut config: TrainConfig) -> TrainConfig {
         match self {
+            Change::Nothing => {}
             Change::Conditioning(kind) => config.model.conditioning = kind,
             Change::Loss(loss) => config.loss = loss,
             Change::EmbeddingSize(k) => config.model.embedding_size = k,
+            Change::Descriptors(k) => {
+                config.model.trunk = Trunk::Descriptor;
+                config.model.embedding_size = k;
+            }
         }
         config
     }
@@ -181,6 +221,9 @@ pub struct Measurement {
     pub tasks_seen: u64,
     /// Task adaptation (novel views), pixels of 160×120.
     pub adapt: ErrorStats,
+    /// The same on the novel views where the point is unoccluded (all a descriptor can find).
+    #[serde(default)]
+    pub adapt_visible: ErrorStats,
     /// The annotated views decoded with their own embedding (the autoencoder setting).
     pub autoenc: ErrorStats,
     /// Novel views decoded with another task's embedding.
@@ -350,6 +393,7 @@ pub fn run(
                 steps: outcome.state.step,
                 tasks_seen: outcome.state.tasks,
                 adapt: report.adapt,
+                adapt_visible: report.adapt_visible,
                 autoenc: report.autoenc,
                 floor: report.other_embedding,
             };
@@ -419,20 +463,25 @@ impl AblationResult {
                 points: curve(name, &|m| m.autoenc.rms_px),
             }));
         }
+        if self.experiment == Ablation::BaselineDon {
+            series.extend(names.iter().map(|name| Series {
+                name: format!("{name}, novel view, point visible"),
+                points: curve(name, &|m| m.adapt_visible.rms_px),
+            }));
+        }
         let finals: Vec<f64> = self
             .runs
             .iter()
             .filter_map(|r| r.measurements.last())
             .map(|m| m.floor.rms_px)
             .collect();
-        let references = if finals.is_empty() {
-            Vec::new()
-        } else {
-            vec![Reference {
+        let mut references = self.experiment.paper_references();
+        if !finals.is_empty() {
+            references.push(Reference {
                 name: "floor (another task's embedding)".into(),
                 y: finals.iter().sum::<f64>() / finals.len() as f64,
-            }]
-        };
+            });
+        }
         let seeds = self.runs.iter().map(|r| r.seed + 1).max().unwrap_or(0);
         Chart {
             title: format!(
@@ -476,7 +525,13 @@ mod tests {
             .map(|v| v.config.model.embedding_size)
             .collect();
         assert_eq!(sizes, [1, 2, 4, 8, 16]);
-        for v in conditioning.iter().chain(&losses) {
+        let don = Ablation::BaselineDon.variants(&data, 2);
+        assert_eq!(don.len(), 4);
+        assert_eq!(don[0].config, recipe(&data, 0), "TACK is the recipe itself");
+        assert_eq!(don[3].run_name(), "don-s1");
+        assert_eq!(don[3].config.model.trunk, Trunk::Descriptor);
+        assert_eq!(don[3].config.model.embedding_size, DON_DESCRIPTOR_SIZE);
+        for v in conditioning.iter().chain(&losses).chain(&don) {
             v.config.validate().unwrap();
         }
     }

@@ -7,6 +7,7 @@
 pub mod blocks;
 pub mod condition;
 pub mod decoder;
+pub mod descriptor;
 pub mod encoder;
 pub mod shared;
 pub mod weights;
@@ -18,6 +19,7 @@ use burn::tensor::{Device, Tensor};
 pub use blocks::Norm;
 pub use condition::Conditioning;
 pub use decoder::{Decoder, DecoderConfig, DecoderOutput};
+pub use descriptor::{DescriptorConfig, DescriptorNet};
 pub use encoder::{Encoder, EncoderConfig};
 pub use shared::{Shared, SharedConfig};
 
@@ -30,6 +32,10 @@ pub enum Trunk {
     /// One unconditioned U-Net whose features the encoder pools under the heatmap and a small
     /// conditioned head decodes ([`shared`]).
     Shared,
+    /// No task network: a dense descriptor per pixel, the Dense Object Nets baseline
+    /// ([`descriptor`]); trained with the pixelwise contrastive loss, `embedding_size` is its
+    /// descriptor size and `mlp_hidden` and `conditioning` are unused.
+    Descriptor,
 }
 
 /// Architecture of a TACK model. The defaults are the paper's network.
@@ -231,6 +237,7 @@ impl TackConfig {
                     .init(device),
                 ),
                 shared: None,
+                descriptor: None,
             },
             Trunk::Shared => Tack {
                 encoder: None,
@@ -248,13 +255,30 @@ impl TackConfig {
                     .with_stem_stride(self.stem_stride)
                     .init(device),
                 ),
+                descriptor: None,
+            },
+            Trunk::Descriptor => Tack {
+                encoder: None,
+                decoder: None,
+                shared: None,
+                descriptor: Some(
+                    DescriptorConfig::new(
+                        self.base_channels,
+                        self.stages,
+                        self.max_channels,
+                        self.embedding_size,
+                    )
+                    .with_norm(self.norm)
+                    .with_stem_stride(self.stem_stride)
+                    .init(device),
+                ),
             },
         })
     }
 }
 
-/// The TACK model: the paper's encoder and decoder, or a shared trunk ([`Trunk`]); exactly one
-/// of the two is present, as [`TackConfig::init`] builds it.
+/// The TACK model: the paper's encoder and decoder, a shared trunk, or the descriptor baseline
+/// ([`Trunk`]); exactly one of the three is present, as [`TackConfig::init`] builds it.
 #[derive(Module, Debug)]
 pub struct Tack {
     /// `Enc(I, t) → c`.
@@ -263,24 +287,28 @@ pub struct Tack {
     pub decoder: Option<Decoder>,
     /// Trunk, pooling encoder and head in one.
     pub shared: Option<Shared>,
+    /// Dense descriptors (the baseline).
+    pub descriptor: Option<DescriptorNet>,
 }
 
 /// The networks of a [`Tack`], by architecture.
 enum Parts<'a> {
     Separate(&'a Encoder, &'a Decoder),
     Shared(&'a Shared),
+    Descriptor(&'a DescriptorNet),
 }
 
 /// Maps RGB in `[0, 1]` to `[−½, ½]`.
-fn centre(images: Tensor<4>) -> Tensor<4> {
+pub(crate) fn centre(images: Tensor<4>) -> Tensor<4> {
     images.sub_scalar(0.5)
 }
 
 impl Tack {
     fn parts(&self) -> Parts<'_> {
-        match (&self.encoder, &self.decoder, &self.shared) {
-            (_, _, Some(shared)) => Parts::Shared(shared),
-            (Some(encoder), Some(decoder), None) => Parts::Separate(encoder, decoder),
+        match (&self.encoder, &self.decoder, &self.shared, &self.descriptor) {
+            (_, _, Some(shared), _) => Parts::Shared(shared),
+            (_, _, None, Some(descriptor)) => Parts::Descriptor(descriptor),
+            (Some(encoder), Some(decoder), None, None) => Parts::Separate(encoder, decoder),
             _ => unreachable!("TackConfig::init builds an encoder and a decoder, or a trunk"),
         }
     }
@@ -296,6 +324,9 @@ impl Tack {
             Parts::Separate(encoder, _) => encoder.forward(centre(images), targets),
             Parts::Shared(shared) => {
                 shared.encode_features(shared.features(centre(images)), targets)
+            }
+            Parts::Descriptor(net) => {
+                net.encode_descriptors(net.descriptors(centre(images)), targets)
             }
         }
     }
@@ -350,10 +381,10 @@ impl Tack {
         let [n, _, h, w] = images.dims();
         let views = n / tasks;
         let first_views = |x: Tensor<4>| {
-            let [_, c, _, _] = x.dims();
-            x.reshape([tasks, views, c, h, w])
+            let [_, c, fh, fw] = x.dims();
+            x.reshape([tasks, views, c, fh, fw])
                 .narrow(1, 0, conditioning)
-                .reshape([tasks * conditioning, c, h, w])
+                .reshape([tasks * conditioning, c, fh, fw])
         };
         let per_view = |embedding: Tensor<2>| {
             let [_, k] = embedding.dims();
@@ -379,6 +410,15 @@ impl Tack {
                 let out = shared.decode_features(per_view(embedding.clone()), features, [h, w]);
                 (embedding, out)
             }
+            Parts::Descriptor(net) => {
+                let descriptors = net.descriptors(centre(images));
+                let embedding = mean_per_task(
+                    net.encode_descriptors(first_views(descriptors.clone()), cond_targets),
+                    tasks,
+                );
+                let out = net.decode_descriptors(per_view(embedding.clone()), descriptors);
+                (embedding, out)
+            }
         }
     }
 
@@ -401,6 +441,9 @@ impl Tack {
             Parts::Shared(shared) => {
                 let [_, _, h, w] = images.dims();
                 shared.decode_features(embedding, shared.features(centre(images)), [h, w])
+            }
+            Parts::Descriptor(net) => {
+                net.decode_descriptors(embedding, net.descriptors(centre(images)))
             }
         }
     }
@@ -443,7 +486,7 @@ pub(crate) mod tests {
     fn shapes_hold_for_every_conditioning_trunk_and_stem() {
         let dev = Device::flex();
         for kind in [Conditioning::Film, Conditioning::Gate, Conditioning::Concat] {
-            for trunk in [Trunk::Separate, Trunk::Shared] {
+            for trunk in [Trunk::Separate, Trunk::Shared, Trunk::Descriptor] {
                 for stride in [1, 2] {
                     let config = tiny(kind).with_trunk(trunk).with_stem_stride(stride);
                     let model = config.init(&dev).unwrap();
@@ -469,7 +512,7 @@ pub(crate) mod tests {
         // task_embeddings over rows 0, 1, 3, 4 and decode over all six rows.
         let dev = Device::flex();
         dev.seed(5);
-        for trunk in [Trunk::Separate, Trunk::Shared] {
+        for trunk in [Trunk::Separate, Trunk::Shared, Trunk::Descriptor] {
             let model = tiny(Conditioning::Film)
                 .with_mlp_hidden(32)
                 .with_trunk(trunk)

@@ -12,13 +12,12 @@ use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::relu;
-use burn::tensor::module::interpolate;
-use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 use burn::tensor::{Device, Tensor};
 
 use super::blocks::{Norm, channel_schedule, he_normal};
 use super::condition::{Conditioning, concat_embedding};
 use super::decoder::{BlockConfig, DecoderBlock, DecoderOutput, head_output, u_net};
+use crate::heatmap::weighted_mean;
 
 /// Configuration of a [`Shared`] network.
 #[derive(Config, Debug)]
@@ -117,21 +116,10 @@ impl Shared {
     /// - `features`: `[batch, C₀, h, w]`; `targets`: `[batch, 1, H, W]`, peak 1
     /// - output: `[batch, K]`
     pub fn encode_features(&self, features: Tensor<4>, targets: Tensor<4>) -> Tensor<2> {
-        let [batch, channels, height, width] = features.dims();
-        let [_, _, target_height, target_width] = targets.dims();
-        let weights = if [target_height, target_width] == [height, width] {
-            targets
-        } else {
-            interpolate(
-                targets,
-                InterpolateOptions::new(InterpolateMode::Bilinear)
-                    .with_output_size([height, width]),
-            )
-        };
-        let mass = weights.clone().sum_dims(&[2, 3]).clamp_min(1e-6);
-        let at_point = (features.clone() * weights).sum_dims(&[2, 3]) / mass;
-        let overall = features.mean_dims(&[2, 3]);
-        let pooled = Tensor::cat(vec![at_point, overall], 1).reshape([batch, 2 * channels]);
+        let [batch, channels, _, _] = features.dims();
+        let at_point = weighted_mean(features.clone(), targets);
+        let overall = features.mean_dims(&[2, 3]).reshape([batch, channels]);
+        let pooled = Tensor::cat(vec![at_point, overall], 1);
         self.mlp_out.forward(relu(self.mlp_hidden.forward(pooled)))
     }
 

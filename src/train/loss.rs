@@ -54,6 +54,8 @@ pub struct Batch {
     pub targets: Tensor<4>,
     /// `[tasks · views, 1, H, W]` shoe masks.
     pub masks: Tensor<4>,
+    /// `[tasks, views]`: 1 where the keypoint is unoccluded in the view, else 0.
+    pub visible: Tensor<2>,
 }
 
 impl Batch {
@@ -86,6 +88,7 @@ impl Batch {
             Vec::with_capacity(n * w * h),
             Vec::with_capacity(n * w * h),
         );
+        let mut visible = Vec::with_capacity(n);
         let model_sigma = letterbox.length_to_model(sigma);
         for task in tasks {
             assert_eq!(task.views.len(), views, "tasks differ in view count");
@@ -97,6 +100,7 @@ impl Batch {
                 );
                 images.extend(letterbox.rgb(&v.image));
                 masks.extend(letterbox.gray(&v.mask));
+                visible.push(f32::from(u8::from(v.visible)));
                 if source == input {
                     targets.extend_from_slice(&v.heatmap);
                 } else {
@@ -112,6 +116,7 @@ impl Batch {
             images: Tensor::from_data(TensorData::new(images, [n, 3, h, w]), device),
             targets: Tensor::from_data(TensorData::new(targets, [n, 1, h, w]), device),
             masks: Tensor::from_data(TensorData::new(masks, [n, 1, h, w]), device),
+            visible: Tensor::from_data(TensorData::new(visible, [tasks.len(), views]), device),
         }
     }
 }
@@ -125,7 +130,8 @@ pub struct Losses {
     pub autoenc: Tensor<1>,
     /// Mean per-pixel segmentation cross-entropy over all decoded views.
     pub segmentation: Tensor<1>,
-    /// `adapt·w_a + autoenc·w_e + segmentation·w_s`.
+    /// `adapt·w_a + autoenc·w_e + segmentation·w_s`; for the descriptor baseline the
+    /// pixelwise contrastive loss, with `adapt` and `autoenc` measured beside it, not minimised.
     pub total: Tensor<1>,
 }
 
@@ -139,30 +145,20 @@ pub fn binary_cross_entropy_with_logits<const D: usize>(
 }
 
 /// Computes the losses of a batch from one [`Tack::episode`]: the embedding of each task's
-/// conditioning views, decoded in every view.
+/// conditioning views, decoded in every view. A descriptor network ([`crate::model::Trunk`])
+/// minimises the pixelwise contrastive loss instead ([`super::contrastive`]); its KL terms are
+/// still measured, so its curves read like a TACK run's.
 pub fn losses(model: &Tack, batch: &Batch, weights: &LossWeights) -> Losses {
-    let views = batch.conditioning + batch.validation;
+    if let Some(net) = &model.descriptor {
+        return super::contrastive::losses(net, batch);
+    }
     let (_, out) = model.episode(
         batch.images.clone(),
         batch.targets.clone(),
         batch.tasks,
         batch.conditioning,
     );
-    let kl = kl_divergence(batch.targets.clone(), out.heatmap).reshape([batch.tasks, views]);
-    let device = batch.images.device();
-    let sum_views = |start: usize, len: usize| {
-        if len == 0 {
-            Tensor::<1>::zeros([1], &device)
-        } else {
-            kl.clone()
-                .narrow(1, start, len)
-                .sum_dim(1)
-                .mean()
-                .reshape([1])
-        }
-    };
-    let autoenc = sum_views(0, batch.conditioning);
-    let adapt = sum_views(batch.conditioning, batch.validation);
+    let (adapt, autoenc) = kl_terms(batch, out.heatmap);
     let segmentation = binary_cross_entropy_with_logits(out.segmentation, batch.masks.clone())
         .mean()
         .reshape([1]);
@@ -175,6 +171,29 @@ pub fn losses(model: &Tack, batch: &Batch, weights: &LossWeights) -> Losses {
         segmentation,
         total,
     }
+}
+
+/// `(L_adapt, L_auto-enc)`: the validation views' and the conditioning views' KL, each summed
+/// over its views and averaged over the tasks.
+pub(super) fn kl_terms(batch: &Batch, heatmap_logits: Tensor<4>) -> (Tensor<1>, Tensor<1>) {
+    let views = batch.conditioning + batch.validation;
+    let kl = kl_divergence(batch.targets.clone(), heatmap_logits).reshape([batch.tasks, views]);
+    let device = batch.images.device();
+    let sum_views = |start: usize, len: usize| {
+        if len == 0 {
+            Tensor::<1>::zeros([1], &device)
+        } else {
+            kl.clone()
+                .narrow(1, start, len)
+                .sum_dim(1)
+                .mean()
+                .reshape([1])
+        }
+    };
+    (
+        sum_views(batch.conditioning, batch.validation),
+        sum_views(0, batch.conditioning),
+    )
 }
 
 #[cfg(test)]
@@ -402,6 +421,7 @@ mod gradient_tests {
                 images: Tensor::from_data(TensorData::new(images, [n, 3, h, w]), &dev),
                 targets: Tensor::from_data(TensorData::new(targets, [n, 1, h, w]), &dev),
                 masks: Tensor::zeros([n, 1, h, w], &dev),
+                visible: Tensor::ones([tasks, views], &dev),
             };
             (batch, points)
         };

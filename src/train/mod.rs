@@ -14,6 +14,7 @@
 //! and a resumed run computes the same steps as an uninterrupted one.
 
 pub mod checkpoint;
+pub mod contrastive;
 pub mod loss;
 pub mod metrics;
 pub mod plot;

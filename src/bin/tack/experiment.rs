@@ -42,6 +42,10 @@ pub enum ExperimentCommand {
     Losses(Trained),
     /// Embedding sizes K = 1, 2, 4, 8, 16, each trained from scratch for the same budget.
     EmbeddingSize(Trained),
+    /// TACK against a Dense Object Nets baseline (a dense descriptor network trained with the
+    /// pixelwise contrastive loss, detection at the nearest descriptor), each trained from
+    /// scratch for the same budget on the same data.
+    BaselineDon(Trained),
 }
 
 /// Options of `tack experiment off-surface`.
@@ -120,6 +124,7 @@ pub fn run(command: &ExperimentCommand) -> Result<()> {
         ExperimentCommand::Conditioning(args) => run_trained(Ablation::Conditioning, args),
         ExperimentCommand::Losses(args) => run_trained(Ablation::Losses, args),
         ExperimentCommand::EmbeddingSize(args) => run_trained(Ablation::EmbeddingSize, args),
+        ExperimentCommand::BaselineDon(args) => run_trained(Ablation::BaselineDon, args),
     }
 }
 
@@ -343,26 +348,28 @@ fn run_trained(experiment: Ablation, args: &Trained) -> Result<()> {
     let figure = args.out.join(format!("{}.png", experiment.name()));
     result.chart(&note).draw(&figure).map_err(|e| anyhow!(e))?;
     println!(
-        "{:<16} {:>4} {:>8} {:>7} {:>12} {:>8} {:>14} {:>9}",
+        "{:<16} {:>4} {:>8} {:>7} {:>12} {:>8} {:>10} {:>14} {:>9}",
         "variant",
         "seed",
         "minutes",
         "steps",
         "adapt RMS px",
         "median",
+        "visible px",
         "autoenc RMS px",
         "floor px"
     );
     for run in &result.runs {
         if let Some(m) = run.measurements.last() {
             println!(
-                "{:<16} {:>4} {:>8.1} {:>7} {:>12.2} {:>8.2} {:>14.2} {:>9.2}",
+                "{:<16} {:>4} {:>8.1} {:>7} {:>12.2} {:>8.2} {:>10.2} {:>14.2} {:>9.2}",
                 run.name,
                 run.seed,
                 m.minutes,
                 m.steps,
                 m.adapt.rms_px,
                 m.adapt.median_px,
+                m.adapt_visible.rms_px,
                 m.autoenc.rms_px,
                 m.floor.rms_px
             );

@@ -75,7 +75,8 @@ pub struct TrainArgs {
     /// cost of a 40×30 one).
     #[arg(long)]
     stem_stride: Option<usize>,
-    /// Separate encoder and decoder (the paper's) or one shared image trunk.
+    /// Separate encoder and decoder (the paper's), one shared image trunk, or the dense
+    /// descriptor baseline (Dense Object Nets, trained with the pixelwise contrastive loss).
     #[arg(long, value_enum)]
     trunk: Option<Trunk>,
     /// How the decoder sees the embedding (paper: film).
