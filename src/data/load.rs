@@ -193,10 +193,12 @@ fn parse_obj(
         ignore_lines: true,
     };
     let missing_mtl = std::cell::RefCell::new(Vec::new());
-    let (models, materials) =
+    let (models, materials) = contained("the OBJ reader (tobj)", || {
         tobj::load_obj_buf(&mut BufReader::new(Cursor::new(bytes)), &options, |path| {
             let name = path.to_string_lossy();
             match resolve(&name) {
+                // tobj unwraps a colour with fewer than three numbers: refuse it first.
+                Some(mtl) if !colours_complete(&mtl) => Err(tobj::LoadError::MaterialParseError),
                 Some(mtl) => tobj::load_mtl_buf(&mut BufReader::new(Cursor::new(mtl))),
                 None => {
                     missing_mtl.borrow_mut().push(name.into_owned());
@@ -204,14 +206,26 @@ fn parse_obj(
                 }
             }
         })
-        .map_err(|e| e.to_string())?;
+        .map_err(|e| e.to_string())
+    })?;
     let mut b = Builder::default();
-    for name in missing_mtl.into_inner() {
+    let missing = missing_mtl.into_inner();
+    for name in &missing {
         b.warnings.push(format!(
             "{file}: material library {name:?} not found; using grey"
         ));
     }
-    let materials = materials.unwrap_or_default();
+    let materials = match materials {
+        Ok(materials) => materials,
+        Err(e) => {
+            if missing.is_empty() {
+                b.warnings.push(format!(
+                    "{file}: material library unreadable ({e}); using grey"
+                ));
+            }
+            Vec::new()
+        }
+    };
     // The first material with a diffuse texture provides the texture.
     for m in &materials {
         if let Some(tex) = &m.diffuse_texture {
@@ -270,8 +284,61 @@ fn parse_obj(
 /// A self-contained glTF (GLB, or JSON with data URIs); files with external buffers or images go
 /// through [`load_mesh`], which lets `gltf` resolve them on disk.
 fn parse_gltf(file: &str, bytes: &[u8]) -> Result<Builder, String> {
-    let (document, buffers, images) = gltf::import_slice(bytes).map_err(|e| e.to_string())?;
+    positions_in_range(bytes)?;
+    let (document, buffers, images) = contained("the glTF reader (gltf)", || {
+        gltf::import_slice(bytes).map_err(|e| e.to_string())
+    })?;
     gltf_builder(file, &document, &buffers, &images)
+}
+
+/// Checks that every primitive's POSITION names an existing accessor: gltf-json's validation
+/// indexes the accessors with it before checking it (a panic, found by fuzzing).
+fn positions_in_range(bytes: &[u8]) -> Result<(), String> {
+    let Ok(unchecked) = gltf::Gltf::from_slice_without_validation(bytes) else {
+        return Ok(()); // not even well-formed: the real import says why
+    };
+    let root = unchecked.document.as_json();
+    for (m, mesh) in root.meshes.iter().enumerate() {
+        for (p, primitive) in mesh.primitives.iter().enumerate() {
+            let position = primitive
+                .attributes
+                .get(&gltf::json::validation::Checked::Valid(
+                    gltf::json::mesh::Semantic::Positions,
+                ));
+            if let Some(index) = position
+                && index.value() >= root.accessors.len()
+            {
+                return Err(format!(
+                    "meshes[{m}].primitives[{p}]: POSITION is accessor {}, but there are {}",
+                    index.value(),
+                    root.accessors.len()
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Whether every colour line of an MTL file (`Ka`, `Kd`, `Ks`, `Ke`) has its three numbers.
+fn colours_complete(mtl: &[u8]) -> bool {
+    String::from_utf8_lossy(mtl).lines().all(|line| {
+        let mut words = line.split_whitespace();
+        !matches!(words.next(), Some("Ka" | "Kd" | "Ks" | "Ke")) || words.count() >= 3
+    })
+}
+
+/// Runs a third-party parser, turning a panic inside it into an error: tobj and gltf-json unwrap
+/// and index on some malformed files (the fuzz targets of `fuzz/` found two, now checked for
+/// first), and a bad mesh file must give a message, never end the program.
+fn contained<T>(parser: &str, parse: impl FnOnce() -> Result<T, String>) -> Result<T, String> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(parse)).unwrap_or_else(|panic| {
+        let message = panic
+            .downcast_ref::<&str>()
+            .map(|s| (*s).to_string())
+            .or_else(|| panic.downcast_ref::<String>().cloned())
+            .unwrap_or_default();
+        Err(format!("{parser} failed on this file: {message}"))
+    })
 }
 
 fn gltf_builder(
@@ -489,12 +556,16 @@ pub fn load_mesh(path: &std::path::Path) -> Result<LoadedMesh, MeshLoadError> {
         .unwrap_or_default();
     if format == MeshFormat::Gltf {
         // External buffers and images live beside the file: let gltf resolve them on disk.
-        let (document, buffers, images) =
-            gltf::import(&file).map_err(|e| MeshLoadError::Parse {
-                file: shown.clone(),
-                format,
-                message: e.to_string(),
-            })?;
+        let parse_error = |message: String| MeshLoadError::Parse {
+            file: shown.clone(),
+            format,
+            message,
+        };
+        positions_in_range(&bytes).map_err(parse_error)?;
+        let (document, buffers, images) = contained("the glTF reader (gltf)", || {
+            gltf::import(&file).map_err(|e| e.to_string())
+        })
+        .map_err(parse_error)?;
         return gltf_builder(&shown, &document, &buffers, &images)
             .map_err(|message| MeshLoadError::Parse {
                 file: shown.clone(),
@@ -770,6 +841,14 @@ mod tests {
             ("bad.ply", b"ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 7\n".to_vec(), MeshFormat::Ply, "refers to vertex 7"),
             ("cut.glb", b"glTF\x02\x00\x00\x00\xff".to_vec(), MeshFormat::Gltf, "cut.glb"),
             ("junk.gltf", b"{not json".to_vec(), MeshFormat::Gltf, "not a readable"),
+            // Found by fuzz/ (gltf target): gltf-json's validation indexed the accessors with
+            // POSITION before checking it.
+            (
+                "no-accessor.gltf",
+                br#"{"asset":{"version":"2.0"},"meshes":[{"primitives":[{"attributes":{"POSITION":0}}]}]}"#.to_vec(),
+                MeshFormat::Gltf,
+                "POSITION is accessor 0, but there are 0",
+            ),
         ];
         for (name, bytes, format, expected) in cases {
             let e = parse_mesh(name, &bytes, format, &|_| None)
@@ -782,6 +861,35 @@ mod tests {
             Some(MeshFormat::Gltf)
         );
         assert_eq!(MeshFormat::from_name("x.stl"), None);
+    }
+
+    #[test]
+    fn a_colour_with_too_few_numbers_leaves_the_material_out_with_a_warning() {
+        // Found by fuzz/ (obj target): tobj unwrapped `Kd 0.8` and panicked.
+        let mtl = b"newmtl skin\nKd 0.8\n".to_vec();
+        let loaded = parse_mesh("cube.obj", CUBE_OBJ.as_bytes(), MeshFormat::Obj, &|_| {
+            Some(mtl.clone())
+        })
+        .unwrap();
+        assert!(
+            loaded
+                .warnings
+                .iter()
+                .any(|w| w.contains("material library unreadable")),
+            "{:?}",
+            loaded.warnings
+        );
+        assert!(colours_complete(b"Kd 1 0.5 0\nKs 0 0 0\nNs 10\n"));
+        assert!(!colours_complete(b"Ka 1 1\n"));
+    }
+
+    #[test]
+    fn a_panicking_parser_is_an_error() {
+        let e = contained("a reader", || -> Result<(), String> {
+            panic!("index 3 of 0")
+        })
+        .unwrap_err();
+        assert_eq!(e, "a reader failed on this file: index 3 of 0");
     }
 
     #[test]

@@ -23,7 +23,8 @@ pub use cameras::{CameraMatch, ImageInfo, MatchError, match_cameras};
 pub use image::{MAX_IMAGE_SIDE, PlanarRgb};
 pub use letterbox::Letterbox;
 pub use triangulation::{
-    CameraDetection, Triangulation, triangulate_detections, triangulate_observations,
+    CameraDetection, PointsError, Triangulation, read_points, triangulate_detections,
+    triangulate_observations,
 };
 
 use burn::tensor::{Device, Tensor, TensorData};

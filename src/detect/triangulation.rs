@@ -5,6 +5,7 @@
 use nalgebra::Point2;
 use serde::{Deserialize, Serialize};
 
+use crate::calibration::Calibration;
 use crate::geometry::{
     Camera, HeatmapView, RobustPoint, TriangulationConfig, TriangulationError,
     triangulate_heatmaps, triangulate_points,
@@ -109,6 +110,110 @@ pub fn triangulate_observations(
         .map(|(i, (camera, point))| (i, *camera, *point))
         .collect();
     Ok(per_view(observations.len(), &observed, &robust))
+}
+
+/// The observations of a `tack triangulate` points file,
+/// `{"observations":[{"camera":"cam0","x":…,"y":…}]}`, in pixels of each camera's full image.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PointsFile {
+    observations: Vec<Observation>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Observation {
+    camera: String,
+    x: f64,
+    y: f64,
+}
+
+/// Why a points file cannot be used with a calibration.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PointsError {
+    /// Not JSON of the points file's shape.
+    #[error("not a points file: {0}")]
+    Malformed(String),
+    /// An observation names a camera the calibration lacks.
+    #[error("observations[{index}]: no camera named {name:?} in the calibration (it has {known})")]
+    UnknownCamera {
+        /// Which observation.
+        index: usize,
+        /// The name it gives.
+        name: String,
+        /// The calibration's camera names, comma-separated.
+        known: String,
+    },
+    /// Two observations in one camera.
+    #[error("observations[{index}]: camera {name:?} is observed twice")]
+    Twice {
+        /// The second observation.
+        index: usize,
+        /// Its camera.
+        name: String,
+    },
+    /// An observation outside its camera's image.
+    #[error("observations[{index}]: ({x}, {y}) lies outside {name:?}'s {width}×{height} image")]
+    Outside {
+        /// Which observation.
+        index: usize,
+        /// Its camera.
+        name: String,
+        /// The pixel given.
+        x: f64,
+        /// The pixel given.
+        y: f64,
+        /// The camera's image width.
+        width: u32,
+        /// The camera's image height.
+        height: u32,
+    },
+}
+
+/// Reads a points file against `calibration`: each observation's camera (its index among the
+/// calibration's cameras) and pixel, in the file's order; a camera at most once, every pixel
+/// inside its image.
+pub fn read_points(
+    text: &str,
+    calibration: &Calibration,
+) -> Result<Vec<(usize, Point2<f64>)>, PointsError> {
+    let file: PointsFile =
+        serde_json::from_str(text).map_err(|e| PointsError::Malformed(e.to_string()))?;
+    let mut observed: Vec<(usize, Point2<f64>)> = Vec::new();
+    for (index, o) in file.observations.into_iter().enumerate() {
+        let Some(camera) = calibration.cameras.iter().position(|c| c.name == o.camera) else {
+            let names: Vec<&str> = calibration
+                .cameras
+                .iter()
+                .map(|c| c.name.as_str())
+                .collect();
+            return Err(PointsError::UnknownCamera {
+                index,
+                name: o.camera,
+                known: names.join(", "),
+            });
+        };
+        if observed.iter().any(|(c, _)| *c == camera) {
+            return Err(PointsError::Twice {
+                index,
+                name: o.camera,
+            });
+        }
+        let pixel = Point2::new(o.x, o.y);
+        let c = &calibration.cameras[camera].camera;
+        if !c.contains(&pixel) {
+            return Err(PointsError::Outside {
+                index,
+                name: o.camera,
+                x: o.x,
+                y: o.y,
+                width: c.width,
+                height: c.height,
+            });
+        }
+        observed.push((camera, pixel));
+    }
+    Ok(observed)
 }
 
 /// A result over the `observed` views (index among all `views`, camera, detection) spread back

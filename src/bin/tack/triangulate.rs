@@ -6,10 +6,9 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use nalgebra::Point2;
-use serde::Deserialize;
 
 use tack::calibration::{Calibration, load_calibration};
-use tack::detect::triangulate_observations;
+use tack::detect::{read_points, triangulate_observations};
 use tack::geometry::{Camera, TriangulationConfig};
 
 /// Options of `tack triangulate`.
@@ -58,20 +57,6 @@ pub fn calibration_at(path: &Path) -> Result<Calibration> {
     Ok(calibration)
 }
 
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct Observations {
-    observations: Vec<Observation>,
-}
-
-#[derive(Deserialize)]
-#[serde(deny_unknown_fields)]
-struct Observation {
-    camera: String,
-    x: f64,
-    y: f64,
-}
-
 /// Runs `tack triangulate`: the result's per-view lists follow the points file's order, and
 /// cameras are named.
 pub fn run(args: &TriangulateArgs) -> Result<()> {
@@ -80,46 +65,20 @@ pub fn run(args: &TriangulateArgs) -> Result<()> {
     let points = &args.points;
     let text = std::fs::read_to_string(points)
         .with_context(|| format!("{}: cannot read", points.display()))?;
-    let parsed: Observations = serde_json::from_str(&text)
-        .with_context(|| format!("{}: not a points file", points.display()))?;
-    let mut observed: Vec<(&str, &Camera, Point2<f64>)> = Vec::new();
-    for (i, o) in parsed.observations.iter().enumerate() {
-        let at = || format!("{}: observations[{i}]", points.display());
-        let camera = calibration.get(&o.camera).with_context(|| {
-            let names: Vec<&str> = calibration
-                .cameras
-                .iter()
-                .map(|c| c.name.as_str())
-                .collect();
-            format!(
-                "{}: no camera named {:?} in {} (it has {})",
-                at(),
-                o.camera,
-                args.cameras.display(),
-                names.join(", ")
-            )
-        })?;
-        if observed.iter().any(|(name, _, _)| *name == o.camera) {
-            bail!("{}: camera {:?} is observed twice", at(), o.camera);
-        }
-        let pixel = Point2::new(o.x, o.y);
-        if !camera.contains(&pixel) {
-            bail!(
-                "{}: ({}, {}) lies outside {:?}'s {}×{} image",
-                at(),
-                o.x,
-                o.y,
-                o.camera,
-                camera.width,
-                camera.height
-            );
-        }
-        observed.push((&o.camera, camera, pixel));
-    }
-    let pairs: Vec<(&Camera, Point2<f64>)> = observed.iter().map(|(_, c, p)| (*c, *p)).collect();
+    let observed = read_points(&text, &calibration).with_context(|| {
+        format!(
+            "{} (cameras from {})",
+            points.display(),
+            args.cameras.display()
+        )
+    })?;
+    let pairs: Vec<(&Camera, Point2<f64>)> = observed
+        .iter()
+        .map(|(c, p)| (&calibration.cameras[*c].camera, *p))
+        .collect();
     let result = triangulate_observations(&pairs, &config)
         .with_context(|| format!("{}: cannot triangulate", points.display()))?;
-    let named = result.named(|i| observed[i].0.to_owned());
+    let named = result.named(|i| calibration.cameras[observed[i].0].name.clone());
     println!("{}", serde_json::to_string(&named)?);
     Ok(())
 }
