@@ -2,15 +2,21 @@
 // Times the page in headless Chromium: embedding and per-view detection on sample scene 0
 // (160×120 views), repeated, per backend; and the download size of each build's wasm + weights.
 //   scripts/build-wasm && node scripts/bench-web.mjs [repeats]
+// With --photos N instead (CPU backend): N uploaded 4000×3000 JPEGs (sample scene 0's views
+// upscaled, made by a separate browser first), one click, detections in all N; prints the time
+// from adding the files to their decoding, from the click to the last detection, and the peak
+// resident memory of the page's renderer process (page and worker) and of all of Chromium.
+//   scripts/build-wasm && node scripts/bench-web.mjs --photos 12
 import { spawn } from 'node:child_process';
-import { mkdtempSync, readFileSync, rmSync, statSync } from 'node:fs';
+import { mkdtempSync, readdirSync, readFileSync, rmSync, statSync } from 'node:fs';
 import { tmpdir } from 'node:os';
 import { join } from 'node:path';
 import { gzipSync } from 'node:zlib';
 import { chromium } from 'playwright-core';
 
 const root = new URL('..', import.meta.url).pathname;
-const repeats = Number(process.argv[2] ?? 10);
+const photos = process.argv[2] === '--photos' ? Number(process.argv[3] ?? 1) : 0;
+const repeats = photos ? 0 : Number(process.argv[2] ?? 10);
 const FLAGS = ['--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run',
   '--disable-background-networking', '--disable-component-update', '--disable-sync'];
 const median = (xs) => [...xs].sort((a, b) => a - b)[Math.floor(xs.length / 2)];
@@ -18,7 +24,7 @@ const median = (xs) => [...xs].sort((a, b) => a - b)[Math.floor(xs.length / 2)];
 const size = (p) => statSync(join(root, p)).size;
 const gz = (p) => gzipSync(readFileSync(join(root, p))).length;
 const mb = (n) => (n / 1e6).toFixed(2);
-for (const build of ['pkg', 'pkg-webgpu']) {
+for (const build of photos ? [] : ['pkg', 'pkg-webgpu']) {
   const wasm = `${build}/tack_bg.wasm`;
   console.log(`${build}: wasm ${mb(size(wasm))} MB (${mb(gz(wasm))} MB gzipped), glue ${mb(size(`${build}/tack.js`) + size('js/index.js'))} MB, weights ${mb(size('weights/tack.tack'))} MB; wasm + weights ${mb(size(wasm) + size('weights/tack.tack'))} MB`);
 }
@@ -26,8 +32,84 @@ for (const build of ['pkg', 'pkg-webgpu']) {
 const port = 19000 + Math.floor(Math.random() * 500);
 const server = spawn(process.execPath, [join(root, 'scripts/serve.mjs'), String(port)], { stdio: ['ignore', 'pipe', 'inherit'] });
 await new Promise((r) => server.stdout.once('data', r));
+/** The processes of the Chromium whose profile folder is `profile`: its browser and children. */
+function chromiumProcesses(profile) {
+  const procs = readdirSync('/proc').filter((p) => /^\d+$/.test(p)).map((pid) => {
+    try {
+      const stat = readFileSync(`/proc/${pid}/stat`, 'utf8');
+      const ppid = Number(stat.slice(stat.lastIndexOf(')') + 2).split(' ')[1]);
+      const cmd = readFileSync(`/proc/${pid}/cmdline`, 'utf8').split('\0');
+      const status = readFileSync(`/proc/${pid}/status`, 'utf8');
+      const kb = (key) => Number(status.match(new RegExp(`${key}:\\s+(\\d+)`))?.[1] ?? 0);
+      return { pid: Number(pid), ppid, cmd, peakKb: kb('VmHWM'), rssKb: kb('VmRSS') };
+    } catch {
+      return null; // gone meanwhile
+    }
+  }).filter(Boolean);
+  const mine = new Set(procs.filter((p) => p.cmd.some((a) => a.includes(profile))).map((p) => p.pid));
+  let grew = true;
+  while (grew) {
+    grew = false;
+    for (const p of procs) if (!mine.has(p.pid) && mine.has(p.ppid)) { mine.add(p.pid); grew = true; }
+  }
+  return procs.filter((p) => mine.has(p.pid));
+}
+
+/** `n` 4000×3000 JPEGs of sample scene 0's views, encoded by a throwaway browser. */
+async function bigPhotos(n) {
+  const profile = mkdtempSync(join(tmpdir(), 'tack-bench-'));
+  const context = await chromium.launchPersistentContext(profile, { executablePath: '/usr/bin/chromium', headless: true, args: FLAGS });
+  const page = await context.newPage();
+  await page.goto(`http://127.0.0.1:${port}/www/`);
+  const files = [];
+  for (let i = 0; i < n; i++) {
+    const base64 = await page.evaluate(async (k) => {
+      const bitmap = await createImageBitmap(await (await fetch(`samples/scene0/view${k}.png`)).blob());
+      const canvas = new OffscreenCanvas(4000, 3000);
+      canvas.getContext('2d').drawImage(bitmap, 0, 0, 4000, 3000);
+      const bytes = new Uint8Array(await (await canvas.convertToBlob({ type: 'image/jpeg', quality: 0.9 })).arrayBuffer());
+      let s = '';
+      for (let j = 0; j < bytes.length; j += 0x8000) s += String.fromCharCode(...bytes.subarray(j, j + 0x8000));
+      return btoa(s);
+    }, i % 4);
+    files.push({ name: `photo${i}.jpg`, mimeType: 'image/jpeg', buffer: Buffer.from(base64, 'base64') });
+  }
+  await context.close();
+  rmSync(profile, { recursive: true, force: true });
+  return files;
+}
+
+async function benchPhotos(n) {
+  const files = await bigPhotos(n);
+  const profile = mkdtempSync(join(tmpdir(), 'tack-bench-'));
+  const context = await chromium.launchPersistentContext(profile, { executablePath: '/usr/bin/chromium', headless: true, args: FLAGS });
+  const page = await context.newPage();
+  page.setDefaultTimeout(600_000);
+  await page.goto(`http://127.0.0.1:${port}/www/?backend=cpu`);
+  await page.waitForSelector('body[data-ready="true"]', { timeout: 120_000 });
+  const t0 = performance.now();
+  await page.setInputFiles('#files', files);
+  await page.waitForFunction((k) => window.tackState.images.length === k && window.tackState.busy === 0, n);
+  const added = performance.now() - t0;
+  const canvas = page.locator('[data-testid="image-card"] canvas').first();
+  const t1 = performance.now();
+  await canvas.click({ position: { x: 100, y: 100 } });
+  await page.waitForFunction((k) => window.tackState.keypoints[0]?.detections.length === k && window.tackState.busy === 0, n);
+  const detected = performance.now() - t1;
+  const procs = chromiumProcesses(profile);
+  const renderer = Math.max(...procs.filter((p) => p.cmd.includes('--type=renderer')).map((p) => p.peakKb));
+  const total = procs.reduce((sum, p) => sum + p.peakKb, 0);
+  const sizeMb = files.reduce((sum, f) => sum + f.buffer.length, 0) / 1e6;
+  console.log(`${n} photo(s) of 4000×3000 (${sizeMb.toFixed(1)} MB of JPEG): added and decoded in ${(added / 1000).toFixed(1)} s; `
+    + `one click to ${n} detections in ${(detected / 1000).toFixed(1)} s (${(detected / n / 1000).toFixed(2)} s per photo); `
+    + `peak memory: renderer ${(renderer / 1024).toFixed(0)} MB, all Chromium processes ${(total / 1024).toFixed(0)} MB (sum of each one's peak)`);
+  await context.close();
+  rmSync(profile, { recursive: true, force: true });
+}
+
 try {
-  for (const [name, query, extra] of [
+  if (photos) await benchPhotos(photos);
+  for (const [name, query, extra] of photos ? [] : [
     ['cpu', '?backend=cpu', []],
     ['webgpu (software adapter)', '?backend=webgpu', ['--enable-unsafe-webgpu']],
     ['auto (WebGPU flag on)', '?backend=auto', ['--enable-unsafe-webgpu']],

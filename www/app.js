@@ -11,7 +11,7 @@ const DETECTION = '#ff4040';
 const OVERLAY_ALPHA = 0.6;
 
 const state = {
-  images: [], // {name, data: ImageData, camera: index into cameras or -1}
+  images: [], // {name, data: ImageData, id: the worker's copy, camera: index into cameras or -1}
   cameras: null, // parseCameras result
   keypoints: [], // {colour, annotations: [{image, x, y}], embedding, detections: [], triangulation}
   active: -1,
@@ -41,11 +41,26 @@ worker.onmessage = ({ data }) => {
 worker.onerror = (e) => showError(`the model worker failed: ${e.message ?? e}`);
 
 function call(type, args = {}, transfer = []) {
+  if ('id' in args || 'type' in args) throw new Error(`${type}: "id" and "type" name the message itself`);
   const id = nextId++;
   return new Promise((resolve, reject) => {
     pending.set(id, { resolve, reject });
     worker.postMessage({ id, type, ...args }, transfer);
   });
+}
+
+// The worker keeps a copy of each image's pixels, sent once when the image arrives; embedding
+// and detection name the image by id, so a 12-megapixel photo crosses to the worker once, not
+// on every click.
+let nextImageId = 1;
+
+/** Gives the worker `images`' pixels and their ids, forgetting every image not in `keep`. */
+async function shareImages(images, keep = []) {
+  await call('keepImages', { ids: keep.map((img) => img.id) });
+  for (const img of images) {
+    img.id = nextImageId++;
+    await call('addImage', { imageId: img.id, image: img.data });
+  }
 }
 
 // ---- status and errors ----------------------------------------------------------------------
@@ -125,6 +140,7 @@ async function decodeImage(blob, name) {
 
 function resetAll() {
   state.images = [];
+  shareImages([]).catch((e) => showError(e.message));
   state.cameras = null;
   state.keypoints = [];
   state.active = -1;
@@ -144,6 +160,7 @@ async function addImages(files) {
   }
   if (!added.length) return;
   if (state.scene) resetAll();
+  await shareImages(added, state.images);
   state.images.push(...added);
   await useCameras(state.cameras);
   render();
@@ -161,6 +178,7 @@ async function loadSample(scene) {
     const text = await (await fetch(`samples/${scene.cameras}`)).text();
     const cameras = await call('parseCameras', { text, format: 'tack' });
     resetAll();
+    await shareImages(images);
     state.scene = scene.name;
     state.images = images;
     await useCameras(cameras);
@@ -242,14 +260,14 @@ async function annotate(imageIndex, x, y) {
 async function refresh(k) {
   if (!state.ready || !k.annotations.length) return;
   await guarded('detection', async () => {
-    const annotations = k.annotations.map((a) => ({ image: state.images[a.image].data, x: a.x, y: a.y }));
+    const annotations = k.annotations.map((a) => ({ imageId: state.images[a.image].id, x: a.x, y: a.y }));
     const { embedding, ms } = await call('embed', { annotations });
     k.embedding = embedding;
     state.timings.embedMs = ms;
     state.timings.detectMs = [];
     k.detections = [];
     for (const img of state.images) {
-      const { detection, ms: dms } = await call('detect', { embedding, image: img.data });
+      const { detection, ms: dms } = await call('detect', { embedding, imageId: img.id });
       k.detections.push(detection);
       state.timings.detectMs.push(dms);
       render();

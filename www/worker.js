@@ -4,6 +4,14 @@
 import { Tack, matchCameras, parseCameras, triangulate } from '../js/index.js';
 
 let model = null;
+// The page's images by id, each sent once (app.js shareImages).
+const images = new Map();
+
+function image(id) {
+  const found = images.get(id);
+  if (!found) throw new Error(`image ${id} was not given to the worker`);
+  return found;
+}
 
 const handlers = {
   async load({ backend, weights }) {
@@ -16,14 +24,24 @@ const handlers = {
     });
     return { backend: model.backend, gpu: model.gpu, info: model.info() };
   },
+  addImage({ imageId, image }) {
+    images.set(imageId, image);
+    return null;
+  },
+  keepImages({ ids }) {
+    const keep = new Set(ids);
+    for (const id of [...images.keys()]) if (!keep.has(id)) images.delete(id);
+    return null;
+  },
   async embed({ annotations }) {
     const t0 = performance.now();
-    const embedding = await needModel().embed(annotations);
+    const embedding = await needModel().embed(
+      annotations.map(({ imageId, x, y }) => ({ image: image(imageId), x, y })));
     return { embedding, ms: performance.now() - t0 };
   },
-  async detect({ embedding, image }) {
+  async detect({ embedding, imageId }) {
     const t0 = performance.now();
-    const detection = await needModel().detect(embedding, image);
+    const detection = await needModel().detect(embedding, image(imageId));
     return { detection, ms: performance.now() - t0 };
   },
   async triangulate({ detections, cameras }) {

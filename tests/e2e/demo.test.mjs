@@ -64,6 +64,18 @@ for (const mode of [
       // detection take tens of seconds there.
       page.setDefaultTimeout(240_000);
       page.on('pageerror', (e) => errors.push(e.message));
+      // Records the type of every message to the worker that carries pixels (an ImageData
+      // anywhere in it), to check that each image crosses once.
+      await page.addInitScript(() => {
+        window.pixelMessages = [];
+        const hasPixels = (v, depth) => v instanceof ImageData
+          || (depth < 4 && v !== null && typeof v === 'object' && Object.values(v).some((w) => hasPixels(w, depth + 1)));
+        const post = Worker.prototype.postMessage;
+        Worker.prototype.postMessage = function (message, transfer) {
+          if (hasPixels(message, 0)) window.pixelMessages.push(message.type);
+          return post.call(this, message, transfer);
+        };
+      });
       await page.goto(url + mode.query);
       await page.waitForSelector('body[data-ready="true"]');
     });
@@ -138,6 +150,17 @@ for (const mode of [
       console.log(`# ${mode.name}: detection errors ${px.map((e) => e.toFixed(1)).join(', ')} px; 3D error ${cm.toFixed(1)} cm`);
       for (const e of px) assert.ok(e < 8, `detection ${e.toFixed(1)} px from the truth`);
       assert.ok(cm < 2, `3D point ${cm.toFixed(1)} cm from the truth`);
+    });
+
+    test("each image's pixels cross to the worker once, however often it is detected in", async () => {
+      assert.deepEqual(await page.evaluate(() => window.pixelMessages), ['addImage', 'addImage', 'addImage', 'addImage']);
+      // A second annotation of the same keypoint embeds again and detects in all four views.
+      const truth = JSON.parse(readFileSync(join(samples, 'scene0/truth.json'), 'utf8'));
+      await clickImage(1, ...truth.pixels[1]);
+      await page.waitForFunction(() => window.tackState.keypoints[0].annotations.length === 2);
+      await idle();
+      assert.equal(await page.evaluate(() => window.tackState.keypoints[0].detections.length), 4);
+      assert.equal(await page.evaluate(() => window.pixelMessages.length), 4);
     });
 
     test('uploaded images with a calibration file are detected and triangulated', async () => {
