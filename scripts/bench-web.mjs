@@ -38,7 +38,8 @@ function chromiumProcesses(profile) {
     try {
       const stat = readFileSync(`/proc/${pid}/stat`, 'utf8');
       const ppid = Number(stat.slice(stat.lastIndexOf(')') + 2).split(' ')[1]);
-      const cmd = readFileSync(`/proc/${pid}/cmdline`, 'utf8').split('\0');
+      // Chromium rewrites its command line into one space-separated string.
+      const cmd = readFileSync(`/proc/${pid}/cmdline`, 'utf8').replaceAll('\0', ' ');
       const status = readFileSync(`/proc/${pid}/status`, 'utf8');
       const kb = (key) => Number(status.match(new RegExp(`${key}:\\s+(\\d+)`))?.[1] ?? 0);
       return { pid: Number(pid), ppid, cmd, peakKb: kb('VmHWM'), rssKb: kb('VmRSS') };
@@ -46,7 +47,7 @@ function chromiumProcesses(profile) {
       return null; // gone meanwhile
     }
   }).filter(Boolean);
-  const mine = new Set(procs.filter((p) => p.cmd.some((a) => a.includes(profile))).map((p) => p.pid));
+  const mine = new Set(procs.filter((p) => p.cmd.includes(profile)).map((p) => p.pid));
   let grew = true;
   while (grew) {
     grew = false;
@@ -97,7 +98,7 @@ async function benchPhotos(n) {
   await page.waitForFunction((k) => window.tackState.keypoints[0]?.detections.length === k && window.tackState.busy === 0, n);
   const detected = performance.now() - t1;
   const procs = chromiumProcesses(profile);
-  const renderer = Math.max(...procs.filter((p) => p.cmd.includes('--type=renderer')).map((p) => p.peakKb));
+  const renderer = Math.max(...procs.filter((p) => p.cmd.includes('--type=renderer ')).map((p) => p.peakKb));
   const total = procs.reduce((sum, p) => sum + p.peakKb, 0);
   const sizeMb = files.reduce((sum, f) => sum + f.buffer.length, 0) / 1e6;
   console.log(`${n} photo(s) of 4000×3000 (${sizeMb.toFixed(1)} MB of JPEG): added and decoded in ${(added / 1000).toFixed(1)} s; `

@@ -11,7 +11,7 @@ const DETECTION = '#ff4040';
 const OVERLAY_ALPHA = 0.6;
 
 const state = {
-  images: [], // {name, data: ImageData, id: the worker's copy, camera: index into cameras or -1}
+  images: [], // {name, data: ImageData (its pixels moved to the worker), id: the worker's, picture: card-sized copy, camera: index into cameras or -1}
   cameras: null, // parseCameras result
   keypoints: [], // {colour, annotations: [{image, x, y}], embedding, detections: [], triangulation}
   active: -1,
@@ -49,17 +49,19 @@ function call(type, args = {}, transfer = []) {
   });
 }
 
-// The worker keeps a copy of each image's pixels, sent once when the image arrives; embedding
-// and detection name the image by id, so a 12-megapixel photo crosses to the worker once, not
-// on every click.
+// The worker holds each image's full-size pixels, handed over once when the image arrives (its
+// buffer moves, it is not copied); embedding and detection name the image by id. The page keeps
+// the image's size and a card-sized copy to draw, so a 12-megapixel photo is held once, in the
+// worker, not twice.
 let nextImageId = 1;
 
-/** Gives the worker `images`' pixels and their ids, forgetting every image not in `keep`. */
+/** Hands `images`' pixels to the worker under new ids, forgetting every image not in `keep`. */
 async function shareImages(images, keep = []) {
   await call('keepImages', { ids: keep.map((img) => img.id) });
   for (const img of images) {
     img.id = nextImageId++;
-    await call('addImage', { imageId: img.id, image: img.data });
+    cardPicture(img);
+    await call('addImage', { imageId: img.id, image: img.data }, [img.data.data.buffer]);
   }
 }
 
@@ -324,18 +326,34 @@ function overlayCanvas(detection, colour) {
   return c;
 }
 
+// Width of a card's drawing, whatever the image's size: markers stay crisp on small images, and
+// a 12-megapixel photo is drawn from a copy of this size instead of at full resolution.
+const CARD_WIDTH = 640;
+
+/** The image at the card's size, made once per image (the full-size pixels stay in `data`). */
+function cardPicture(img) {
+  if (!img.picture) {
+    const full = new OffscreenCanvas(img.data.width, img.data.height);
+    full.getContext('2d').putImageData(img.data, 0, 0);
+    const w = CARD_WIDTH, h = Math.max(1, Math.round((img.data.height * CARD_WIDTH) / img.data.width));
+    img.picture = new OffscreenCanvas(w, h);
+    const ctx = img.picture.getContext('2d');
+    ctx.imageSmoothingQuality = 'high';
+    ctx.drawImage(full, 0, 0, w, h);
+  }
+  return img.picture;
+}
+
 function drawCard(card, index) {
   const img = state.images[index];
   const canvas = card.querySelector('canvas');
-  // Draw at least 320 px wide so markers stay crisp on small images.
-  const scale = Math.max(1, 320 / img.data.width);
-  canvas.width = Math.round(img.data.width * scale);
-  canvas.height = Math.round(img.data.height * scale);
+  const picture = cardPicture(img);
+  const scale = picture.width / img.data.width;
+  canvas.width = picture.width;
+  canvas.height = picture.height;
   const ctx = canvas.getContext('2d');
   ctx.imageSmoothingEnabled = true;
-  const base = new OffscreenCanvas(img.data.width, img.data.height);
-  base.getContext('2d').putImageData(img.data, 0, 0);
-  ctx.drawImage(base, 0, 0, canvas.width, canvas.height);
+  ctx.drawImage(picture, 0, 0);
   const px = (v) => (v + 0.5) * scale;
   const lines = [];
   state.keypoints.forEach((k, ki) => {
