@@ -294,7 +294,20 @@ fn parse_gltf(file: &str, bytes: &[u8]) -> Result<Builder, String> {
 /// Checks that every primitive's POSITION names an existing accessor: gltf-json's validation
 /// indexes the accessors with it before checking it (a panic, found by fuzzing).
 fn positions_in_range(bytes: &[u8]) -> Result<(), String> {
-    let Ok(unchecked) = gltf::Gltf::from_slice_without_validation(bytes) else {
+    // gltf subtracts the header's size from a GLB's stated length before comparing them.
+    if let Some(stated) = bytes
+        .strip_prefix(b"glTF")
+        .and_then(|rest| rest.get(4..8))
+        .map(|l| u32::from_le_bytes([l[0], l[1], l[2], l[3]]))
+        && stated < 12
+    {
+        return Err(format!(
+            "GLB header states a length of {stated} bytes, less than the header's 12"
+        ));
+    }
+    let Ok(Ok(unchecked)) =
+        std::panic::catch_unwind(|| gltf::Gltf::from_slice_without_validation(bytes))
+    else {
         return Ok(()); // not even well-formed: the real import says why
     };
     let root = unchecked.document.as_json();
@@ -843,6 +856,14 @@ mod tests {
             ("junk.gltf", b"{not json".to_vec(), MeshFormat::Gltf, "not a readable"),
             // Found by fuzz/ (gltf target): gltf-json's validation indexed the accessors with
             // POSITION before checking it.
+            // Found by fuzz/ (gltf target, with overflow checks): a GLB stating a length shorter
+            // than its header.
+            (
+                "short.glb",
+                b"glTF\x02\x00\x00\x00\x05\x00\x00\x00".to_vec(),
+                MeshFormat::Gltf,
+                "states a length of 5 bytes",
+            ),
             (
                 "no-accessor.gltf",
                 br#"{"asset":{"version":"2.0"},"meshes":[{"primitives":[{"attributes":{"POSITION":0}}]}]}"#.to_vec(),
