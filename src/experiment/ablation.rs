@@ -44,16 +44,17 @@ impl Variant {
     }
 }
 
-/// The recipe every variant changes one thing of: the training study's protocol
-/// (`docs/training.md`): the shipped architecture (40×30, base 8, 3 stages), batch 16, Adam with
-/// the learning rate log-linear from 1e-3 to 1e-4 over a 20 000-step schedule that no budget
-/// here reaches, on `data` (upright black views by default). `seed` changes the initial
-/// parameters and the training tasks.
+/// The recipe every variant changes one thing of: the first stage of the shipped weights (the
+/// training study's `shared` run, `docs/training.md`): the shared-trunk network at 40×30, base 8,
+/// 3 stages, batch 16, Adam with the learning rate log-linear from 1e-3 to 1e-4 over a
+/// 20 000-step schedule that no budget here reaches, on `data` (upright black views by default).
+/// `seed` changes the initial parameters and the training tasks.
 pub fn recipe(data: &DataSource, seed: u64) -> TrainConfig {
     let model = TackConfig::small()
         .with_width(40)
         .with_height(30)
-        .with_stages(3);
+        .with_stages(3)
+        .with_trunk(Trunk::Shared);
     TrainConfig {
         data: data.clone(),
         batch_tasks: 16,
