@@ -285,10 +285,10 @@ fn parse_obj(
 /// through [`load_mesh`], which lets `gltf` resolve them on disk.
 fn parse_gltf(file: &str, bytes: &[u8]) -> Result<Builder, String> {
     positions_in_range(bytes)?;
-    let (document, buffers, images) = contained("the glTF reader (gltf)", || {
-        gltf::import_slice(bytes).map_err(|e| e.to_string())
-    })?;
-    gltf_builder(file, &document, &buffers, &images)
+    contained("the glTF reader (gltf)", || {
+        let (document, buffers, images) = gltf::import_slice(bytes).map_err(|e| e.to_string())?;
+        gltf_builder(file, &document, &buffers, &images)
+    })
 }
 
 /// Checks that every primitive's POSITION names an existing accessor: gltf-json's validation
@@ -318,13 +318,33 @@ fn positions_in_range(bytes: &[u8]) -> Result<(), String> {
                 .get(&gltf::json::validation::Checked::Valid(
                     gltf::json::mesh::Semantic::Positions,
                 ));
-            if let Some(index) = position
-                && index.value() >= root.accessors.len()
-            {
+            let Some(index) = position else { continue };
+            let Some(accessor) = root.accessors.get(index.value()) else {
                 return Err(format!(
                     "meshes[{m}].primitives[{p}]: POSITION is accessor {}, but there are {}",
                     index.value(),
                     root.accessors.len()
+                ));
+            };
+            // The spec's only POSITION type; gltf's reader asserts it (a panic, found by fuzzing).
+            use gltf::json::accessor::{ComponentType, GenericComponentType, Type};
+            use gltf::json::validation::Checked::Valid;
+            if !matches!(accessor.type_, Valid(Type::Vec3))
+                || !matches!(
+                    accessor.component_type,
+                    Valid(GenericComponentType(ComponentType::F32))
+                )
+            {
+                return Err(format!(
+                    "meshes[{m}].primitives[{p}]: POSITION (accessor {}) is not float VEC3",
+                    index.value()
+                ));
+            }
+            // gltf's reader subtracts one from the count (an overflow, found by fuzzing).
+            if accessor.count.0 == 0 {
+                return Err(format!(
+                    "meshes[{m}].primitives[{p}]: POSITION (accessor {}) has no vertices",
+                    index.value()
                 ));
             }
         }
@@ -575,17 +595,12 @@ pub fn load_mesh(path: &std::path::Path) -> Result<LoadedMesh, MeshLoadError> {
             message,
         };
         positions_in_range(&bytes).map_err(parse_error)?;
-        let (document, buffers, images) = contained("the glTF reader (gltf)", || {
-            gltf::import(&file).map_err(|e| e.to_string())
+        return contained("the glTF reader (gltf)", || {
+            let (document, buffers, images) = gltf::import(&file).map_err(|e| e.to_string())?;
+            gltf_builder(&shown, &document, &buffers, &images)
         })
-        .map_err(parse_error)?;
-        return gltf_builder(&shown, &document, &buffers, &images)
-            .map_err(|message| MeshLoadError::Parse {
-                file: shown.clone(),
-                format,
-                message,
-            })?
-            .finish(&shown);
+        .map_err(parse_error)?
+        .finish(&shown);
     }
     let resolve = move |name: &str| -> Option<Vec<u8>> {
         let direct = dir.join(name);
@@ -863,6 +878,20 @@ mod tests {
                 b"glTF\x02\x00\x00\x00\x05\x00\x00\x00".to_vec(),
                 MeshFormat::Gltf,
                 "states a length of 5 bytes",
+            ),
+            // Found by fuzz/ (gltf target, with debug assertions): gltf's reader asserts that
+            // POSITION is float VEC3.
+            (
+                "byte-positions.gltf",
+                br#"{"asset":{"version":"2.0"},"meshes":[{"primitives":[{"attributes":{"POSITION":0}}]}],"accessors":[{"componentType":5121,"count":3,"type":"VEC3"}]}"#.to_vec(),
+                MeshFormat::Gltf,
+                "POSITION (accessor 0) is not float VEC3",
+            ),
+            (
+                "no-vertices.gltf",
+                br#"{"asset":{"version":"2.0"},"meshes":[{"primitives":[{"attributes":{"POSITION":0}}]}],"accessors":[{"componentType":5126,"count":0,"type":"VEC3"}]}"#.to_vec(),
+                MeshFormat::Gltf,
+                "POSITION (accessor 0) has no vertices",
             ),
             (
                 "no-accessor.gltf",
