@@ -82,9 +82,9 @@ pub struct ResidualBlockConfig {
 /// constant size, the norm optional ([`Norm`]).
 #[derive(Module, Debug)]
 pub struct ResidualBlock {
-    conv1: Conv2d,
-    norm: Option<GroupNorm>,
-    conv2: Conv2d,
+    pub(super) conv1: Conv2d,
+    pub(super) norm: Option<GroupNorm>,
+    pub(super) conv2: Conv2d,
 }
 
 impl ResidualBlockConfig {

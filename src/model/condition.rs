@@ -32,14 +32,14 @@ pub struct ConditionConfig {
 /// FiLM (Perez et al. 2018): a per-channel scale and shift computed from the embedding.
 #[derive(Module, Debug)]
 pub struct Film {
-    gamma: Linear,
-    beta: Linear,
+    pub(super) gamma: Linear,
+    pub(super) beta: Linear,
 }
 
 /// Gate: a per-channel sigmoid gate computed from the embedding.
 #[derive(Module, Debug)]
 pub struct Gate {
-    gate: Linear,
+    pub(super) gate: Linear,
 }
 
 /// A per-block conditioning layer.

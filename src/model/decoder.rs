@@ -50,10 +50,10 @@ pub struct DecoderConfig {
 /// `conv → (norm) → condition → residual → ReLU`, the unit of both halves of the U-Net.
 #[derive(Module, Debug)]
 pub struct DecoderBlock {
-    conv: Conv2d,
-    norm: Option<GroupNorm>,
-    condition: Option<Condition>,
-    residual: ResidualBlock,
+    pub(super) conv: Conv2d,
+    pub(super) norm: Option<GroupNorm>,
+    pub(super) condition: Option<Condition>,
+    pub(super) residual: ResidualBlock,
 }
 
 /// Configuration of a [`DecoderBlock`].

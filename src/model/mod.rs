@@ -11,6 +11,7 @@ pub mod descriptor;
 pub mod encoder;
 pub mod shared;
 pub mod weights;
+pub mod widen;
 
 use burn::config::Config;
 use burn::module::Module;

@@ -48,14 +48,14 @@ pub struct SharedConfig {
 /// Trunk, pooling encoder and conditioned head.
 #[derive(Module, Debug)]
 pub struct Shared {
-    stem: DecoderBlock,
-    down: Vec<DecoderBlock>,
-    up: Vec<DecoderBlock>,
-    mlp_hidden: Linear,
-    mlp_out: Linear,
-    head: Vec<DecoderBlock>,
-    out: Conv2d,
-    concat: bool,
+    pub(super) stem: DecoderBlock,
+    pub(super) down: Vec<DecoderBlock>,
+    pub(super) up: Vec<DecoderBlock>,
+    pub(super) mlp_hidden: Linear,
+    pub(super) mlp_out: Linear,
+    pub(super) head: Vec<DecoderBlock>,
+    pub(super) out: Conv2d,
+    pub(super) concat: bool,
 }
 
 impl SharedConfig {

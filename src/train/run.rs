@@ -17,6 +17,7 @@ use crate::data::source::SourceError;
 use crate::data::task::{Task, TaskError, TaskSampler, TaskStream};
 use crate::io::atomic::write_atomically;
 use crate::model::weights::{self, WeightsMeta};
+use crate::model::widen::widen;
 use crate::model::{Tack, TackConfig};
 
 /// Batches the task generator keeps ready ahead of the optimiser.
@@ -325,19 +326,27 @@ fn initial_weights(
     let bytes = std::fs::read(path).map_err(|e| refuse(format!("cannot read: {e}")))?;
     let (model, config, _) =
         weights::from_bytes(&bytes, device).map_err(|e| refuse(e.to_string()))?;
-    if !same_layers(&config, expected) {
-        return Err(refuse(format!(
-            "the weights are for another architecture ({config:?}), the run's model is {expected:?}"
-        )));
+    if same_layers(&config, expected) {
+        return Ok(model);
     }
-    Ok(model)
+    widen(&model, &config, expected, device).map_err(|e| {
+        refuse(format!(
+            "the weights are for another architecture ({config:?}), the run's model is \
+             {expected:?}, and {e}"
+        ))
+    })
 }
 
-/// Whether two configs build the same layers. The input size is not one of them: every layer is
-/// a convolution or follows the encoder's global max pool, so weights learnt at one resolution
-/// can start a run at another (training at 40×30, then fine-tuning at 80×60).
+/// Whether two configs build the same layers. Neither the input size nor the stem's stride is
+/// one of them: every layer is a convolution or follows a global pool, so weights learnt at one
+/// resolution can start a run at another (training at 40×30, then fine-tuning at 80×60 with a
+/// stride-2 stem).
 fn same_layers(a: &TackConfig, b: &TackConfig) -> bool {
-    a.clone().with_width(b.width).with_height(b.height) == *b
+    a.clone()
+        .with_width(b.width)
+        .with_height(b.height)
+        .with_stem_stride(b.stem_stride)
+        == *b
 }
 
 /// Checkpoint, `latest.tack` and `curves.png`.
@@ -587,6 +596,45 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("cannot read"), "{err}");
+    }
+
+    #[test]
+    fn shared_trunk_weights_start_a_wider_run_computing_the_same_detections() {
+        let dir = tempfile::tempdir().unwrap();
+        let dev = Device::flex();
+        let shared = |base: usize| {
+            let mut config = tiny_config(2);
+            config.model = config
+                .model
+                .with_trunk(crate::model::Trunk::Shared)
+                .with_base_channels(base);
+            config
+        };
+        train(
+            dir.path(),
+            Start::New(Box::new(shared(4))),
+            &dev,
+            Until::END,
+            &mut |_, _| {},
+        )
+        .unwrap();
+        let earlier = dir.path().join("latest.tack");
+        let wide = initial_weights(&earlier, &shared(8).model, &dev).unwrap();
+        let (before, after) = (outputs(&load(dir.path())), outputs(&wide));
+        let max_diff = before
+            .iter()
+            .zip(&after)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        assert!(
+            max_diff < 1e-4,
+            "the widened net detects as before: {max_diff}"
+        );
+        let stride_two = shared(4).model.with_stem_stride(2);
+        assert!(
+            initial_weights(&earlier, &stride_two, &dev).is_ok(),
+            "a stride-2 stem has the same layers"
+        );
     }
 
     #[test]
