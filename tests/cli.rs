@@ -556,7 +556,7 @@ fn trained_experiments_run_end_to_end_and_resume() {
         ("conditioning", 3),
         ("losses", 3),
         ("embedding-size", 5),
-        ("baseline-don", 2),
+        ("baseline-don", 3),
     ] {
         let out = dir.path().join(name);
         let args = [

@@ -107,6 +107,10 @@ pub struct DataSource {
     /// Tasks drawn from each rendered set of views, each with its own keypoint (paper: 1).
     #[arg(long, default_value_t = DataSource::default().keypoints_per_render)]
     pub keypoints_per_render: usize,
+    /// Surface points per render matched across its views, for the Dense Object Nets
+    /// baseline's dense correspondences (0: none).
+    #[arg(long, default_value_t = DataSource::default().correspondences)]
+    pub correspondences: usize,
 }
 
 impl Default for DataSource {
@@ -129,6 +133,7 @@ impl Default for DataSource {
             orientation_sigma: task.orientation_sigma,
             max_roll_deg: task.max_roll_deg,
             keypoints_per_render: task.keypoints_per_render,
+            correspondences: task.correspondences,
         }
     }
 }
@@ -175,6 +180,7 @@ impl DataSource {
             camera_effects: self.camera_effects,
             size_fraction: (self.shoe_width.0, self.shoe_width.1),
             keypoints_per_render: self.keypoints_per_render,
+            correspondences: self.correspondences,
             max_distractors: self.distractors,
             off_surface_sigma: self.off_surface,
             conditioning_views: self.conditioning_views,
@@ -207,7 +213,7 @@ impl DataSource {
         };
         let kind = format!("{:?}", self.background).to_lowercase();
         let description = format!(
-            "{from}; background {}; {} lighting{}; shoe width {}; distractors ≤ {}; off-surface σ {}; orientation σ {}; roll ≤ {}°; {} keypoint(s) per render",
+            "{from}; background {}; {} lighting{}; shoe width {}; distractors ≤ {}; off-surface σ {}; orientation σ {}; roll ≤ {}°; {} keypoint(s) per render{}",
             match (&self.backgrounds, self.background) {
                 (Some(d), BackgroundKind::Mixed) =>
                     format!("mixed with photos from {}", d.display()),
@@ -227,6 +233,10 @@ impl DataSource {
             self.orientation_sigma,
             self.max_roll_deg,
             self.keypoints_per_render,
+            match self.correspondences {
+                0 => String::new(),
+                n => format!("; {n} correspondence points per render"),
+            },
         );
         Ok(Sampled {
             sampler: TaskSampler::new(config, meshes)?,

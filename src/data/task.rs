@@ -99,6 +99,11 @@ pub struct TaskConfig {
     /// keypoint `s mod k` of render `⌊s / k⌋`, so consecutive tasks share their images and each
     /// render feeds `k` tasks' gradients. 1 (the paper) renders every task anew.
     pub keypoints_per_render: usize,
+    /// Surface points per render besides the keypoints, each with its pixel in every view where
+    /// it is visible ([`View::correspondences`]): the dense matches the Dense Object Nets
+    /// baseline trains on. Drawn from a stream of their own, so a render's keypoints and views
+    /// are the same with or without them; 0 (the default) draws none.
+    pub correspondences: usize,
 }
 
 impl Default for TaskConfig {
@@ -120,6 +125,7 @@ impl Default for TaskConfig {
             lighting: Lighting::Simple,
             camera_effects: false,
             keypoints_per_render: 1,
+            correspondences: 0,
         }
     }
 }
@@ -175,6 +181,10 @@ pub struct View {
     pub camera: Camera,
     /// Where the shoe is: object to world (= camera) coordinates.
     pub world_from_object: Isometry3<f64>,
+    /// The pixel of each of the render's correspondence points ([`TaskConfig::correspondences`])
+    /// where it is in the image and unoccluded; the same points, in the same order, in every
+    /// view of the task.
+    pub correspondences: Vec<Option<Point2<f64>>>,
 }
 
 /// One task: a keypoint and the views that show it.
@@ -236,6 +246,9 @@ impl TaskSampler {
         }
         if !(1..=64).contains(&config.keypoints_per_render) {
             return Err(TaskError::Config("keypoints_per_render must lie in 1..=64"));
+        }
+        if config.correspondences > MAX_CORRESPONDENCES {
+            return Err(TaskError::Config("correspondences must lie in 0..=256"));
         }
         let shoes = meshes
             .into_iter()
@@ -337,9 +350,14 @@ impl TaskSampler {
             .collect();
         let q_task = random_quaternion(&mut rng);
         let points: Vec<Point3<f64>> = keypoints.iter().map(|(k, _)| *k).collect();
+        let mut correspondence_rng =
+            Xoshiro256PlusPlus::seed_from_u64(seed ^ CORRESPONDENCE_STREAM);
+        let correspondences: Vec<Point3<f64>> = (0..self.config.correspondences)
+            .map(|_| sample_surface(shoe, &mut correspondence_rng))
+            .collect();
         let count = self.config.conditioning_views + self.config.validation_views;
         let views = (0..count)
-            .map(|_| self.view(shoe, &points, &q_task, &mut rng))
+            .map(|_| self.view(shoe, &points, &correspondences, &q_task, &mut rng))
             .collect::<Result<Vec<_>, _>>()?;
         Ok(Render {
             mesh,
@@ -352,6 +370,7 @@ impl TaskSampler {
         &self,
         shoe: &Shoe,
         keypoints: &[Point3<f64>],
+        correspondences: &[Point3<f64>],
         q_task: &Quaternion<f64>,
         rng: &mut Xoshiro256PlusPlus,
     ) -> Result<RenderedView, TaskError> {
@@ -405,6 +424,17 @@ impl TaskSampler {
                 .zip(pixels)
                 .map(|(k, pixel)| (pixel, frame.is_visible(&camera, &(pose * k), 0.005)))
                 .collect();
+            let correspondences = correspondences
+                .iter()
+                .map(|c| {
+                    let world = pose * c;
+                    let p = shifted.project(&world)?;
+                    (!p.is_behind()
+                        && shifted.contains(&p.pixel)
+                        && frame.is_visible(&camera, &world, 0.005))
+                    .then_some(p.pixel)
+                })
+                .collect();
             let (mut image, objects) = shift(&frame.rgb, &frame.object, w, h, dx, dy);
             // The background goes behind the shifted objects, so the pad-and-crop border is
             // background too, not a black frame around a light picture.
@@ -424,6 +454,7 @@ impl TaskSampler {
                 points,
                 camera: shifted,
                 world_from_object: pose,
+                correspondences,
             });
         }
         Err(TaskError::NoView { tries: TRIES })
@@ -507,6 +538,8 @@ struct RenderedView {
     points: Vec<(Point2<f64>, bool)>,
     camera: Camera,
     world_from_object: Isometry3<f64>,
+    /// Where each correspondence point is seen, if it is.
+    correspondences: Vec<Option<Point2<f64>>>,
 }
 
 impl Render {
@@ -527,6 +560,7 @@ impl Render {
                     visible,
                     camera: v.camera.clone(),
                     world_from_object: v.world_from_object,
+                    correspondences: v.correspondences.clone(),
                 }
             })
             .collect();
@@ -579,6 +613,13 @@ impl TaskStream {
         self.receiver.recv().map_err(|_| TaskError::WorkerStopped)?
     }
 }
+
+/// Most correspondence points per render.
+const MAX_CORRESPONDENCES: usize = 256;
+
+/// Salt of the correspondence points' random stream (any constant: it only has to differ from
+/// the render seeds' own streams).
+const CORRESPONDENCE_STREAM: u64 = 0x9e37_79b9_7f4a_7c15;
 
 /// A standard normal sample (Box–Muller).
 fn normal(rng: &mut Xoshiro256PlusPlus) -> f64 {
@@ -1140,6 +1181,53 @@ mod tests {
             let non_black = t.views[0].image.iter().filter(|&&v| v > 0.0).count();
             assert!(non_black > 3 * 160 * 120 / 2, "{non_black}");
         }
+    }
+
+    #[test]
+    fn correspondences_are_visible_surface_points_and_change_nothing_else() {
+        let plain = sampler(TaskConfig::default());
+        let dense = sampler(TaskConfig {
+            correspondences: 32,
+            ..TaskConfig::default()
+        });
+        let (mut seen, mut on_shoe) = (0, 0);
+        for seed in 0..6 {
+            let (a, mut b) = (plain.sample(seed).unwrap(), dense.sample(seed).unwrap());
+            assert!(a.views.iter().all(|v| v.correspondences.is_empty()));
+            for v in &mut b.views {
+                assert_eq!(v.correspondences.len(), 32);
+                let (w, h) = (v.camera.width as usize, v.camera.height as usize);
+                for pixel in v.correspondences.iter().flatten() {
+                    assert!(v.camera.contains(pixel));
+                    seen += 1;
+                    // An unoccluded surface point lands on the shoe's mask (or on its outline,
+                    // within a pixel).
+                    let (x, y) = (pixel.x.floor() as i64, pixel.y.floor() as i64);
+                    let near_shoe = (-1..=1).any(|dy| {
+                        (-1..=1).any(|dx| {
+                            let (x, y) = (x + dx, y + dy);
+                            (0..w as i64).contains(&x)
+                                && (0..h as i64).contains(&y)
+                                && v.mask[y as usize * w + x as usize] > 0.5
+                        })
+                    });
+                    on_shoe += usize::from(near_shoe);
+                }
+                v.correspondences.clear();
+            }
+            assert_eq!(
+                a, b,
+                "seed {seed}: the same task besides its correspondences"
+            );
+        }
+        // About half the surface faces away from any one camera.
+        assert!(seen > 6 * 4 * 32 / 5, "{seen} points seen");
+        assert_eq!(on_shoe, seen);
+        let config = TaskConfig {
+            correspondences: 257,
+            ..TaskConfig::default()
+        };
+        assert!(TaskSampler::new(config, vec![Split::Train.shoe(0).1]).is_err());
     }
 
     #[test]

@@ -87,6 +87,10 @@ pub enum Ablation {
 /// RGB), one below TACK's K = 4.
 pub const DON_DESCRIPTOR_SIZE: usize = 3;
 
+/// Surface points per render the dense DON variant matches across views besides the keypoint
+/// (`--correspondences`): DON trains on many matches per image pair, drawn from depth.
+pub const DON_CORRESPONDENCES: usize = 16;
+
 impl Ablation {
     /// The experiment's name on the command line and in file names.
     pub fn name(self) -> &'static str {
@@ -124,6 +128,10 @@ impl Ablation {
             Ablation::BaselineDon => vec![
                 ("tack".to_string(), Change::Nothing),
                 ("don".to_string(), Change::Descriptors(DON_DESCRIPTOR_SIZE)),
+                (
+                    "don-dense".to_string(),
+                    Change::DenseDescriptors(DON_DESCRIPTOR_SIZE, DON_CORRESPONDENCES),
+                ),
             ],
         };
         changes
@@ -180,6 +188,8 @@ enum Change {
     EmbeddingSize(usize),
     /// The DON baseline with descriptors of this size.
     Descriptors(usize),
+    /// The same trained on this many correspondence points per render besides the keypoint.
+    DenseDescriptors(usize, usize),
 }
 
 impl Change {
@@ -189,6 +199,10 @@ impl Change {
             Change::Conditioning(kind) => config.model.conditioning = kind,
             Change::Loss(loss) => config.loss = loss,
             Change::EmbeddingSize(k) => config.model.embedding_size = k,
+            Change::DenseDescriptors(k, points) => {
+                config = Change::Descriptors(k).apply(config);
+                config.data.correspondences = points;
+            }
             Change::Descriptors(k) => {
                 config.model.trunk = Trunk::Descriptor;
                 config.model.embedding_size = k;
@@ -527,7 +541,15 @@ mod tests {
             .collect();
         assert_eq!(sizes, [1, 2, 4, 8, 16]);
         let don = Ablation::BaselineDon.variants(&data, 2);
-        assert_eq!(don.len(), 4);
+        assert_eq!(don.len(), 6);
+        assert_eq!(don[5].run_name(), "don-dense-s1");
+        assert_eq!(don[5].config.data.correspondences, DON_CORRESPONDENCES);
+        let mut sparse = don[5].config.clone();
+        sparse.data.correspondences = 0;
+        assert_eq!(
+            sparse, don[3].config,
+            "dense DON differs from DON in its matches only"
+        );
         assert_eq!(don[0].config, recipe(&data, 0), "TACK is the recipe itself");
         assert_eq!(don[3].run_name(), "don-s1");
         assert_eq!(don[3].config.model.trunk, Trunk::Descriptor);

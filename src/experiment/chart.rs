@@ -45,8 +45,8 @@ pub struct Chart {
     pub paper: Vec<(f64, f64)>,
 }
 
-/// Line colours in order.
-const PALETTE: [RGBColor; 9] = [
+/// Line colours in order: twelve, so that the study's variants each get their own.
+const PALETTE: [RGBColor; 12] = [
     RGBColor(220, 50, 40),
     RGBColor(40, 90, 220),
     RGBColor(0, 140, 60),
@@ -56,6 +56,9 @@ const PALETTE: [RGBColor; 9] = [
     RGBColor(120, 80, 40),
     RGBColor(230, 90, 170),
     RGBColor(30, 30, 30),
+    RGBColor(150, 170, 0),
+    RGBColor(110, 160, 255),
+    RGBColor(160, 0, 60),
 ];
 
 impl Chart {

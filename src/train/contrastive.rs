@@ -11,6 +11,12 @@
 //!
 //! The loss is the mean over all such pairs of their match plus non-match terms. A point's
 //! descriptor is the descriptors' mean under its Gaussian target, as the network's embedding.
+//!
+//! With `--correspondences N` the tasks also carry N surface points each, seen across their
+//! views ([`crate::data::task::View::correspondences`]): DON's dense matches from depth, drawn
+//! here by the renderer. [`points_contrastive`] treats every point like the keypoint, so each
+//! task gives N + 1 matches per pair of views, and the other points' pixels are among each
+//! one's non-matches.
 
 use burn::tensor::{Tensor, TensorData};
 
@@ -96,17 +102,48 @@ pub fn pixelwise_contrastive(
     (((matches + non_matches) * pairs).sum() / count).reshape([1])
 }
 
+/// [`pixelwise_contrastive`] over several points per task, as one mean over every point's pairs.
+///
+/// # Shapes
+/// - `descriptors`: `[tasks·views, K, H, W]`, task-major
+/// - `targets`: `[tasks·views, P, H, W]`, a Gaussian target per point (zero where unseen)
+/// - `visible`: `[tasks, views, P]`, 1 where the point is seen
+/// - output: `[1]`
+pub fn points_contrastive(
+    descriptors: Tensor<4>,
+    targets: Tensor<4>,
+    visible: Tensor<3>,
+    margin: f32,
+) -> Tensor<1> {
+    let [rows, k, height, width] = descriptors.dims();
+    let [tasks, views, points] = visible.dims();
+    debug_assert_eq!(rows, tasks * views);
+    // Each (task, point) becomes a task of its own over the same views' descriptors.
+    let descriptors = descriptors
+        .reshape([tasks, 1, views, k, height, width])
+        .expand([tasks, points, views, k, height, width])
+        .reshape([tasks * points * views, k, height, width]);
+    let targets = targets
+        .reshape([tasks, views, points, height, width])
+        .swap_dims(1, 2)
+        .reshape([tasks * points * views, 1, height, width]);
+    let visible = visible.swap_dims(1, 2).reshape([tasks * points, views]);
+    pixelwise_contrastive(descriptors, targets, visible, margin)
+}
+
 /// The descriptor baseline's losses of a batch: the contrastive loss as `total`, and beside it
 /// the KL terms of detecting each task's point (its conditioning views' mean descriptor) in
 /// every view, measured without gradient.
 pub fn losses(net: &DescriptorNet, batch: &Batch) -> Losses {
     let descriptors = net.descriptors(centre(batch.images.clone()));
-    let total = pixelwise_contrastive(
-        descriptors.clone(),
-        batch.targets.clone(),
-        batch.visible.clone(),
-        MARGIN,
-    );
+    let mut targets = batch.targets.clone();
+    let [tasks, views] = batch.visible.dims();
+    let mut visible = batch.visible.clone().reshape([tasks, views, 1]);
+    if let Some(c) = &batch.correspondences {
+        targets = Tensor::cat(vec![targets, c.targets.clone()], 1);
+        visible = Tensor::cat(vec![visible, c.visible.clone()], 2);
+    }
+    let total = points_contrastive(descriptors.clone(), targets, visible, MARGIN);
     let views = batch.conditioning + batch.validation;
     let [rows, k, _, _] = descriptors.dims();
     let measured = descriptors.detach();
@@ -166,6 +203,44 @@ mod tests {
     fn descriptors_that_separate_the_point_cost_nothing() {
         let got = two_views([0.3, 1.0, -0.5], [0.3, 2.0, 0.9], [1.0, 1.0]);
         assert!(got.abs() < 1e-6, "{got}");
+    }
+
+    #[test]
+    fn several_points_average_their_pairs_as_one_point_each_would() {
+        // Two points on the same two 1×3 views: the keypoint at pixel 0 (as `two_views`) and a
+        // second point at pixel 2, seen in both views. The mean over both points' two pairs is
+        // the mean of each point's own loss, since each has two pairs.
+        let (a, b) = ([0.0, 0.3, -0.1], [0.2, 0.1, 1.0]);
+        let descriptors = || tensor([a, b].concat(), [2, 1, 1, 3]);
+        let first = vec![1., 0., 0.];
+        let second = vec![0., 0., 1.];
+        let single = |target: &Vec<f32>| {
+            scalar(pixelwise_contrastive(
+                descriptors(),
+                tensor([target.clone(), target.clone()].concat(), [2, 1, 1, 3]),
+                tensor(vec![1.0, 1.0], [1, 2]),
+                0.5,
+            ))
+        };
+        // Targets [views, points, 1, 3]: view a's two points, then view b's.
+        let both = [first.clone(), second.clone(), first.clone(), second.clone()].concat();
+        let got = scalar(points_contrastive(
+            descriptors(),
+            tensor(both.clone(), [2, 2, 1, 3]),
+            tensor(vec![1.0; 4], [1, 2, 2]),
+            0.5,
+        ));
+        let expected = (single(&first) + single(&second)) / 2.0;
+        assert!((got - expected).abs() < 1e-5, "{got} vs {expected}");
+        assert!((single(&first) - two_views(a, b, [1.0, 1.0])).abs() < 1e-6);
+        // A point unseen in one view adds no pair.
+        let hidden = scalar(points_contrastive(
+            descriptors(),
+            tensor(both, [2, 2, 1, 3]),
+            tensor(vec![1.0, 1.0, 1.0, 0.0], [1, 2, 2]),
+            0.5,
+        ));
+        assert!((hidden - single(&first)).abs() < 1e-5, "{hidden}");
     }
 
     #[test]

@@ -56,6 +56,18 @@ pub struct Batch {
     pub masks: Tensor<4>,
     /// `[tasks, views]`: 1 where the keypoint is unoccluded in the view, else 0.
     pub visible: Tensor<2>,
+    /// The tasks' correspondence points ([`crate::data::task::View::correspondences`]), if
+    /// they have any.
+    pub correspondences: Option<Correspondences>,
+}
+
+/// N surface points of each task seen across its views, as targets like the keypoint's.
+#[derive(Debug, Clone)]
+pub struct Correspondences {
+    /// `[tasks · views, N, H, W]` Gaussian targets, zero where a point is not seen.
+    pub targets: Tensor<4>,
+    /// `[tasks, views, N]`: 1 where the point is seen in the view, else 0.
+    pub visible: Tensor<3>,
 }
 
 impl Batch {
@@ -90,6 +102,11 @@ impl Batch {
         );
         let mut visible = Vec::with_capacity(n);
         let model_sigma = letterbox.length_to_model(sigma);
+        let points = tasks[0].views[0].correspondences.len();
+        let (mut point_targets, mut point_visible) = (
+            Vec::with_capacity(n * points * w * h),
+            Vec::with_capacity(n * points),
+        );
         for task in tasks {
             assert_eq!(task.views.len(), views, "tasks differ in view count");
             for v in &task.views {
@@ -107,8 +124,32 @@ impl Batch {
                     let p = letterbox.to_model(v.point);
                     targets.extend(gaussian_target(w, h, p.x as f32, p.y as f32, model_sigma));
                 }
+                assert_eq!(v.correspondences.len(), points, "tasks differ in points");
+                for pixel in &v.correspondences {
+                    point_visible.push(f32::from(u8::from(pixel.is_some())));
+                    match pixel {
+                        Some(pixel) => {
+                            let p = letterbox.to_model(*pixel);
+                            point_targets.extend(gaussian_target(
+                                w,
+                                h,
+                                p.x as f32,
+                                p.y as f32,
+                                model_sigma,
+                            ));
+                        }
+                        None => point_targets.extend(std::iter::repeat_n(0.0, w * h)),
+                    }
+                }
             }
         }
+        let correspondences = (points > 0).then(|| Correspondences {
+            targets: Tensor::from_data(TensorData::new(point_targets, [n, points, h, w]), device),
+            visible: Tensor::from_data(
+                TensorData::new(point_visible, [tasks.len(), views, points]),
+                device,
+            ),
+        });
         Self {
             tasks: tasks.len(),
             conditioning,
@@ -117,6 +158,7 @@ impl Batch {
             targets: Tensor::from_data(TensorData::new(targets, [n, 1, h, w]), device),
             masks: Tensor::from_data(TensorData::new(masks, [n, 1, h, w]), device),
             visible: Tensor::from_data(TensorData::new(visible, [tasks.len(), views]), device),
+            correspondences,
         }
     }
 }
@@ -218,6 +260,58 @@ mod tests {
         for (a, b) in got.iter().zip(expected) {
             assert!((a - b).abs() < 1e-6, "{got:?}");
         }
+    }
+
+    #[test]
+    fn correspondences_become_targets_where_they_are_seen() {
+        use crate::data::shoe::Split;
+        use crate::data::task::{TaskConfig, TaskSampler};
+        let dev = Device::flex();
+        let config = TaskConfig {
+            width: 32,
+            height: 24,
+            correspondences: 6,
+            ..TaskConfig::default()
+        };
+        let sampler = TaskSampler::new(config, vec![Split::Train.shoe(0).1]).unwrap();
+        let tasks = sampler.sample_many(0..2).unwrap();
+        let batch = Batch::from_tasks(&tasks, 3, (32, 24), 5.0, &dev);
+        let c = batch
+            .correspondences
+            .expect("the tasks have correspondences");
+        assert_eq!(c.targets.dims(), [8, 6, 24, 32]);
+        let visible = c.visible.into_data().try_to_vec::<f32>().unwrap();
+        let targets = c.targets.into_data().try_to_vec::<f32>().unwrap();
+        let views = tasks.iter().flat_map(|t| &t.views);
+        for (row, v) in views.enumerate() {
+            for (j, pixel) in v.correspondences.iter().enumerate() {
+                assert_eq!(visible[row * 6 + j], f32::from(u8::from(pixel.is_some())));
+                let map = &targets[(row * 6 + j) * 24 * 32..][..24 * 32];
+                match pixel {
+                    Some(p) => {
+                        let (x, y) = (p.x.floor() as usize, p.y.floor() as usize);
+                        assert!(map[y * 32 + x] > 0.9, "peak at the point");
+                    }
+                    None => assert!(map.iter().all(|&t| t == 0.0)),
+                }
+            }
+        }
+        assert!(visible.contains(&1.0) && visible.contains(&0.0));
+        let plain = TaskSampler::new(
+            TaskConfig {
+                width: 32,
+                height: 24,
+                ..TaskConfig::default()
+            },
+            vec![Split::Train.shoe(0).1],
+        )
+        .unwrap();
+        let tasks = plain.sample_many(0..2).unwrap();
+        assert!(
+            Batch::from_tasks(&tasks, 3, (32, 24), 5.0, &dev)
+                .correspondences
+                .is_none()
+        );
     }
 
     #[test]
@@ -422,6 +516,7 @@ mod gradient_tests {
                 targets: Tensor::from_data(TensorData::new(targets, [n, 1, h, w]), &dev),
                 masks: Tensor::zeros([n, 1, h, w], &dev),
                 visible: Tensor::ones([tasks, views], &dev),
+                correspondences: None,
             };
             (batch, points)
         };
