@@ -2,6 +2,7 @@
 //! more images, find it in others, and, given their calibration, triangulate it.
 
 use std::borrow::Cow;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -121,8 +122,30 @@ fn read_bytes(path: &Path) -> Result<Vec<u8>> {
     std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))
 }
 
-fn read_image(path: &Path) -> Result<PlanarRgb> {
-    PlanarRgb::decode(&read_bytes(path)?).with_context(|| format!("{}", path.display()))
+/// Every input image file's bytes, each read once: the header check, the decode for the
+/// network and the overlay's decode all read them here. Compressed, they are a small fraction
+/// of the decoded pixels, and a file that changes while tack runs cannot give a detection and
+/// an overlay of two different pictures.
+struct Files(BTreeMap<PathBuf, Vec<u8>>);
+
+impl Files {
+    fn read<'a>(paths: impl IntoIterator<Item = &'a PathBuf>) -> Result<Self> {
+        let mut files = BTreeMap::new();
+        for path in paths {
+            if !files.contains_key(path) {
+                files.insert(path.clone(), read_bytes(path)?);
+            }
+        }
+        Ok(Self(files))
+    }
+
+    fn bytes(&self, path: &Path) -> &[u8] {
+        &self.0[path]
+    }
+
+    fn decode(&self, path: &Path) -> Result<PlanarRgb> {
+        PlanarRgb::decode(self.bytes(path)).with_context(|| format!("{}", path.display()))
+    }
 }
 
 /// Runs `tack detect`.
@@ -131,11 +154,16 @@ pub fn run(args: &DetectArgs) -> Result<()> {
     // Everything that can be wrong with the input is found before the network runs: every
     // image's header is read here. The images themselves are decoded one at a time as they
     // are used, so a dozen 12-megapixel photos never sit in memory together.
+    let files = Files::read(
+        args.images
+            .iter()
+            .chain(args.annotations.iter().map(|a| &a.image)),
+    )?;
     let sizes: Vec<(usize, usize)> = args
         .images
         .iter()
         .chain(args.annotations.iter().map(|a| &a.image))
-        .map(|p| PlanarRgb::probe(&read_bytes(p)?).with_context(|| format!("{}", p.display())))
+        .map(|p| PlanarRgb::probe(files.bytes(p)).with_context(|| format!("{}", p.display())))
         .collect::<Result<_>>()?;
     let sizes = &sizes[..args.images.len()];
     let cameras = match &args.cameras {
@@ -163,7 +191,7 @@ pub fn run(args: &DetectArgs) -> Result<()> {
     let annotated: Vec<PlanarRgb> = args
         .annotations
         .iter()
-        .map(|a| read_image(&a.image))
+        .map(|a| files.decode(&a.image))
         .collect::<Result<_>>()?;
     let annotations: Vec<Annotation<'_>> = args
         .annotations
@@ -186,7 +214,7 @@ pub fn run(args: &DetectArgs) -> Result<()> {
         .images
         .iter()
         .map(|path| {
-            let image = read_image(path)?;
+            let image = files.decode(path)?;
             let mut found =
                 futures_lite::future::block_on(detector.detect_many(&embedding, &[&image]))?;
             Ok(found.remove(0))
@@ -214,7 +242,7 @@ pub fn run(args: &DetectArgs) -> Result<()> {
         None => None,
     };
     if let Some(dir) = &args.overlays {
-        write_overlays(dir, args, &detections, triangulation.as_ref())?;
+        write_overlays(dir, args, &files, &detections, triangulation.as_ref())?;
     }
     let out = Output {
         backend,
@@ -320,12 +348,13 @@ fn match_images(
 fn write_overlays(
     dir: &Path,
     args: &DetectArgs,
+    files: &Files,
     detections: &[Detection],
     triangulation: Option<&Triangulation<String>>,
 ) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
     for (i, detection) in detections.iter().enumerate() {
-        let image = read_image(&args.images[i])?;
+        let image = files.decode(&args.images[i])?;
         let (w, h) = (image.width() as u32, image.height() as u32);
         let mut img = picture(w, h, image.planar());
         let size = (detection.heatmap.width(), detection.heatmap.height());
