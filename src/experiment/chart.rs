@@ -82,8 +82,11 @@ impl Chart {
         let pad = ((x_max - x_min) * 0.04).max(0.5);
         let root = BitMapBackend::new(path, (900, 560)).into_drawing_area();
         root.fill(&WHITE).map_err(|e| err(&e))?;
-        let (top, body) = root.split_vertically(44);
-        for (line, text) in wrap(&self.note, 120).iter().enumerate() {
+        // The note (budget, data) in as many lines as it needs at 13 px, about 105 characters
+        // of 900 px each.
+        let note = wrap(&self.note, 105);
+        let (top, body) = root.split_vertically(10 + 17 * note.len() as u32);
+        for (line, text) in note.iter().enumerate() {
             top.draw(&Text::new(
                 text.clone(),
                 (14, 6 + 17 * line as i32),
@@ -170,23 +173,26 @@ impl Chart {
     }
 }
 
-/// `text` in at most two lines of about `width` characters, broken at spaces (the rest of a
-/// longer text goes on the second line).
+/// `text` in lines of at most `width` characters, broken at spaces (a word longer than a line
+/// gets a line of its own).
 fn wrap(text: &str, width: usize) -> Vec<String> {
-    if text.chars().count() <= width {
-        return vec![text.to_string()];
+    let mut lines = Vec::new();
+    let mut rest = text;
+    while rest.chars().count() > width {
+        let cut = rest
+            .char_indices()
+            .take_while(|(i, _)| rest[..*i].chars().count() <= width)
+            .filter(|(_, c)| *c == ' ')
+            .map(|(i, _)| i)
+            .last()
+            .unwrap_or(rest.len());
+        lines.push(rest[..cut].to_string());
+        rest = rest[cut..].trim_start();
     }
-    let cut = text
-        .char_indices()
-        .take_while(|(i, _)| text[..*i].chars().count() <= width)
-        .filter(|(_, c)| *c == ' ')
-        .map(|(i, _)| i)
-        .last()
-        .unwrap_or(text.len());
-    vec![
-        text[..cut].to_string(),
-        text[cut..].trim_start().to_string(),
-    ]
+    if !rest.is_empty() || lines.is_empty() {
+        lines.push(rest.to_string());
+    }
+    lines
 }
 
 /// Smallest and largest finite value, if any.
@@ -236,6 +242,10 @@ mod tests {
     fn long_notes_wrap_at_a_space() {
         assert_eq!(wrap("short", 10), vec!["short"]);
         assert_eq!(wrap("aaaa bbbb cccc", 10), vec!["aaaa bbbb", "cccc"]);
-        assert_eq!(wrap("abcdefghijklmno", 10), vec!["abcdefghijklmno", ""]);
+        assert_eq!(wrap("abcdefghijklmno", 10), vec!["abcdefghijklmno"]);
+        assert_eq!(
+            wrap("aaaa bbbb cccc dddd eeee", 10),
+            vec!["aaaa bbbb", "cccc dddd", "eeee"]
+        );
     }
 }

@@ -26,6 +26,25 @@ use crate::heatmap::weighted_mean;
 /// descriptor at the margin from `c` is e⁻¹⁰⁰ times less likely than an exact match.
 pub const TEMPERATURE: f32 = 0.0025;
 
+/// Power of the Gaussian target that weighs the descriptors a point is read from: the target
+/// to this power is a Gaussian of a quarter of its σ, so a point's descriptor is its own pixel's
+/// (shared with its nearest neighbours when it lies between them), as DON reads it, and the
+/// detection (the nearest pixel descriptor) compares like with like. Read as the plain target's
+/// mean over a 5×5 patch, the loss made those means agree across views while no single pixel
+/// had to match them: after 10 minutes of dense training every detection, even in the
+/// annotated views themselves, was at the floor (`docs/EXPERIMENTS.md`).
+pub const POINT_SHARPNESS: i32 = 16;
+
+/// A point's descriptor: the descriptors' mean under its target sharpened to
+/// [`POINT_SHARPNESS`].
+///
+/// # Shapes
+/// - `descriptors`: `[batch, K, H, W]`; `targets`: `[batch, 1, H, W]`, peak 1
+/// - output: `[batch, K]`
+pub fn point_descriptor(descriptors: Tensor<4>, targets: Tensor<4>) -> Tensor<2> {
+    weighted_mean(descriptors, targets.powi_scalar(POINT_SHARPNESS))
+}
+
 /// The contrastive loss's margin M (DON's 0.5): non-matching descriptors are pushed at least
 /// this far apart.
 pub const MARGIN: f32 = 0.5;
@@ -100,13 +119,13 @@ impl DescriptorNet {
         }
     }
 
-    /// Each annotation's descriptor: the descriptors' mean weighted by its target heatmap.
+    /// Each annotation's descriptor ([`point_descriptor`]).
     ///
     /// # Shapes
     /// - `descriptors`: `[batch, K, H, W]`; `targets`: `[batch, 1, H, W]`
     /// - output: `[batch, K]`
     pub fn encode_descriptors(&self, descriptors: Tensor<4>, targets: Tensor<4>) -> Tensor<2> {
-        weighted_mean(descriptors, targets)
+        point_descriptor(descriptors, targets)
     }
 
     /// Detects each embedded descriptor in its view: heatmap logits `−‖d(u) − c‖² / τ`, zero
@@ -176,6 +195,31 @@ mod tests {
             .try_to_vec::<f32>()
             .unwrap();
         assert!((xy[0] - 1.0).abs() < 1e-3 && xy[1].abs() < 1e-3, "{xy:?}");
+    }
+
+    #[test]
+    fn a_point_reads_its_own_pixels_descriptor_not_its_patchs_mean() {
+        // Descriptors alternating ±1 pixel by pixel, and the paper's σ at 40×30 (1.25 px):
+        // the plain target's mean is near 0, no pixel's value; the sharpened one is the centre
+        // pixel's, and halfway between two pixels it is their mean.
+        let (w, h) = (9, 9);
+        let values: Vec<f32> = (0..w * h)
+            .map(|i| if (i % w + i / w) % 2 == 0 { 1.0 } else { -1.0 })
+            .collect();
+        let d = Tensor::<4>::from_data(TensorData::new(values, [1, 1, h, w]), &Device::flex());
+        let read = |x: f32, sharp: bool| -> f32 {
+            let t = crate::heatmap::gaussian_target(w, h, x, 4.0, 1.25);
+            let t = Tensor::<4>::from_data(TensorData::new(t, [1, 1, h, w]), &Device::flex());
+            let c = if sharp {
+                point_descriptor(d.clone(), t)
+            } else {
+                weighted_mean(d.clone(), t)
+            };
+            c.into_scalar()
+        };
+        assert!(read(4.0, false).abs() < 0.5, "{}", read(4.0, false));
+        assert!((read(4.0, true) - 1.0).abs() < 0.05, "{}", read(4.0, true));
+        assert!(read(4.5, true).abs() < 0.05, "{}", read(4.5, true));
     }
 
     #[test]

@@ -10,7 +10,7 @@
 //!   such pixels still inside the margin (DON's hard-negative scaling).
 //!
 //! The loss is the mean over all such pairs of their match plus non-match terms. A point's
-//! descriptor is the descriptors' mean under its Gaussian target, as the network's embedding.
+//! descriptor is its pixel's ([`point_descriptor`]), as the network's embedding.
 //!
 //! With `--correspondences N` the tasks also carry N surface points each, seen across their
 //! views ([`crate::data::task::View::correspondences`]): DON's dense matches from depth, drawn
@@ -21,10 +21,9 @@
 use burn::tensor::{Tensor, TensorData};
 
 use super::loss::{Batch, Losses, kl_terms};
-use crate::heatmap::weighted_mean;
 use crate::model::DescriptorNet;
 use crate::model::centre;
-use crate::model::descriptor::MARGIN;
+use crate::model::descriptor::{MARGIN, point_descriptor};
 
 /// Target value at 2σ from the point, `exp(−2)`: pixels below it are non-matches.
 const NON_MATCH_TARGET: f32 = 0.135_335_28;
@@ -49,7 +48,7 @@ pub fn pixelwise_contrastive(
     let [tasks, views] = visible.dims();
     let pixels = height * width;
     let device = descriptors.device();
-    let anchors = weighted_mean(descriptors.clone(), targets.clone()).reshape([tasks, views, k]);
+    let anchors = point_descriptor(descriptors.clone(), targets.clone()).reshape([tasks, views, k]);
     let matches = (anchors.clone().reshape([tasks, views, 1, k])
         - anchors.clone().reshape([tasks, 1, views, k]))
     .powi_scalar(2)
