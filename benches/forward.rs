@@ -1,9 +1,10 @@
-//! Forward time of encoder and decoder, batch 1, flex CPU backend: the shipped network (small), the
-//! compact one and the paper's. `cargo bench --bench forward`.
+//! Forward time of encoder and decoder, batch 1, flex CPU backend: the small network, the compact
+//! one, the paper's, and TACK on the pretrained trunk at 320×240 (`objectron`: its decoder pass
+//! includes the trunk, as every detection does). `cargo bench --bench forward`.
 
 use burn::tensor::{Device, Distribution, Tensor};
 use criterion::{Criterion, criterion_group, criterion_main};
-use tack::model::TackConfig;
+use tack::model::{TackConfig, Trunk};
 
 fn forward(c: &mut Criterion) {
     let device = Device::flex();
@@ -13,6 +14,13 @@ fn forward(c: &mut Criterion) {
         ("small", TackConfig::small()),
         ("compact", TackConfig::compact()),
         ("paper", TackConfig::paper()),
+        (
+            "objectron",
+            TackConfig::new()
+                .with_trunk(Trunk::Objectron)
+                .with_width(320)
+                .with_height(240),
+        ),
     ] {
         let model = config.init(&device).expect("valid config");
         let (h, w) = (config.height, config.width);

@@ -113,6 +113,28 @@ impl PlanarRgb {
     pub fn planar(&self) -> &[f32] {
         &self.planar
     }
+
+    /// The pixels of `region` (which [`super::crop::shoe_region`] keeps inside the image; a
+    /// region reaching past the edge is cut at it).
+    pub fn crop(&self, region: &super::crop::Region) -> Self {
+        let x0 = region.x.min(self.width - 1);
+        let y0 = region.y.min(self.height - 1);
+        let w = region.width.clamp(1, self.width - x0);
+        let h = region.height.clamp(1, self.height - y0);
+        let plane = self.width * self.height;
+        let mut planar = Vec::with_capacity(3 * w * h);
+        for c in 0..3 {
+            for y in y0..y0 + h {
+                let row = c * plane + y * self.width;
+                planar.extend_from_slice(&self.planar[row + x0..row + x0 + w]);
+            }
+        }
+        Self {
+            width: w,
+            height: h,
+            planar,
+        }
+    }
 }
 
 /// A decoder of PNG, JPEG or WebP bytes whose size is checked, and the image's EXIF orientation

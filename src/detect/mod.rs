@@ -14,6 +14,7 @@
 //! native callers block on the future (flex finishes it at once).
 
 mod cameras;
+pub mod crop;
 mod image;
 mod letterbox;
 pub mod rotation;
@@ -116,6 +117,11 @@ pub struct Detection {
     pub heatmap: Heatmap,
     /// How the image reached the model.
     pub letterbox: Letterbox,
+    /// Whether the mirrored image gave it ([`Detector::with_mirror`]).
+    pub mirrored: bool,
+    /// The point that searching the image only as it is would have given (the same as
+    /// `point` without the mirror search): what the evaluation compares the search against.
+    pub unmirrored: Point2<f64>,
 }
 
 impl Detection {
@@ -205,6 +211,10 @@ pub struct Detector {
     backend: String,
     /// In-plane rotations tried ([`Detector::with_rotations`]); 1 is none.
     rotations: usize,
+    /// Whether each image is also searched mirrored ([`Detector::with_mirror`]).
+    mirror: bool,
+    /// Whether each image is cropped around the shoe first ([`Detector::with_crop`]).
+    crop: bool,
 }
 
 impl Detector {
@@ -229,6 +239,8 @@ impl Detector {
             device,
             backend: backend.into(),
             rotations: 1,
+            mirror: false,
+            crop: false,
         }
     }
 
@@ -240,6 +252,37 @@ impl Detector {
     pub fn with_rotations(mut self, n: usize) -> Self {
         self.rotations = n.max(1);
         self
+    }
+
+    /// Also searches each image mirrored left to right, keeping whichever of the two gives the
+    /// higher [`Detection::score`], mapped back to the image as it is. The far side of a shoe
+    /// seen from the other direction looks close to a mirror image of the near side, so a
+    /// network that matches what a part looks like finds the wrong end there; in the mirrored
+    /// image the part looks as it did when it was annotated. Twice the decoder's work.
+    pub fn with_mirror(mut self, mirror: bool) -> Self {
+        self.mirror = mirror;
+        self
+    }
+
+    /// Looks at each image twice: once whole, to find the shoe in the network's own
+    /// segmentation, then in a window around it at the model's aspect ([`crop`]), so a shoe
+    /// that fills a fifth of a photo fills most of the model's view. An annotation's window
+    /// also contains its click. Images where the segmentation finds no shoe, or where it
+    /// already fills most of the frame, are looked at whole. Detections and their heatmaps are
+    /// in the whole image's pixels either way.
+    pub fn with_crop(mut self, crop: bool) -> Self {
+        self.crop = crop;
+        self
+    }
+
+    /// Whether each image is cropped around the shoe first.
+    pub fn crop(&self) -> bool {
+        self.crop
+    }
+
+    /// Whether each image is also searched mirrored.
+    pub fn mirror(&self) -> bool {
+        self.mirror
     }
 
     /// The network's configuration.
@@ -269,6 +312,41 @@ impl Detector {
     /// The task embedding of one or more annotations of the same keypoint: the mean of their
     /// encodings (Eq. 1), `K` values.
     pub async fn embed(&self, annotations: &[Annotation<'_>]) -> Result<Vec<f32>, DetectError> {
+        let whole = self.embed_views(annotations).await?;
+        if !self.crop {
+            return Ok(whole);
+        }
+        let images: Vec<&PlanarRgb> = annotations.iter().map(|a| a.image).collect();
+        let clicks: Vec<_> = annotations
+            .iter()
+            .map(|a| Some(Point2::new(a.x, a.y)))
+            .collect();
+        let regions = self.shoe_regions(&whole, &images, &clicks).await?;
+        let crops: Vec<Option<PlanarRgb>> = regions
+            .iter()
+            .zip(&images)
+            .map(|(r, image)| r.map(|r| image.crop(&r)))
+            .collect();
+        let cropped: Vec<Annotation<'_>> = annotations
+            .iter()
+            .zip(regions.iter().zip(&crops))
+            .map(|(a, pair)| match pair {
+                (Some(region), Some(image)) => {
+                    let p = region.to_window(Point2::new(a.x, a.y));
+                    Annotation {
+                        image,
+                        x: p.x,
+                        y: p.y,
+                    }
+                }
+                _ => *a,
+            })
+            .collect();
+        self.embed_views(&cropped).await
+    }
+
+    /// [`Self::embed`] of the annotated images as they are.
+    async fn embed_views(&self, annotations: &[Annotation<'_>]) -> Result<Vec<f32>, DetectError> {
         if annotations.is_empty() {
             return Err(DetectError::NoAnnotations);
         }
@@ -317,12 +395,97 @@ impl Detector {
         Ok(found.remove(0))
     }
 
-    /// Finds the embedded keypoint in each of `images` (one decoder pass over all of them).
+    /// Finds the embedded keypoint in each of `images` (one decoder pass over all of them,
+    /// two with [`Self::with_crop`]).
     pub async fn detect_many(
         &self,
         embedding: &[f32],
         images: &[&PlanarRgb],
     ) -> Result<Vec<Detection>, DetectError> {
+        self.check_embedding(embedding)?;
+        if !self.crop || images.is_empty() {
+            return self.search(embedding, images).await;
+        }
+        let regions = self
+            .shoe_regions(embedding, images, &vec![None; images.len()])
+            .await?;
+        let crops: Vec<Option<PlanarRgb>> = regions
+            .iter()
+            .zip(images)
+            .map(|(r, image)| r.map(|r| image.crop(&r)))
+            .collect();
+        let views: Vec<&PlanarRgb> = crops
+            .iter()
+            .zip(images)
+            .map(|(c, image)| c.as_ref().unwrap_or(image))
+            .collect();
+        let found = self.search(embedding, &views).await?;
+        found
+            .into_iter()
+            .zip(regions.iter().zip(images))
+            .map(|(d, (region, image))| match region {
+                None => Ok(d),
+                Some(region) => {
+                    let whole = Letterbox::fit((image.width(), image.height()), self.input());
+                    let heatmap = crop::paste(&d.heatmap, *region, whole.scaled, whole.source)
+                        .map_err(|e| DetectError::Backend {
+                            backend: "model".into(),
+                            message: e.to_string(),
+                        })?;
+                    Ok(Detection {
+                        point: region.to_image(d.point),
+                        unmirrored: region.to_image(d.unmirrored),
+                        heatmap,
+                        letterbox: whole,
+                        ..d
+                    })
+                }
+            })
+            .collect()
+    }
+
+    /// The window around the shoe in each image ([`crop::shoe_region`]), from the
+    /// segmentation of one decoder pass over the images as they are; `include[i]` is a point
+    /// the window of image `i` must contain.
+    async fn shoe_regions(
+        &self,
+        embedding: &[f32],
+        images: &[&PlanarRgb],
+        include: &[Option<Point2<f64>>],
+    ) -> Result<Vec<Option<crop::Region>>, DetectError> {
+        let (w, h) = self.input();
+        let letterboxes: Vec<Letterbox> = images
+            .iter()
+            .map(|image| Letterbox::fit((image.width(), image.height()), (w, h)))
+            .collect();
+        let inputs: Vec<Tensor<4>> = images
+            .iter()
+            .zip(&letterboxes)
+            .map(|(image, lb)| self.tensor(lb.rgb(image.planar()), 3))
+            .collect();
+        let k = embedding.len();
+        let c = Tensor::from_data(TensorData::new(embedding.to_vec(), [1, k]), &self.device);
+        let logits = self
+            .read(self.model.decode(c, Tensor::cat(inputs, 0)).segmentation)
+            .await?;
+        let aspect = w as f64 / h as f64;
+        Ok(logits
+            .chunks_exact(w * h)
+            .zip(letterboxes.iter().zip(include))
+            .map(|(map, (lb, point))| {
+                let (cw, ch) = lb.scaled;
+                let (ox, oy) = lb.offset;
+                let shoe: Vec<bool> = (0..ch)
+                    .flat_map(|y| map[(oy + y) * w + ox..(oy + y) * w + ox + cw].iter())
+                    .map(|&logit| logit > 0.0)
+                    .collect();
+                crop::shoe_region(&shoe, (cw, ch), lb.source, *point, aspect)
+            })
+            .collect())
+    }
+
+    /// Refuses an embedding of the wrong size or with a value that is not finite.
+    fn check_embedding(&self, embedding: &[f32]) -> Result<(), DetectError> {
         let k = self.config.embedding_size;
         if embedding.len() != k {
             return Err(DetectError::EmbeddingSize {
@@ -333,18 +496,42 @@ impl Detector {
         if embedding.iter().any(|v| !v.is_finite()) {
             return Err(DetectError::EmbeddingNotFinite);
         }
+        Ok(())
+    }
+
+    /// [`Self::detect_many`] in the images as they are: each at every rotation (and mirrored),
+    /// the most confident answer kept.
+    async fn search(
+        &self,
+        embedding: &[f32],
+        images: &[&PlanarRgb],
+    ) -> Result<Vec<Detection>, DetectError> {
+        let k = self.config.embedding_size;
         if images.is_empty() {
             return Ok(Vec::new());
         }
         let (w, h) = self.input();
-        let angles = rotation::angles(self.rotations);
-        let mut inputs = Vec::with_capacity(images.len() * angles.len());
+        let mirrors: &[bool] = if self.mirror {
+            &[false, true]
+        } else {
+            &[false]
+        };
+        let searches: Vec<(f64, bool)> = rotation::angles(self.rotations)
+            .into_iter()
+            .flat_map(|angle| mirrors.iter().map(move |&m| (angle, m)))
+            .collect();
+        let mut inputs = Vec::with_capacity(images.len() * searches.len());
         let mut letterboxes = Vec::with_capacity(images.len());
         for image in images {
             let letterbox = Letterbox::fit((image.width(), image.height()), (w, h));
             let rgb = letterbox.rgb(image.planar());
-            for &angle in &angles {
-                inputs.push(self.tensor(rotation::rotate_planes(&rgb, w, h, angle, 0.0), 3));
+            let flipped = self.mirror.then(|| rotation::mirror_planes(&rgb, w));
+            for &(angle, mirrored) in &searches {
+                let seen = match (&flipped, mirrored) {
+                    (Some(flipped), true) => flipped,
+                    _ => &rgb,
+                };
+                inputs.push(self.tensor(rotation::rotate_planes(seen, w, h, angle, 0.0), 3));
             }
             letterboxes.push(letterbox);
         }
@@ -354,19 +541,35 @@ impl Detector {
             .await?;
         let sigma = target_sigma(&self.config);
         let mut found = Vec::with_capacity(images.len());
-        for (maps, letterbox) in logits.chunks_exact(w * h * angles.len()).zip(letterboxes) {
+        for (maps, letterbox) in logits.chunks_exact(w * h * searches.len()).zip(letterboxes) {
             let mut best: Option<Detection> = None;
-            for (map, &angle) in maps.chunks_exact(w * h).zip(&angles) {
+            let mut best_unmirrored: Option<Detection> = None;
+            for (map, &(angle, mirrored)) in maps.chunks_exact(w * h).zip(&searches) {
                 // Back into the image's frame; what the rotated input did not cover is as
                 // unlikely as the least likely pixel.
                 let low = map.iter().copied().fold(f32::INFINITY, f32::min);
-                let upright = rotation::rotate_plane(map, w, h, -angle, low);
-                let candidate = detection(&upright, letterbox, sigma)?;
+                let mut upright = rotation::rotate_plane(map, w, h, -angle, low);
+                if mirrored {
+                    upright = rotation::mirror_planes(&upright, w);
+                }
+                let mut candidate = detection(&upright, letterbox, sigma)?;
+                candidate.mirrored = mirrored;
+                if !mirrored
+                    && best_unmirrored
+                        .as_ref()
+                        .is_none_or(|b| candidate.score > b.score)
+                {
+                    best_unmirrored = Some(candidate.clone());
+                }
                 if best.as_ref().is_none_or(|b| candidate.score > b.score) {
                     best = Some(candidate);
                 }
             }
-            found.push(best.expect("at least one rotation"));
+            let mut best = best.expect("at least one rotation");
+            best.unmirrored = best_unmirrored
+                .expect("at least one unmirrored search")
+                .point;
+            found.push(best);
         }
         Ok(found)
     }
@@ -413,12 +616,14 @@ fn detection(logits: &[f32], letterbox: Letterbox, sigma: f32) -> Result<Detecti
         })
         .map(|(_, p)| f64::from(*p))
         .sum();
-    let in_model = Point2::new(x + ox as f64, y + oy as f64);
+    let point = letterbox.to_source(Point2::new(x + ox as f64, y + oy as f64));
     Ok(Detection {
-        point: letterbox.to_source(in_model),
+        point,
         score,
         heatmap,
         letterbox,
+        mirrored: false,
+        unmirrored: point,
     })
 }
 
@@ -512,6 +717,83 @@ mod tests {
             block(one.detect(&e1, &img)).unwrap().point,
             block(same.detect(&e1, &img)).unwrap().point
         );
+    }
+
+    #[test]
+    fn with_mirror_a_mirrored_image_gives_the_mirrored_answer() {
+        // The search covers the image and its mirror image, so searching the mirrored image
+        // covers the same two and must find the mirrored point, flagged the other way.
+        let dev = Device::flex();
+        dev.seed(11);
+        let config = tiny_config().with_mlp_hidden(32);
+        let model = config.init(&dev).unwrap();
+        let det = Detector::new(model, config, WeightsMeta::default(), dev, "flex");
+        let det = det.with_mirror(true);
+        let image = gradient(20, 15);
+        let flipped =
+            PlanarRgb::from_planar(20, 15, rotation::mirror_planes(image.planar(), 20)).unwrap();
+        let e = block(det.embed(&[Annotation {
+            image: &image,
+            x: 5.0,
+            y: 7.0,
+        }]))
+        .unwrap();
+        let d = block(det.detect(&e, &image)).unwrap();
+        let d_flipped = block(det.detect(&e, &flipped)).unwrap();
+        let expected = Point2::new(19.0 - d.point.x, d.point.y);
+        assert!(
+            (d_flipped.point - expected).norm() < 1e-3,
+            "{} vs {expected}",
+            d_flipped.point
+        );
+        assert!((d.score - d_flipped.score).abs() < 1e-5);
+        assert_ne!(d.mirrored, d_flipped.mirrored);
+        // Without the mirror, no detection is flagged.
+        let plain = Detector::new(
+            det.model.clone(),
+            det.config.clone(),
+            WeightsMeta::default(),
+            Device::flex(),
+            "flex",
+        );
+        let as_is = block(plain.detect(&e, &image)).unwrap();
+        assert!(!as_is.mirrored);
+        assert_eq!(as_is.unmirrored, as_is.point);
+        // The search remembers what the plain pipeline finds.
+        assert_eq!(d.unmirrored, as_is.point);
+    }
+
+    #[test]
+    fn with_crop_detections_are_in_the_whole_images_pixels() {
+        // Whatever window the untrained segmentation picks, a detection is a point of the whole
+        // image with a heatmap over all of it, of the size the plain pipeline gives.
+        let dev = Device::flex();
+        dev.seed(3);
+        let config = tiny_config().with_mlp_hidden(32);
+        let model = config.init(&dev).unwrap();
+        let plain = Detector::new(model, config, WeightsMeta::default(), dev, "flex");
+        let cropping = Detector::new(
+            plain.model.clone(),
+            plain.config.clone(),
+            WeightsMeta::default(),
+            Device::flex(),
+            "flex",
+        )
+        .with_crop(true);
+        let image = gradient(120, 90);
+        let click = Annotation {
+            image: &image,
+            x: 30.0,
+            y: 60.0,
+        };
+        for det in [&plain, &cropping] {
+            let e = block(det.embed(&[click])).unwrap();
+            let d = block(det.detect(&e, &image)).unwrap();
+            assert!((-0.5..=119.5).contains(&d.point.x) && (-0.5..=89.5).contains(&d.point.y));
+            let r = d.record();
+            assert_eq!((r.image_width, r.image_height), (120, 90));
+            assert_eq!((r.width, r.height), (20, 15));
+        }
     }
 
     #[test]

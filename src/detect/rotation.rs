@@ -62,6 +62,14 @@ pub fn rotate_planes(planar: &[f32], w: usize, h: usize, angle: f64, fill: f32) 
         .collect()
 }
 
+/// Every plane of a planar image (`[planes, h, w]`, or one `w × h` plane) mirrored left to right.
+pub fn mirror_planes(planar: &[f32], w: usize) -> Vec<f32> {
+    planar
+        .chunks_exact(w)
+        .flat_map(|row| row.iter().rev().copied())
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -93,6 +93,12 @@ pub struct Report {
     pub other_embedding: ErrorStats,
     /// Image size the errors are measured in.
     pub frame: (usize, usize),
+    /// Task adaptation, all novel views, as searching each view only as it is would have
+    /// found them: the same as `adapt` unless the detector searches mirrored views too.
+    pub adapt_unmirrored: ErrorStats,
+    /// Fraction of the novel views' detections that the mirrored search gave
+    /// ([`Detector::with_mirror`]; 0 without it).
+    pub mirror_wins: f64,
 }
 
 /// A task's views as the detector takes them.
@@ -164,6 +170,8 @@ pub fn evaluate(
     let (mut adapt, mut visible, mut occluded, mut autoenc) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     let mut other = Vec::new();
+    let mut mirrored = 0usize;
+    let mut unmirrored = Vec::new();
     let mut previous: Option<Vec<f32>> = None;
     // Render in parallel chunks while the model runs on one task at a time.
     const CHUNK: usize = 16;
@@ -181,6 +189,8 @@ pub fn evaluate(
                     autoenc.push(dist);
                 } else {
                     adapt.push(dist);
+                    mirrored += usize::from(d.mirrored);
+                    unmirrored.push((d.unmirrored - view.point).norm());
                     if view.visible {
                         visible.push(dist)
                     } else {
@@ -200,6 +210,7 @@ pub fn evaluate(
             done += 1;
         }
     }
+    let mirror_wins = mirrored as f64 / adapt.len().max(1) as f64;
     let adapt = ErrorStats::of(adapt);
     let autoenc = ErrorStats::of(autoenc);
     Ok(Report {
@@ -213,6 +224,8 @@ pub fn evaluate(
         autoenc,
         other_embedding: ErrorStats::of(other),
         frame: (sampler.config().width, sampler.config().height),
+        adapt_unmirrored: ErrorStats::of(unmirrored),
+        mirror_wins,
     })
 }
 

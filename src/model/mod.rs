@@ -9,19 +9,26 @@ pub mod condition;
 pub mod decoder;
 pub mod descriptor;
 pub mod encoder;
+pub mod feature_match;
+pub mod objectron;
+pub mod pretrained;
 pub mod shared;
 pub mod weights;
 pub mod widen;
 
 use burn::config::Config;
 use burn::module::Module;
-use burn::tensor::{Device, Tensor};
+use burn::tensor::{Device, Int, Tensor};
+
+use objectron::{ObjectronTrunk, TrunkFeatures};
 
 pub use blocks::Norm;
 pub use condition::Conditioning;
 pub use decoder::{Decoder, DecoderConfig, DecoderOutput};
 pub use descriptor::{DescriptorConfig, DescriptorNet};
 pub use encoder::{Encoder, EncoderConfig};
+pub use feature_match::FeatureMatch;
+pub use pretrained::{Pretrained, PretrainedConfig};
 pub use shared::{Shared, SharedConfig};
 
 /// Which image networks a model has.
@@ -37,6 +44,15 @@ pub enum Trunk {
     /// ([`descriptor`]); trained with the pixelwise contrastive loss, `embedding_size` is its
     /// descriptor size and `mlp_hidden` and `conditioning` are unused.
     Descriptor,
+    /// A pretrained trunk, the Objectron sneakers network up to stride 16, frozen, with TACK's
+    /// pooling encoder and a FiLM-conditioned pyramid decoder on its features
+    /// ([`pretrained`]); `base_channels` is the head's width, and `stages`, `max_channels` and
+    /// `stem_stride` are unused. Input sides must be multiples of 16.
+    Objectron,
+    /// No task network and no training: nearest-neighbour matching of the pretrained trunk's
+    /// stride-16 features ([`feature_match`]), the baseline of [`Trunk::Objectron`];
+    /// `embedding_size` must be the features' 112 channels.
+    ObjectronNearest,
 }
 
 /// Architecture of a TACK model. The defaults are the paper's network.
@@ -205,7 +221,31 @@ impl TackConfig {
             self.stem_stride,
             (1..=2).contains(&self.stem_stride),
             "1 or 2",
-        )
+        )?;
+        if self.trunk == Trunk::ObjectronNearest {
+            check(
+                "embedding_size",
+                self.embedding_size,
+                self.embedding_size == feature_match::DESCRIPTOR_SIZE,
+                "112, the trunk's stride-16 channels",
+            )?;
+        }
+        if matches!(self.trunk, Trunk::Objectron | Trunk::ObjectronNearest) {
+            let multiple = |n: usize| n.is_multiple_of(objectron::STRIDE);
+            check(
+                "width",
+                self.width,
+                multiple(self.width),
+                "a multiple of 16",
+            )?;
+            check(
+                "height",
+                self.height,
+                multiple(self.height),
+                "a multiple of 16",
+            )?;
+        }
+        Ok(())
     }
 
     /// Builds a randomly initialised model on `device`.
@@ -239,6 +279,8 @@ impl TackConfig {
                 ),
                 shared: None,
                 descriptor: None,
+                pretrained: None,
+                feature_match: None,
             },
             Trunk::Shared => Tack {
                 encoder: None,
@@ -257,6 +299,8 @@ impl TackConfig {
                     .init(device),
                 ),
                 descriptor: None,
+                pretrained: None,
+                feature_match: None,
             },
             Trunk::Descriptor => Tack {
                 encoder: None,
@@ -273,9 +317,72 @@ impl TackConfig {
                     .with_stem_stride(self.stem_stride)
                     .init(device),
                 ),
+                pretrained: None,
+                feature_match: None,
+            },
+            Trunk::Objectron => Tack {
+                encoder: None,
+                decoder: None,
+                shared: None,
+                descriptor: None,
+                pretrained: Some(
+                    self.pretrained_config()
+                        .init(ObjectronTrunk::new(device), device),
+                ),
+                feature_match: None,
+            },
+            Trunk::ObjectronNearest => Tack {
+                encoder: None,
+                decoder: None,
+                shared: None,
+                descriptor: None,
+                pretrained: None,
+                feature_match: Some(FeatureMatch::new(ObjectronTrunk::new(device))),
             },
         })
     }
+
+    /// The head of a [`Trunk::Objectron`] model.
+    fn pretrained_config(&self) -> PretrainedConfig {
+        PretrainedConfig::new(
+            self.base_channels,
+            self.embedding_size,
+            self.mlp_hidden,
+            self.conditioning,
+        )
+        .with_norm(self.norm)
+    }
+
+    /// A [`Trunk::Objectron`] or [`Trunk::ObjectronNearest`] model whose trunk holds the
+    /// pretrained weights of `scripts/import-trunk` (`trunk`: the safetensors bytes) and whose
+    /// head, if any, is initialised at random, as a training run starts.
+    pub fn init_pretrained(&self, trunk: &[u8], device: &Device) -> Result<Tack, PretrainedError> {
+        self.validate()?;
+        let mut model = self.init(device)?;
+        let trunk = ObjectronTrunk::from_safetensors(trunk, device)?;
+        match self.trunk {
+            Trunk::Objectron => {
+                model.pretrained = Some(self.pretrained_config().init(trunk, device));
+            }
+            Trunk::ObjectronNearest => model.feature_match = Some(FeatureMatch::new(trunk)),
+            other => return Err(PretrainedError::NotPretrained(other)),
+        }
+        Ok(model)
+    }
+}
+
+/// Why a model with a pretrained trunk cannot be built.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PretrainedError {
+    /// The config is of a model without a pretrained trunk.
+    #[error("a {0:?} model has no pretrained trunk")]
+    NotPretrained(Trunk),
+    /// The config cannot build a model.
+    #[error(transparent)]
+    Config(#[from] ModelError),
+    /// The trunk's weights cannot be read.
+    #[error(transparent)]
+    Weights(#[from] objectron::TrunkWeightsError),
 }
 
 /// The TACK model: the paper's encoder and decoder, a shared trunk, or the descriptor baseline
@@ -290,6 +397,10 @@ pub struct Tack {
     pub shared: Option<Shared>,
     /// Dense descriptors (the baseline).
     pub descriptor: Option<DescriptorNet>,
+    /// A pretrained trunk with TACK's encoder and decoder on it.
+    pub pretrained: Option<Pretrained>,
+    /// The pretrained trunk's features matched by nearest neighbour.
+    pub feature_match: Option<FeatureMatch>,
 }
 
 /// The networks of a [`Tack`], by architecture.
@@ -297,6 +408,8 @@ enum Parts<'a> {
     Separate(&'a Encoder, &'a Decoder),
     Shared(&'a Shared),
     Descriptor(&'a DescriptorNet),
+    Pretrained(&'a Pretrained),
+    FeatureMatch(&'a FeatureMatch),
 }
 
 /// Maps RGB in `[0, 1]` to `[−½, ½]`.
@@ -306,6 +419,12 @@ pub(crate) fn centre(images: Tensor<4>) -> Tensor<4> {
 
 impl Tack {
     fn parts(&self) -> Parts<'_> {
+        if let Some(net) = &self.pretrained {
+            return Parts::Pretrained(net);
+        }
+        if let Some(matcher) = &self.feature_match {
+            return Parts::FeatureMatch(matcher);
+        }
         match (&self.encoder, &self.decoder, &self.shared, &self.descriptor) {
             (_, _, Some(shared), _) => Parts::Shared(shared),
             (_, _, None, Some(descriptor)) => Parts::Descriptor(descriptor),
@@ -329,6 +448,8 @@ impl Tack {
             Parts::Descriptor(net) => {
                 net.encode_descriptors(net.descriptors(centre(images)), targets)
             }
+            Parts::Pretrained(net) => net.encode_features(&net.features(images), targets),
+            Parts::FeatureMatch(m) => m.encode_descriptors(m.descriptors(images), targets),
         }
     }
 
@@ -366,15 +487,19 @@ impl Tack {
 
     /// One training episode of `tasks` tasks: the task embeddings from each task's first
     /// `conditioning` views, and the detections in all its views with it (the conditioning
-    /// views for L_auto-enc, the rest for L_adapt). A shared trunk sees each image once.
+    /// views for L_auto-enc, the rest for L_adapt). A shared trunk sees each image once, and a
+    /// pretrained one each of `distinct`'s images once: tasks drawn from one render share its
+    /// views (`distinct` is the batch's distinct images and each row's index among them).
     ///
     /// # Shapes
     /// - `images`: `[tasks·V, 3, H, W]`, rows `t·V .. (t+1)·V` the V views of task `t`
+    /// - `distinct`: `[D, 3, H, W]` and `[tasks·V]`, with `distinct.0[rows[i]] == images[i]`
     /// - `targets`: `[tasks·V, 1, H, W]` (only the conditioning views' are read)
     /// - output: embeddings `[tasks, K]`, and heatmap and segmentation logits `[tasks·V, 1, H, W]`
     pub fn episode(
         &self,
         images: Tensor<4>,
+        distinct: Option<(Tensor<4>, Tensor<1, Int>)>,
         targets: Tensor<4>,
         tasks: usize,
         conditioning: usize,
@@ -420,6 +545,37 @@ impl Tack {
                 let out = net.decode_descriptors(per_view(embedding.clone()), descriptors);
                 (embedding, out)
             }
+            Parts::Pretrained(net) => {
+                // Frozen: the trunk's outputs are inputs to what learns.
+                let features = match distinct {
+                    Some((distinct, rows)) => {
+                        let f = net.features(distinct).detach();
+                        TrunkFeatures {
+                            stride4: f.stride4.select(0, rows.clone()),
+                            stride8: f.stride8.select(0, rows.clone()),
+                            stride16: f.stride16.select(0, rows),
+                        }
+                    }
+                    None => net.features(images).detach(),
+                };
+                let annotated = TrunkFeatures {
+                    stride4: first_views(features.stride4.clone()),
+                    stride8: first_views(features.stride8.clone()),
+                    stride16: first_views(features.stride16.clone()),
+                };
+                let embedding = mean_per_task(net.encode_features(&annotated, cond_targets), tasks);
+                let out = net.decode_features(per_view(embedding.clone()), &features, [h, w]);
+                (embedding, out)
+            }
+            Parts::FeatureMatch(m) => {
+                let descriptors = m.descriptors(images);
+                let embedding = mean_per_task(
+                    m.encode_descriptors(first_views(descriptors.clone()), cond_targets),
+                    tasks,
+                );
+                let out = m.decode_descriptors(per_view(embedding.clone()), descriptors, [h, w]);
+                (embedding, out)
+            }
         }
     }
 
@@ -445,6 +601,14 @@ impl Tack {
             }
             Parts::Descriptor(net) => {
                 net.decode_descriptors(embedding, net.descriptors(centre(images)))
+            }
+            Parts::Pretrained(net) => {
+                let [_, _, h, w] = images.dims();
+                net.decode_features(embedding, &net.features(images), [h, w])
+            }
+            Parts::FeatureMatch(m) => {
+                let [_, _, h, w] = images.dims();
+                m.decode_descriptors(embedding, m.descriptors(images), [h, w])
             }
         }
     }
@@ -522,7 +686,7 @@ pub(crate) mod tests {
             let images = Tensor::<4>::random([6, 3, 15, 20], Distribution::Uniform(0.0, 1.0), &dev);
             let targets =
                 Tensor::<4>::random([6, 1, 15, 20], Distribution::Uniform(0.0, 1.0), &dev);
-            let (embedding, out) = model.episode(images.clone(), targets.clone(), 2, 2);
+            let (embedding, out) = model.episode(images.clone(), None, targets.clone(), 2, 2);
             let rows = |x: Tensor<4>| {
                 Tensor::cat([0, 1, 3, 4].map(|r| x.clone().narrow(0, r, 1)).to_vec(), 0)
             };

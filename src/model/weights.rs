@@ -6,12 +6,16 @@
 //! The container's checksum catches truncation and damage before Burn sees the parameters; the
 //! config in the header builds the module the parameters must fit, so a file for another
 //! architecture fails with a shape message instead of loading garbage.
+//!
+//! A model with the pretrained trunk ([`Trunk::Objectron`], [`Trunk::ObjectronNearest`]) stores
+//! its parameters in f16: the trunk's values are f16 to begin with (`scripts/import-trunk`), and
+//! halving the head too keeps the page's download small. Every file loads into an f32 model.
 
-use burn::module::Module;
-use burn::tensor::{Bytes, Device};
+use burn::module::{Module, ModuleMapper, Param};
+use burn::tensor::{Bytes, DType, Device, Tensor};
 use serde::{Deserialize, Serialize};
 
-use super::{ModelError, Tack, TackConfig};
+use super::{ModelError, Tack, TackConfig, Trunk};
 use crate::io::container::{ContainerError, Format};
 
 /// Identity of `.tack` weights files.
@@ -72,8 +76,12 @@ pub fn to_bytes(
         meta: meta.clone(),
     })
     .map_err(|e| WeightsError::Header(e.to_string()))?;
+    let model = if matches!(config.trunk, Trunk::Objectron | Trunk::ObjectronNearest) {
+        model.clone().map(&mut Cast(DType::F16))
+    } else {
+        model.clone()
+    };
     let params = model
-        .clone()
         .into_record()
         .into_bytes()
         .map_err(|e| WeightsError::Params(e.to_string()))?;
@@ -94,11 +102,22 @@ pub fn from_bytes(
     let (header, params) = split(bytes)?;
     let model = header.config.init(device)?;
     let record = burn::store::ModuleRecord::from_bytes(Bytes::from_bytes_vec(params.to_vec()))
-        .map_err(|e| WeightsError::Params(e.to_string()))?;
+        .map_err(|e| WeightsError::Params(e.to_string()))?
+        .cast_to_module_dtype();
     let model = model
         .try_load_record(record)
         .map_err(|e| WeightsError::Params(e.to_string()))?;
     Ok((model, header.config, header.meta))
+}
+
+/// Casts every float parameter to one dtype.
+struct Cast(DType);
+
+impl ModuleMapper for Cast {
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let dtype = self.0;
+        param.map(|t| t.cast(dtype))
+    }
 }
 
 fn split(bytes: &[u8]) -> Result<(Header, &[u8]), WeightsError> {
@@ -142,6 +161,42 @@ mod tests {
             let q = loaded.decode(a, images).heatmap.into_data();
             assert_eq!(p, q);
         }
+    }
+
+    #[test]
+    fn pretrained_trunk_models_are_stored_in_half_precision() {
+        // The trunk's values are f16 already and come back exactly; the f16 head changes the
+        // outputs by f16's rounding only; the file is about half the f32 parameters' size.
+        let dev = Device::flex();
+        let config = TackConfig::new()
+            .with_trunk(crate::model::Trunk::Objectron)
+            .with_width(32)
+            .with_height(32)
+            .with_base_channels(8)
+            .with_mlp_hidden(16);
+        let model = config
+            .init_pretrained(crate::model::objectron::PRETRAINED, &dev)
+            .unwrap();
+        let bytes = to_bytes(&model, &config, &WeightsMeta::default()).unwrap();
+        let f32_bytes = 4 * model.num_params();
+        assert!(
+            bytes.len() < f32_bytes * 6 / 10,
+            "{} of {f32_bytes}",
+            bytes.len()
+        );
+        let (loaded, _, _) = from_bytes(&bytes, &dev).unwrap();
+        let images = Tensor::<4>::random([1, 3, 32, 32], Distribution::Uniform(0.0, 1.0), &dev);
+        let trunk = |m: &Tack| {
+            let net = m.pretrained.as_ref().unwrap();
+            net.features(images.clone()).stride16.into_data()
+        };
+        assert_eq!(trunk(&loaded), trunk(&model));
+        let targets = Tensor::<4>::random([1, 1, 32, 32], Distribution::Uniform(0.0, 1.0), &dev);
+        let a = model.encode(images.clone(), targets.clone());
+        let b = loaded.encode(images, targets);
+        let scale: f32 = a.clone().abs().max().into_scalar();
+        let gap: f32 = (a - b).abs().max().into_scalar();
+        assert!(gap <= 1e-2 * scale.max(1.0), "{gap} against {scale}");
     }
 
     #[test]

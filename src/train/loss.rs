@@ -10,7 +10,7 @@
 //! Each term is averaged over the tasks of a batch.
 
 use burn::tensor::activation::relu;
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Device, Int, Tensor, TensorData};
 
 use crate::data::task::Task;
 use crate::detect::Letterbox;
@@ -50,6 +50,10 @@ pub struct Batch {
     pub validation: usize,
     /// `[tasks · views, 3, H, W]`, task-major, each task's conditioning views first.
     pub images: Tensor<4>,
+    /// The distinct images when tasks share a render's views (`--keypoints-per-render`):
+    /// `[renders · views, 3, H, W]` and, for each row of `images`, its row here. A frozen
+    /// pretrained trunk then sees each image once ([`Tack::episode`]).
+    pub distinct: Option<(Tensor<4>, Tensor<1, Int>)>,
     /// `[tasks · views, 1, H, W]` Gaussian targets.
     pub targets: Tensor<4>,
     /// `[tasks · views, 1, H, W]` shoe masks.
@@ -101,15 +105,25 @@ impl Batch {
             Vec::with_capacity(n * w * h),
         );
         let mut visible = Vec::with_capacity(n);
+        // A view of task t is the previous task's same view when both come from one render.
+        let mut rows: Vec<i64> = Vec::with_capacity(n);
+        let mut distinct = 0i64;
         let model_sigma = letterbox.length_to_model(sigma);
         let points = tasks[0].views[0].correspondences.len();
         let (mut point_targets, mut point_visible) = (
             Vec::with_capacity(n * points * w * h),
             Vec::with_capacity(n * points),
         );
-        for task in tasks {
+        for (t, task) in tasks.iter().enumerate() {
             assert_eq!(task.views.len(), views, "tasks differ in view count");
-            for v in &task.views {
+            for (j, v) in task.views.iter().enumerate() {
+                let shared = t > 0 && tasks[t - 1].views[j].image == v.image;
+                rows.push(if shared {
+                    rows[rows.len() - views]
+                } else {
+                    distinct += 1;
+                    distinct - 1
+                });
                 assert_eq!(
                     (v.camera.width as usize, v.camera.height as usize),
                     source,
@@ -150,11 +164,25 @@ impl Batch {
                 device,
             ),
         });
+        let images = Tensor::from_data(TensorData::new(images, [n, 3, h, w]), device);
+        let distinct = (distinct < n as i64).then(|| {
+            // The first row showing each distinct image, in order.
+            let mut firsts = vec![0i64; distinct as usize];
+            for (row, &d) in rows.iter().enumerate().rev() {
+                firsts[d as usize] = row as i64;
+            }
+            let firsts = TensorData::new(firsts, [distinct as usize]);
+            (
+                images.clone().select(0, Tensor::from_data(firsts, device)),
+                Tensor::from_data(TensorData::new(rows, [n]), device),
+            )
+        });
         Self {
             tasks: tasks.len(),
             conditioning,
             validation: views - conditioning,
-            images: Tensor::from_data(TensorData::new(images, [n, 3, h, w]), device),
+            images,
+            distinct,
             targets: Tensor::from_data(TensorData::new(targets, [n, 1, h, w]), device),
             masks: Tensor::from_data(TensorData::new(masks, [n, 1, h, w]), device),
             visible: Tensor::from_data(TensorData::new(visible, [tasks.len(), views]), device),
@@ -196,6 +224,7 @@ pub fn losses(model: &Tack, batch: &Batch, weights: &LossWeights) -> Losses {
     }
     let (_, out) = model.episode(
         batch.images.clone(),
+        batch.distinct.clone(),
         batch.targets.clone(),
         batch.tasks,
         batch.conditioning,
@@ -260,6 +289,70 @@ mod tests {
         for (a, b) in got.iter().zip(expected) {
             assert!((a - b).abs() < 1e-6, "{got:?}");
         }
+    }
+
+    #[test]
+    fn tasks_of_one_render_share_their_distinct_images() {
+        // Four tasks, two keypoints per render: renders 0 and 1, four views each, so eight
+        // distinct images; row i of the batch is distinct image rows[i], and a pretrained
+        // trunk's episode over them equals the one over every row.
+        use crate::data::shoe::Split;
+        use crate::data::task::{TaskConfig, TaskSampler};
+        let dev = Device::flex();
+        let config = TaskConfig {
+            width: 32,
+            height: 32,
+            keypoints_per_render: 2,
+            ..TaskConfig::default()
+        };
+        let sampler = TaskSampler::new(config, vec![Split::Train.shoe(0).1]).unwrap();
+        let tasks = sampler.sample_many(0..4).unwrap();
+        let batch = Batch::from_tasks(&tasks, 3, (32, 32), 5.0, &dev);
+        let (distinct, rows) = batch.distinct.clone().expect("tasks share renders");
+        assert_eq!(distinct.dims(), [8, 3, 32, 32]);
+        let rows_seen = rows
+            .clone()
+            .into_data()
+            .convert::<i64>()
+            .try_to_vec::<i64>()
+            .unwrap();
+        assert_eq!(rows_seen, [0, 1, 2, 3, 0, 1, 2, 3, 4, 5, 6, 7, 4, 5, 6, 7]);
+        let gathered = distinct.select(0, rows).into_data();
+        assert_eq!(gathered, batch.images.clone().into_data());
+        let model = crate::model::TackConfig::new()
+            .with_trunk(crate::model::Trunk::Objectron)
+            .with_width(32)
+            .with_height(32)
+            .with_base_channels(8)
+            .with_mlp_hidden(16)
+            .init_pretrained(crate::model::objectron::PRETRAINED, &dev)
+            .unwrap();
+        let run = |distinct| {
+            let (c, out) =
+                model.episode(batch.images.clone(), distinct, batch.targets.clone(), 4, 3);
+            (c, out.heatmap)
+        };
+        let ((c1, h1), (c2, h2)) = (run(batch.distinct.clone()), run(None));
+        let gap = |a: Tensor<2>, b: Tensor<2>| -> f32 { (a - b).abs().max().into_scalar() };
+        assert!(gap(c1, c2) < 1e-5);
+        let gap4 = |a: Tensor<4>, b: Tensor<4>| -> f32 { (a - b).abs().max().into_scalar() };
+        assert!(gap4(h1, h2) < 1e-4);
+        // One keypoint per render: every image is distinct and nothing is recorded.
+        let single = TaskSampler::new(
+            TaskConfig {
+                width: 32,
+                height: 32,
+                ..TaskConfig::default()
+            },
+            vec![Split::Train.shoe(0).1],
+        )
+        .unwrap();
+        let tasks = single.sample_many(0..2).unwrap();
+        assert!(
+            Batch::from_tasks(&tasks, 3, (32, 32), 5.0, &dev)
+                .distinct
+                .is_none()
+        );
     }
 
     #[test]
@@ -517,6 +610,7 @@ mod gradient_tests {
                 masks: Tensor::zeros([n, 1, h, w], &dev),
                 visible: Tensor::ones([tasks, views], &dev),
                 correspondences: None,
+                distinct: None,
             };
             (batch, points)
         };

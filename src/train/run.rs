@@ -18,7 +18,7 @@ use crate::data::task::{Task, TaskError, TaskSampler, TaskStream};
 use crate::io::atomic::write_atomically;
 use crate::model::weights::{self, WeightsMeta};
 use crate::model::widen::widen;
-use crate::model::{Tack, TackConfig};
+use crate::model::{Tack, TackConfig, Trunk, objectron};
 
 /// Batches the task generator keeps ready ahead of the optimiser.
 const PREFETCH: usize = 2;
@@ -298,6 +298,10 @@ fn fresh(
 ) -> Result<(Tack, ModuleOptimizer, RunState), TrainError> {
     device.seed(config.init_seed);
     let model = match &config.init_from {
+        None if config.model.trunk == Trunk::Objectron => config
+            .model
+            .init_pretrained(objectron::PRETRAINED, device)
+            .map_err(|e| super::ConfigError(e.to_string()))?,
         None => config
             .model
             .init(device)
@@ -672,6 +676,56 @@ mod tests {
         std::fs::write(&newest, &bytes).unwrap();
         let err = train(&run, Start::Resume, &dev, Until::END, &mut |_, _| {}).unwrap_err();
         assert!(err.to_string().contains("corrupt"), "{err}");
+    }
+
+    #[test]
+    fn a_pretrained_trunk_run_trains_the_head_and_keeps_the_trunk() {
+        // Two steps of a 64×48 Objectron model: the head moves, the trunk's features on a fixed
+        // image stay those of the imported weights, in the run's weights file too.
+        let dir = tempfile::tempdir().unwrap();
+        let run = dir.path().join("objectron");
+        let mut config = tiny_config(2);
+        config.model = config
+            .model
+            .with_trunk(Trunk::Objectron)
+            .with_width(64)
+            .with_height(48);
+        let dev = Device::flex();
+        let imported = config
+            .model
+            .init_pretrained(objectron::PRETRAINED, &dev)
+            .unwrap();
+        train(
+            &run,
+            Start::New(Box::new(config.clone())),
+            &dev,
+            Until::END,
+            &mut |_, _| {},
+        )
+        .unwrap();
+        let trained = load(&run);
+        let image = Tensor::<4>::from_data(
+            TensorData::new(
+                (0..3 * 48 * 64)
+                    .map(|i| (i as f32 * 0.013).sin().abs())
+                    .collect(),
+                [1, 3, 48, 64],
+            ),
+            &dev,
+        );
+        let trunk = |m: &Tack| {
+            let net = m.pretrained.as_ref().unwrap();
+            net.features(image.clone()).stride16.into_data()
+        };
+        assert_eq!(trunk(&trained), trunk(&imported));
+        let head = |m: &Tack| {
+            let targets = Tensor::<4>::ones([1, 1, 48, 64], &dev);
+            m.encode(image.clone(), targets)
+                .into_data()
+                .try_to_vec::<f32>()
+                .unwrap()
+        };
+        assert_ne!(head(&trained), head(&imported));
     }
 
     #[test]

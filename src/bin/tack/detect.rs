@@ -20,6 +20,7 @@ use tack::figure::{
 };
 
 use crate::backend::{BackendArg, device};
+use crate::search::SearchArgs;
 use crate::triangulate::{RayArgs, calibration_at};
 
 /// The shipped weights, so that `tack detect` works from any folder without a path.
@@ -52,10 +53,8 @@ pub struct DetectArgs {
     /// Compute backend.
     #[arg(long, value_enum, default_value = "flex")]
     backend: BackendArg,
-    /// Embed and detect at this many in-plane rotations, keeping the most confident detection
-    /// per image: for views rolled far from upright, at N times the work (1: none).
-    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..=36))]
-    rotations: u16,
+    #[command(flatten)]
+    search: SearchArgs,
 }
 
 /// `--annotate IMAGE@X,Y`.
@@ -182,9 +181,9 @@ pub fn run(args: &DetectArgs) -> Result<()> {
         None => (SHIPPED_WEIGHTS.into(), "the built-in weights".into()),
     };
     let backend = args.backend.name().to_owned();
-    let detector = Detector::from_weights(&bytes, device(args.backend)?, &backend)
-        .with_context(|| shown)?
-        .with_rotations(usize::from(args.rotations));
+    let detector =
+        Detector::from_weights(&bytes, device(args.backend)?, &backend).with_context(|| shown)?;
+    let detector = args.search.apply(detector);
     let load = milliseconds(start);
 
     let start = Instant::now();

@@ -8,9 +8,11 @@ use clap::Args;
 use tack::data::source::DataSource;
 use tack::detect::Detector;
 use tack::eval::{ErrorStats, detection_grid, evaluate};
-use tack::model::weights;
+use tack::model::weights::{self, WeightsMeta};
+use tack::model::{TackConfig, Trunk, feature_match, objectron};
 
 use crate::backend::{BackendArg, device};
+use crate::search::SearchArgs;
 
 /// Options of `tack eval`. The data options are `tack train`'s, but on the held-out shoes
 /// unless `--split train` is given.
@@ -18,8 +20,13 @@ use crate::backend::{BackendArg, device};
 #[command(mut_arg("split", |a| a.default_value("eval")))]
 pub struct EvalArgs {
     /// Weights file (.tack).
-    #[arg(long)]
-    weights: PathBuf,
+    #[arg(long, required_unless_present = "nearest_neighbour")]
+    weights: Option<PathBuf>,
+    /// Instead of weights: nearest-neighbour matching of the pretrained trunk's features, no
+    /// training (the baseline of `--trunk objectron`), at this model input, WIDTHxHEIGHT
+    /// (multiples of 16).
+    #[arg(long, conflicts_with = "weights", value_name = "WIDTHxHEIGHT")]
+    nearest_neighbour: Option<String>,
     /// Number of tasks.
     #[arg(long, default_value_t = 500)]
     tasks: usize,
@@ -38,10 +45,8 @@ pub struct EvalArgs {
     /// Compute backend.
     #[arg(long, value_enum, default_value_t = BackendArg::Flex)]
     backend: BackendArg,
-    /// Embed and detect at this many in-plane rotations, keeping the most confident detection
-    /// (roll invariance at N times the work; 1: none).
-    #[arg(long, default_value_t = 1)]
-    rotations: usize,
+    #[command(flatten)]
+    search: SearchArgs,
     #[command(flatten)]
     data: DataSource,
 }
@@ -51,17 +56,40 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     if args.tasks == 0 || !(1..=64).contains(&args.annotations) {
         bail!("--tasks must be positive and --annotations 1 to 64");
     }
-    if !(1..=36).contains(&args.rotations) {
-        bail!("--rotations must be 1 to 36");
-    }
-    let bytes = std::fs::read(&args.weights)
-        .with_context(|| format!("{}: cannot read", args.weights.display()))?;
     let device = device(args.backend)?;
-    let (model, config, meta) = weights::from_bytes(&bytes, &device)
-        .with_context(|| format!("{}", args.weights.display()))?;
+    let (model, config, meta, name) = match (&args.weights, &args.nearest_neighbour) {
+        (Some(path), _) => {
+            let bytes =
+                std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
+            let (model, config, meta) = weights::from_bytes(&bytes, &device)
+                .with_context(|| format!("{}", path.display()))?;
+            (model, config, meta, path.display().to_string())
+        }
+        (None, Some(size)) => {
+            let (w, h) = crate::parse_size(size)?;
+            let config = TackConfig::new()
+                .with_trunk(Trunk::ObjectronNearest)
+                .with_embedding_size(feature_match::DESCRIPTOR_SIZE)
+                .with_width(w)
+                .with_height(h);
+            let model = config.init_pretrained(objectron::PRETRAINED, &device)?;
+            let meta = WeightsMeta {
+                note: "nearest-neighbour matching of the pretrained trunk's features".into(),
+                ..WeightsMeta::default()
+            };
+            (model, config, meta, format!("nearest neighbour at {w}×{h}"))
+        }
+        (None, None) => bail!("give --weights or --nearest-neighbour"),
+    };
     let steps = meta.steps;
-    let detector = Detector::new(model, config, meta, device, args.backend.name())
-        .with_rotations(args.rotations);
+    let detector = args.search.apply(Detector::new(
+        model,
+        config,
+        meta,
+        device,
+        args.backend.name(),
+    ));
+    let mirrored = detector.mirror();
     let source = DataSource {
         conditioning_views: args.annotations,
         validation_views: 1,
@@ -104,12 +132,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     } else {
         println!(
             "{} ({} steps) on {description}: {} tasks, L = {}, pixels of {}×{}",
-            args.weights.display(),
-            steps,
-            report.tasks,
-            report.annotations,
-            report.frame.0,
-            report.frame.1
+            name, steps, report.tasks, report.annotations, report.frame.0, report.frame.1
         );
         println!(
             "{:<28} {:>8} {:>8} {:>8} {:>7}",
@@ -129,6 +152,13 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         row("  point occluded", &report.adapt_occluded);
         row("autoencoder", &report.autoenc);
         row("another task's embedding", &report.other_embedding);
+        if mirrored {
+            row("  without the mirror search", &report.adapt_unmirrored);
+            println!(
+                "mirrored search won {:.1}% of the novel views",
+                100.0 * report.mirror_wins
+            );
+        }
     }
     eprintln!("tack: wrote {}", figure.display());
     Ok(())

@@ -15,6 +15,7 @@ mod eval;
 mod experiment;
 mod render;
 mod samples;
+mod search;
 mod study;
 mod train;
 mod triangulate;
@@ -100,4 +101,15 @@ fn sampler_of(
     let sampled = source.sampler()?;
     warn_all(&sampled.warnings);
     Ok((sampled.sampler, sampled.description))
+}
+
+/// A `WIDTHxHEIGHT` option, both positive.
+fn parse_size(text: &str) -> anyhow::Result<(usize, usize)> {
+    let parsed = text
+        .split_once(['x', '×'])
+        .and_then(|(w, h)| Some((w.trim().parse().ok()?, h.trim().parse().ok()?)));
+    match parsed {
+        Some((w, h)) if w > 0 && h > 0 => Ok((w, h)),
+        _ => anyhow::bail!("{text:?} is not a size WIDTHxHEIGHT, e.g. 320x240"),
+    }
 }

@@ -1,0 +1,166 @@
+//! TACK on a pretrained trunk (issue 26): the Objectron sneakers network's features
+//! ([`super::objectron`]), frozen, with TACK's task encoder and FiLM-conditioned decoder trained
+//! on top.
+//!
+//! A network trained from nothing on two cores learns shortcuts (image position, background);
+//! one that already finds shoe parts across real photos only has to learn which part it was
+//! shown and where that part is in another view. The encoder pools the trunk's features under
+//! the annotation's heatmap, as the shared trunk's does ([`super::shared`]); the decoder fuses
+//! strides 16, 8 and 4 top-down (a feature pyramid, Lin et al. 2017), conditioning every level on
+//! the embedding, and reads the heatmap and the shoe's segmentation out at stride 4, upsampled
+//! to the input by the soft-argmax's caller.
+
+use burn::config::Config;
+use burn::module::Module;
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::{Linear, LinearConfig};
+use burn::tensor::activation::relu;
+use burn::tensor::module::interpolate;
+use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
+use burn::tensor::{Device, Tensor};
+
+use super::blocks::{Norm, he_normal};
+use super::condition::{Conditioning, concat_embedding};
+use super::decoder::{BlockConfig, DecoderBlock, DecoderOutput, head_output};
+use super::objectron::{FEATURE_CHANNELS, ObjectronTrunk, TrunkFeatures};
+use crate::heatmap::weighted_mean;
+
+/// Configuration of a [`Pretrained`] network.
+#[derive(Config, Debug)]
+pub struct PretrainedConfig {
+    /// Channels of the head at every level.
+    pub channels: usize,
+    /// Embedding size K.
+    pub embedding_size: usize,
+    /// Hidden width of the encoder's MLP.
+    pub mlp_hidden: usize,
+    /// How the decoder sees the embedding.
+    pub conditioning: Conditioning,
+    /// Normalisation in the head's blocks.
+    #[config(default = "Norm::None")]
+    pub norm: Norm,
+}
+
+/// The pretrained trunk, the pooling encoder and the conditioned pyramid decoder.
+#[derive(Module, Debug)]
+pub struct Pretrained {
+    /// The frozen trunk (its parameters need no gradient).
+    pub trunk: ObjectronTrunk,
+    /// 1×1 projections of the stride-4, -8 and -16 features to the head's width.
+    lateral: Vec<Conv2d>,
+    mlp_hidden: Linear,
+    mlp_out: Linear,
+    /// One conditioned block per level, coarse to fine: strides 16, 8, 4.
+    levels: Vec<DecoderBlock>,
+    out: Conv2d,
+    concat: bool,
+}
+
+impl PretrainedConfig {
+    /// Builds the network with `trunk` (the pretrained one, or a random one that a weights file
+    /// will overwrite); the trunk is frozen.
+    pub fn init(&self, trunk: ObjectronTrunk, device: &Device) -> Pretrained {
+        let c = self.channels;
+        let block = BlockConfig {
+            conditioning: Some((self.conditioning, self.embedding_size)),
+            norm: self.norm,
+        };
+        let concat = self.conditioning == Conditioning::Concat;
+        let first_in = c + if concat { self.embedding_size } else { 0 };
+        Pretrained {
+            trunk: trunk.no_grad(),
+            lateral: FEATURE_CHANNELS
+                .iter()
+                .map(|&f| Conv2dConfig::new([f, c], [1, 1]).init(device))
+                .collect(),
+            // At the point and over the image, at each of the three levels.
+            mlp_hidden: LinearConfig::new(4 * c, self.mlp_hidden)
+                .with_initializer(he_normal())
+                .init(device),
+            mlp_out: LinearConfig::new(self.mlp_hidden, self.embedding_size).init(device),
+            levels: [first_in, c, c]
+                .iter()
+                .map(|&c_in| block.init(c_in, c, 1, device))
+                .collect(),
+            out: Conv2dConfig::new([c, 2], [1, 1]).init(device),
+            concat,
+        }
+    }
+}
+
+fn upsample_to(x: Tensor<4>, like: &Tensor<4>) -> Tensor<4> {
+    let [_, _, h, w] = like.dims();
+    interpolate(
+        x,
+        InterpolateOptions::new(InterpolateMode::Bilinear).with_output_size([h, w]),
+    )
+}
+
+impl Pretrained {
+    /// The trunk's features.
+    ///
+    /// # Shapes
+    /// - `images`: `[batch, 3, H, W]`, RGB in `[0, 1]`, sides multiples of 16
+    pub fn features(&self, images: Tensor<4>) -> TrunkFeatures {
+        self.trunk.forward(images)
+    }
+
+    /// The head's projections of the stride-4, -8 and -16 features.
+    fn lateral(&self, features: &TrunkFeatures) -> [Tensor<4>; 3] {
+        [&features.stride4, &features.stride8, &features.stride16]
+            .map(Clone::clone)
+            .into_iter()
+            .zip(&self.lateral)
+            .map(|(f, conv)| conv.forward(f))
+            .collect::<Vec<_>>()
+            .try_into()
+            .unwrap_or_else(|_| unreachable!("three levels"))
+    }
+
+    /// Embeds each annotation: at each level, the projected features' mean weighted by the
+    /// target heatmap (what the annotated part looks like), and at stride 16 their plain mean
+    /// over the image (which shoe, which view), through an MLP.
+    ///
+    /// # Shapes
+    /// - `features`: a batch of `n`; `targets`: `[n, 1, H, W]`
+    /// - output: `[n, K]`
+    pub fn encode_features(&self, features: &TrunkFeatures, targets: Tensor<4>) -> Tensor<2> {
+        let [s4, s8, s16] = self.lateral(features);
+        let [n, c, _, _] = s16.dims();
+        let overall = s16.clone().mean_dims(&[2, 3]).reshape([n, c]);
+        let pooled = Tensor::cat(
+            vec![
+                weighted_mean(s4, targets.clone()),
+                weighted_mean(s8, targets.clone()),
+                weighted_mean(s16, targets),
+                overall,
+            ],
+            1,
+        );
+        self.mlp_out.forward(relu(self.mlp_hidden.forward(pooled)))
+    }
+
+    /// Detects the embedded point in each image from its features.
+    ///
+    /// # Shapes
+    /// - `embedding`: `[n, K]`; `features`: a batch of `n`
+    /// - `size`: the input's `[H, W]`
+    /// - output: heatmap and segmentation logits, each `[n, 1, H, W]`
+    pub fn decode_features(
+        &self,
+        embedding: Tensor<2>,
+        features: &TrunkFeatures,
+        size: [usize; 2],
+    ) -> DecoderOutput {
+        let [s4, s8, s16] = self.lateral(features);
+        let coarse = if self.concat {
+            concat_embedding(s16, embedding.clone())
+        } else {
+            s16
+        };
+        let x = self.levels[0].forward(coarse, Some(&embedding));
+        let x = self.levels[1].forward(s8.clone() + upsample_to(x, &s8), Some(&embedding));
+        let x = self.levels[2].forward(s4.clone() + upsample_to(x, &s4), Some(&embedding));
+        head_output(self.out.forward(x), size)
+    }
+}
