@@ -224,7 +224,11 @@ impl Detector {
         Ok(Self::new(model, config, meta, device, backend))
     }
 
-    /// A detector of a model already on `device` (evaluation, training's checks).
+    /// A detector of a model already on `device` (evaluation, training's checks). It searches
+    /// each image once, as it is, and whole: on the evaluation suite the mirror search
+    /// ([`Self::with_mirror`]) made the trained pretrained-trunk head worse on every
+    /// distribution and helped nearest-neighbour matching only where views are far apart
+    /// (`weights/README.md`), so every front end leaves it off unless asked.
     pub fn new(
         model: Tack,
         config: TackConfig,
