@@ -25,6 +25,13 @@ pub struct Region {
 }
 
 impl Region {
+    /// Whether a point of the image (pixel-centre convention) lies in the window.
+    pub fn contains(&self, p: Point2<f64>) -> bool {
+        let q = self.to_window(p);
+        (-0.5..=self.width as f64 - 0.5).contains(&q.x)
+            && (-0.5..=self.height as f64 - 0.5).contains(&q.y)
+    }
+
     /// A point of the image in the window's pixels.
     pub fn to_window(&self, p: Point2<f64>) -> Point2<f64> {
         Point2::new(p.x - self.x as f64, p.y - self.y as f64)
@@ -78,7 +85,8 @@ pub fn shoe_region(
     let margin = MARGIN * (x1 - x0).max(y1 - y0);
     (x0, y0, x1, y1) = (x0 - margin, y0 - margin, x1 + margin, y1 + margin);
     if let Some(p) = include {
-        let pad = 0.5 * margin;
+        // At least a pixel, so the click stays inside the window's pixel centres.
+        let pad = (0.5 * margin).max(1.0);
         (x0, y0) = (x0.min(p.x - pad), y0.min(p.y - pad));
         (x1, y1) = (x1.max(p.x + pad), y1.max(p.y + pad));
     }
@@ -96,16 +104,14 @@ pub fn shoe_region(
     let (cx, cy) = (0.5 * (x0 + x1), 0.5 * (y0 + y1));
     let left = (cx - 0.5 * bw).clamp(0.0, w - bw);
     let top = (cy - 0.5 * bh).clamp(0.0, h - bh);
-    let region = Region {
-        x: left.round() as usize,
-        y: top.round() as usize,
-        width: (bw.round() as usize).max(1),
-        height: (bh.round() as usize).max(1),
-    };
+    // Whole pixels covering the window.
+    let (x, y) = (left.floor() as usize, top.floor() as usize);
+    let (x, y) = (x.min(image.0 - 1), y.min(image.1 - 1));
     Some(Region {
-        width: region.width.min(image.0 - region.x.min(image.0 - 1)),
-        height: region.height.min(image.1 - region.y.min(image.1 - 1)),
-        ..region
+        x,
+        y,
+        width: ((left + bw).ceil() as usize).clamp(x + 1, image.0) - x,
+        height: ((top + bh).ceil() as usize).clamp(y + 1, image.1) - y,
     })
 }
 
@@ -194,6 +200,31 @@ mod tests {
         )
         .unwrap();
         assert!(clicked.x + clicked.width > 3000 && clicked.x <= 800);
+        assert!(clicked.contains(Point2::new(3000.0, 1400.0)));
+    }
+
+    #[test]
+    fn a_click_is_always_inside_its_window() {
+        // Small images, where whole-pixel rounding matters: every click at the edge of a blob,
+        // or anywhere in the image (pixel centres −0.5 to side − 0.5), ends up inside the
+        // window made for it.
+        let blob: Vec<_> = (10..14)
+            .flat_map(|u| (20..24).map(move |v| (u, v)))
+            .collect();
+        let shoe = mask((40, 30), &blob);
+        for (x, y) in [
+            (25.85, 47.4),
+            (-0.5, -0.5),
+            (64.0, 47.0),
+            (30.2, 40.9),
+            (12.5, 47.5),
+        ] {
+            let p = Point2::new(x, y);
+            if let Some(r) = shoe_region(&shoe, (40, 30), (65, 48), Some(p), 4.0 / 3.0) {
+                assert!(r.contains(p), "{p} outside {r:?}");
+                assert!(r.x + r.width <= 65 && r.y + r.height <= 48, "{r:?}");
+            }
+        }
     }
 
     #[test]

@@ -335,7 +335,7 @@ impl Detector {
             .iter()
             .zip(regions.iter().zip(&crops))
             .map(|(a, pair)| match pair {
-                (Some(region), Some(image)) => {
+                (Some(region), Some(image)) if region.contains(Point2::new(a.x, a.y)) => {
                     let p = region.to_window(Point2::new(a.x, a.y));
                     Annotation {
                         image,
