@@ -24,6 +24,12 @@ pub const TEMPERATURE: f32 = 0.01;
 /// The descriptor size: the stride-16 features' channels.
 pub const DESCRIPTOR_SIZE: usize = FEATURE_CHANNELS[2];
 
+/// `x` scaled to unit length along dimension 1 (the channels).
+fn unit<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    let norm = x.clone().powi_scalar(2).sum_dim(1).sqrt().clamp_min(1e-6);
+    x / norm
+}
+
 /// The frozen trunk as a matcher.
 #[derive(Module, Debug)]
 pub struct FeatureMatch {
@@ -51,8 +57,7 @@ impl FeatureMatch {
             features.stride16,
             InterpolateOptions::new(InterpolateMode::Bilinear).with_output_size([h, w]),
         );
-        let norm = d.clone().powi_scalar(2).sum_dim(1).sqrt().clamp_min(1e-6);
-        d / norm
+        unit(d)
     }
 
     /// Each annotation's unit descriptor.
@@ -61,9 +66,7 @@ impl FeatureMatch {
     /// - `descriptors`: `[n, C, h, w]`; `targets`: `[n, 1, H, W]`, peak 1
     /// - output: `[n, C]`
     pub fn encode_descriptors(&self, descriptors: Tensor<4>, targets: Tensor<4>) -> Tensor<2> {
-        let c = point_descriptor(descriptors, targets);
-        let norm = c.clone().powi_scalar(2).sum_dim(1).sqrt().clamp_min(1e-6);
-        c / norm
+        unit(point_descriptor(descriptors, targets))
     }
 
     /// The heatmap logits `cos(d(u), c) / τ` at the input's size, and zero segmentation logits.
@@ -79,13 +82,7 @@ impl FeatureMatch {
     ) -> DecoderOutput {
         let [n, c, _, _] = descriptors.dims();
         // The mean of several annotations' unit descriptors is shorter than one.
-        let norm = embedding
-            .clone()
-            .powi_scalar(2)
-            .sum_dim(1)
-            .sqrt()
-            .clamp_min(1e-6);
-        let embedding = embedding / norm;
+        let embedding = unit(embedding);
         let similarity = (descriptors * embedding.reshape([n, c, 1, 1])).sum_dim(1);
         let logits = similarity.div_scalar(TEMPERATURE);
         head_output(

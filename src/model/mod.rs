@@ -20,7 +20,7 @@ use burn::config::Config;
 use burn::module::Module;
 use burn::tensor::{Device, Int, Tensor};
 
-use objectron::{ObjectronTrunk, TrunkFeatures};
+use objectron::ObjectronTrunk;
 
 pub use blocks::Norm;
 pub use condition::Conditioning;
@@ -548,21 +548,12 @@ impl Tack {
             Parts::Pretrained(net) => {
                 // Frozen: the trunk's outputs are inputs to what learns.
                 let features = match distinct {
-                    Some((distinct, rows)) => {
-                        let f = net.features(distinct).detach();
-                        TrunkFeatures {
-                            stride4: f.stride4.select(0, rows.clone()),
-                            stride8: f.stride8.select(0, rows.clone()),
-                            stride16: f.stride16.select(0, rows),
-                        }
-                    }
-                    None => net.features(images).detach(),
+                    Some((distinct, rows)) => net
+                        .features(distinct)
+                        .map(|f| f.detach().select(0, rows.clone())),
+                    None => net.features(images).map(Tensor::detach),
                 };
-                let annotated = TrunkFeatures {
-                    stride4: first_views(features.stride4.clone()),
-                    stride8: first_views(features.stride8.clone()),
-                    stride16: first_views(features.stride16.clone()),
-                };
+                let annotated = features.clone().map(first_views);
                 let embedding = mean_per_task(net.encode_features(&annotated, cond_targets), tasks);
                 let out = net.decode_features(per_view(embedding.clone()), &features, [h, w]);
                 (embedding, out)

@@ -152,12 +152,12 @@ pub struct TrunkFeatures {
 }
 
 impl TrunkFeatures {
-    /// The same features, cut from the autodiff graph: a frozen trunk's outputs.
-    pub fn detach(self) -> Self {
+    /// `f` applied to each level's map.
+    pub fn map(self, f: impl Fn(Tensor<4>) -> Tensor<4>) -> Self {
         Self {
-            stride4: self.stride4.detach(),
-            stride8: self.stride8.detach(),
-            stride16: self.stride16.detach(),
+            stride4: f(self.stride4),
+            stride8: f(self.stride8),
+            stride16: f(self.stride16),
         }
     }
 }
