@@ -418,6 +418,15 @@ pub(crate) fn centre(images: Tensor<4>) -> Tensor<4> {
 }
 
 impl Tack {
+    /// The model with its pretrained trunk's last `blocks` blocks trained with the head
+    /// ([`Pretrained::with_trained_trunk_blocks`]); a model without one is returned as it is.
+    pub fn with_trained_trunk_blocks(mut self, blocks: usize) -> Self {
+        self.pretrained = self
+            .pretrained
+            .map(|net| net.with_trained_trunk_blocks(blocks));
+        self
+    }
+
     fn parts(&self) -> Parts<'_> {
         if let Some(net) = &self.pretrained {
             return Parts::Pretrained(net);
@@ -546,12 +555,11 @@ impl Tack {
                 (embedding, out)
             }
             Parts::Pretrained(net) => {
-                // Frozen: the trunk's outputs are inputs to what learns.
                 let features = match distinct {
-                    Some((distinct, rows)) => net
-                        .features(distinct)
-                        .map(|f| f.detach().select(0, rows.clone())),
-                    None => net.features(images).map(Tensor::detach),
+                    Some((distinct, rows)) => {
+                        net.features(distinct).map(|f| f.select(0, rows.clone()))
+                    }
+                    None => net.features(images),
                 };
                 let annotated = features.clone().map(first_views);
                 let embedding = mean_per_task(net.encode_features(&annotated, cond_targets), tasks);

@@ -222,16 +222,42 @@ impl ObjectronTrunk {
         Ok(trunk)
     }
 
+    /// The trunk with the parameters of its last `tail` blocks trainable and the rest's (the
+    /// stem's always) frozen: the lever of fine-tuning the layers nearest the head.
+    pub fn with_trainable_tail(self, tail: usize) -> Self {
+        let first = BLOCKS.len() - tail.min(BLOCKS.len());
+        Self {
+            stem: self.stem.no_grad(),
+            blocks: self
+                .blocks
+                .into_iter()
+                .enumerate()
+                .map(|(i, block)| block.set_require_grad(i >= first))
+                .collect(),
+        }
+    }
+
     /// The stride-4, -8 and -16 features.
     ///
     /// # Shapes
     /// - `images`: `[batch, 3, H, W]`, RGB in `[0, 1]` (the network's own input range), H and
     ///   W multiples of [`STRIDE`]
     pub fn forward(&self, images: Tensor<4>) -> TrunkFeatures {
-        let mut x = relu6(self.stem.forward(images));
+        self.forward_with_tail(images, 0)
+    }
+
+    /// [`Self::forward`] with the gradient stopped after every block but the last `tail`
+    /// (and after the stem): the frozen layers are a fixed function of the image whatever
+    /// their parameters' gradient flags, so a training step never reaches them.
+    pub fn forward_with_tail(&self, images: Tensor<4>, tail: usize) -> TrunkFeatures {
+        let first_trained = BLOCKS.len() - tail.min(BLOCKS.len());
+        let mut x = relu6(self.stem.forward(images)).detach();
         let mut maps = Vec::with_capacity(FEATURE_BLOCKS.len());
         for (i, block) in self.blocks.iter().enumerate() {
             x = block.forward(x);
+            if i < first_trained {
+                x = x.detach();
+            }
             if FEATURE_BLOCKS.contains(&i) {
                 maps.push(x.clone());
             }

@@ -1,6 +1,6 @@
 //! TACK on a pretrained trunk (issue 26): the Objectron sneakers network's features
-//! ([`super::objectron`]), frozen, with TACK's task encoder and FiLM-conditioned decoder trained
-//! on top.
+//! ([`super::objectron`]), frozen (or all but its last blocks, a training run's choice), with
+//! TACK's task encoder and FiLM-conditioned decoder trained on top.
 //!
 //! A network trained from nothing on two cores learns shortcuts (image position, background);
 //! one that already finds shoe parts across real photos only has to learn which part it was
@@ -44,8 +44,9 @@ pub struct PretrainedConfig {
 /// The pretrained trunk, the pooling encoder and the conditioned pyramid decoder.
 #[derive(Module, Debug)]
 pub struct Pretrained {
-    /// The frozen trunk (its parameters need no gradient).
+    /// The trunk, frozen but for its last `trained_blocks` blocks.
     pub trunk: ObjectronTrunk,
+    trained_blocks: usize,
     /// 1×1 projections of the stride-4, -8 and -16 features to the head's width.
     lateral: Vec<Conv2d>,
     mlp_hidden: Linear,
@@ -68,7 +69,8 @@ impl PretrainedConfig {
         let concat = self.conditioning == Conditioning::Concat;
         let first_in = c + if concat { self.embedding_size } else { 0 };
         Pretrained {
-            trunk: trunk.no_grad(),
+            trunk: trunk.with_trainable_tail(0),
+            trained_blocks: 0,
             lateral: FEATURE_CHANNELS
                 .iter()
                 .map(|&f| Conv2dConfig::new([f, c], [1, 1]).init(device))
@@ -97,12 +99,22 @@ fn upsample_to(x: Tensor<4>, like: &Tensor<4>) -> Tensor<4> {
 }
 
 impl Pretrained {
-    /// The trunk's features.
+    /// The network with the trunk's last `blocks` blocks trained with the head (0: the trunk
+    /// frozen, as it is built).
+    pub fn with_trained_trunk_blocks(self, blocks: usize) -> Self {
+        Self {
+            trunk: self.trunk.with_trainable_tail(blocks),
+            trained_blocks: blocks,
+            ..self
+        }
+    }
+
+    /// The trunk's features; a gradient reaches only the trained blocks.
     ///
     /// # Shapes
     /// - `images`: `[batch, 3, H, W]`, RGB in `[0, 1]`, sides multiples of 16
     pub fn features(&self, images: Tensor<4>) -> TrunkFeatures {
-        self.trunk.forward(images)
+        self.trunk.forward_with_tail(images, self.trained_blocks)
     }
 
     /// The head's projections of the stride-4, -8 and -16 features.

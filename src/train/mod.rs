@@ -24,7 +24,7 @@ pub mod study;
 use serde::{Deserialize, Serialize};
 
 use crate::data::source::DataSource;
-use crate::model::TackConfig;
+use crate::model::{TackConfig, Trunk, objectron};
 pub use loss::LossWeights;
 
 /// Everything that defines a training run.
@@ -77,6 +77,11 @@ pub struct TrainConfig {
     /// or moving to a higher resolution. The optimiser starts fresh.
     #[serde(default)]
     pub init_from: Option<std::path::PathBuf>,
+    /// Blocks at the end of the pretrained trunk ([`Trunk::Objectron`]) trained with the head
+    /// (0, the default: the trunk frozen; at most the 11 of
+    /// [`crate::model::objectron::BLOCKS`]).
+    #[serde(default)]
+    pub trained_trunk_blocks: usize,
 }
 
 fn default_batch() -> usize {
@@ -118,6 +123,7 @@ impl TrainConfig {
             loss: LossWeights::default(),
             task_pool: None,
             init_from: None,
+            trained_trunk_blocks: 0,
         }
     }
 
@@ -145,6 +151,19 @@ impl TrainConfig {
         }
         if self.checkpoint_every == 0 || self.keep_checkpoints == 0 {
             return bad("checkpoint_every and keep_checkpoints must be positive".into());
+        }
+        if self.trained_trunk_blocks > 0 && self.model.trunk != Trunk::Objectron {
+            return bad(format!(
+                "trained_trunk_blocks = {} needs the pretrained trunk, not {:?}",
+                self.trained_trunk_blocks, self.model.trunk
+            ));
+        }
+        if self.trained_trunk_blocks > objectron::BLOCKS.len() {
+            return bad(format!(
+                "trained_trunk_blocks must be at most the trunk's {} blocks, not {}",
+                objectron::BLOCKS.len(),
+                self.trained_trunk_blocks
+            ));
         }
         if self.data.conditioning_views == 0 {
             return bad("data.conditioning_views must be positive".into());
@@ -237,5 +256,22 @@ mod tests {
         bad.loss.autoenc = 0.0;
         assert!(bad.validate().is_err());
         assert!(c.validate().is_ok());
+        // Trunk blocks to train: only for the pretrained trunk, and at most all of them.
+        let mut bad = c.clone();
+        bad.trained_trunk_blocks = 1;
+        assert!(
+            bad.validate()
+                .unwrap_err()
+                .to_string()
+                .contains("pretrained trunk")
+        );
+        bad.model = bad
+            .model
+            .with_trunk(Trunk::Objectron)
+            .with_width(64)
+            .with_height(48);
+        assert!(bad.validate().is_ok());
+        bad.trained_trunk_blocks = 12;
+        assert!(bad.validate().unwrap_err().to_string().contains("at most"));
     }
 }

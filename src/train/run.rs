@@ -155,7 +155,7 @@ pub fn train(
     let device = device.clone().autodiff();
     let checkpoints = run.join("checkpoints");
     let metrics_path = run.join("metrics.jsonl");
-    let (config, mut model, mut optim, mut state) = match start {
+    let (config, model, mut optim, mut state) = match start {
         Start::New(config) => {
             let config = *config;
             config.validate()?;
@@ -196,6 +196,7 @@ pub fn train(
             }
         }
     };
+    let mut model = model.with_trained_trunk_blocks(config.trained_trunk_blocks);
     metrics::truncate_from(&metrics_path, state.step).map_err(|e| output(&metrics_path, &e))?;
     let end = until.step.map_or(config.steps, |s| s.min(config.steps));
     let over_budget = |elapsed_s: f64| until.training_s.is_some_and(|budget| elapsed_s >= budget);
@@ -678,10 +679,9 @@ mod tests {
         assert!(err.to_string().contains("corrupt"), "{err}");
     }
 
-    #[test]
-    fn a_pretrained_trunk_run_trains_the_head_and_keeps_the_trunk() {
-        // Two steps of a 64×48 Objectron model: the head moves, the trunk's features on a fixed
-        // image stay those of the imported weights, in the run's weights file too.
+    /// Two steps of a 64×48 Objectron model with its trunk's last `trained_blocks` blocks
+    /// trained: the imported model, the run's weights file, and a fixed image.
+    fn objectron_run(trained_blocks: usize) -> (Tack, Tack, Tensor<4>) {
         let dir = tempfile::tempdir().unwrap();
         let run = dir.path().join("objectron");
         let mut config = tiny_config(2);
@@ -690,6 +690,7 @@ mod tests {
             .with_trunk(Trunk::Objectron)
             .with_width(64)
             .with_height(48);
+        config.trained_trunk_blocks = trained_blocks;
         let dev = Device::flex();
         let imported = config
             .model
@@ -713,19 +714,42 @@ mod tests {
             ),
             &dev,
         );
-        let trunk = |m: &Tack| {
-            let net = m.pretrained.as_ref().unwrap();
-            net.features(image.clone()).stride16.into_data()
-        };
-        assert_eq!(trunk(&trained), trunk(&imported));
+        (imported, trained, image)
+    }
+
+    fn trunk_features(model: &Tack, image: &Tensor<4>) -> [TensorData; 3] {
+        let f = model.pretrained.as_ref().unwrap().features(image.clone());
+        [f.stride4, f.stride8, f.stride16].map(Tensor::into_data)
+    }
+
+    #[test]
+    fn a_pretrained_trunk_run_trains_the_head_and_keeps_the_trunk() {
+        // The head moves; the trunk's features on a fixed image stay those of the imported
+        // weights, in the run's weights file too.
+        let (imported, trained, image) = objectron_run(0);
+        assert_eq!(
+            trunk_features(&trained, &image),
+            trunk_features(&imported, &image)
+        );
         let head = |m: &Tack| {
-            let targets = Tensor::<4>::ones([1, 1, 48, 64], &dev);
+            let targets = Tensor::<4>::ones([1, 1, 48, 64], &image.device());
             m.encode(image.clone(), targets)
                 .into_data()
                 .try_to_vec::<f32>()
                 .unwrap()
         };
         assert_ne!(head(&trained), head(&imported));
+    }
+
+    #[test]
+    fn trained_trunk_blocks_move_only_the_trunks_last_blocks() {
+        // Blocks 9 and 10 (stride 16) train; the stride-4 and -8 features (blocks 2 and 4)
+        // stay the imported weights'.
+        let (imported, trained, image) = objectron_run(2);
+        let [s4, s8, s16] = trunk_features(&trained, &image);
+        let [i4, i8, i16] = trunk_features(&imported, &image);
+        assert_eq!((s4, s8), (i4, i8));
+        assert_ne!(s16, i16);
     }
 
     #[test]

@@ -117,6 +117,10 @@ pub struct TrainArgs {
     /// (--width/--height may change: the layers do not depend on the input size).
     #[arg(long)]
     init: Option<PathBuf>,
+    /// Train the pretrained trunk's last N blocks with the head (--trunk objectron; default 0:
+    /// the trunk frozen; at most 11).
+    #[arg(long, value_name = "N")]
+    train_trunk_blocks: Option<usize>,
     /// Loss terms (default adapt+autoenc, the paper's).
     #[arg(long, value_enum)]
     losses: Option<Losses>,
@@ -156,6 +160,7 @@ impl TrainArgs {
             || self.data_seed.is_some()
             || self.losses.is_some()
             || self.init.is_some()
+            || self.train_trunk_blocks.is_some()
             || self.data_given()
     }
 
@@ -210,6 +215,7 @@ impl TrainArgs {
         c.keep_checkpoints = self.keep.unwrap_or(c.keep_checkpoints);
         c.init_seed = self.init_seed.unwrap_or(c.init_seed);
         c.data_seed = self.data_seed.unwrap_or(c.data_seed);
+        c.trained_trunk_blocks = self.train_trunk_blocks.unwrap_or(c.trained_trunk_blocks);
         if let Some(l) = self.losses {
             let d = LossWeights::default();
             c.loss = match l {
@@ -252,13 +258,17 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         .init(&burn::tensor::Device::flex())?
         .num_params();
     eprintln!(
-        "tack: training {}×{} base {} stages {} cap {} {:?} trunk stem stride {} ({params} parameters), batch {} tasks, steps → {end} of {}; data: {}",
+        "tack: training {}×{} base {} stages {} cap {} {:?} trunk{} stem stride {} ({params} parameters), batch {} tasks, steps → {end} of {}; data: {}",
         config.model.width,
         config.model.height,
         config.model.base_channels,
         config.model.stages,
         config.model.max_channels,
         config.model.trunk,
+        match config.trained_trunk_blocks {
+            0 => String::new(),
+            n => format!(" (its last {n} blocks trained)"),
+        },
         config.model.stem_stride,
         config.batch_tasks,
         config.steps,
