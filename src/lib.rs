@@ -23,6 +23,7 @@ pub mod geometry;
 pub mod heatmap;
 pub mod io;
 pub mod model;
+pub mod sfm;
 #[cfg(not(target_arch = "wasm32"))]
 pub mod train;
 #[cfg(target_arch = "wasm32")]

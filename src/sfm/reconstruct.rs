@@ -1,0 +1,824 @@
+//! Incremental reconstruction: cameras for a set of photos from the keypoint matches between
+//! them (Schönberger & Frahm, "Structure-from-Motion Revisited", CVPR 2016, in outline).
+//!
+//! Matches that agree with their pair's relative pose are joined into tracks (one scene point
+//! seen in several photos). The pair of photos
+//! with the most matches that agree with a relative pose *and* see them under enough parallax
+//! starts the reconstruction ([`super::two_view`]); what they share is triangulated; then the
+//! photo that sees the most triangulated points is registered by [`super::pnp`], its new tracks
+//! triangulated, and everything refined by [`super::bundle`], until no photo can be added.
+//! The result is in the first photo's frame at an arbitrary scale ([`Reconstruction::scaled`]
+//! makes it metric from one known length). A photo that cannot be registered is named, not
+//! guessed.
+
+use nalgebra::{Isometry3, Point2, Point3};
+
+use super::bundle::{self, BundleCamera, BundleConfig, BundleObservation};
+use super::pnp::{self, Observation};
+use super::ransac::{RansacConfig, RansacError};
+use super::two_view::{self, Correspondence, Epipolar};
+use crate::geometry::{Camera, CameraError, Intrinsics, TriangulationConfig, intersect_rays};
+
+/// One photo: its size, its keypoints in pixels, and its focal length where the file says it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Photo {
+    /// Width, pixels.
+    pub width: u32,
+    /// Height, pixels.
+    pub height: u32,
+    /// Keypoints, pixels (pixel-centre convention).
+    pub keypoints: Vec<Point2<f64>>,
+    /// Focal length in pixels from the file (EXIF), held fixed; `None`: the default field of
+    /// view's, refined by the bundle adjustment.
+    pub focal_px: Option<f64>,
+}
+
+/// Keypoint `i` of photo `a` and keypoint `j` of photo `b` show the same point, for each
+/// `(i, j)` in `pairs`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Matches {
+    /// First photo.
+    pub a: usize,
+    /// Second photo.
+    pub b: usize,
+    /// Keypoint indices.
+    pub pairs: Vec<(usize, usize)>,
+}
+
+/// Choices of the reconstruction.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ReconstructConfig {
+    /// Horizontal field of view assumed for a photo without a focal length, degrees.
+    pub default_fov_deg: f64,
+    /// Inlier threshold of the two-view and PnP estimates, pixels.
+    pub threshold_px: f64,
+    /// Fewest inliers of a view pair or a registration.
+    pub min_inliers: usize,
+    /// Least fraction of a pair's matches that must agree with its geometry. Random matches
+    /// fit some fundamental matrix at a few per cent (through an epipole in the image), real
+    /// ones at tens of per cent (COLMAP's geometric verification uses the same 0.25).
+    pub min_inlier_ratio: f64,
+    /// Least median parallax of the starting pair, degrees: below it the two photos were taken
+    /// from nearly the same place and depth is not observable.
+    pub min_parallax_deg: f64,
+    /// Seed of the random sampling.
+    pub seed: u64,
+}
+
+impl Default for ReconstructConfig {
+    fn default() -> Self {
+        Self {
+            default_fov_deg: 60.0,
+            threshold_px: 2.0,
+            min_inliers: 30,
+            min_inlier_ratio: 0.25,
+            min_parallax_deg: 2.0,
+            seed: 0,
+        }
+    }
+}
+
+/// Cameras and points for a photo set.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Reconstruction {
+    /// Per photo, its camera, or `None` where it could not be registered.
+    pub cameras: Vec<Option<Camera>>,
+    /// Triangulated scene points.
+    pub points: Vec<ScenePoint>,
+    /// The photos it started from.
+    pub initial_pair: (usize, usize),
+    /// RMS reprojection error after the last bundle adjustment, pixels.
+    pub rms_px: f64,
+    /// Whether the scale is metric ([`Self::scaled`]) or arbitrary.
+    pub metric: bool,
+}
+
+/// A triangulated point and the (photo, keypoint) pairs that see it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScenePoint {
+    /// Where, in the reconstruction's frame.
+    pub position: Point3<f64>,
+    /// Who sees it: (photo, keypoint index).
+    pub track: Vec<(usize, usize)>,
+}
+
+/// Why photos give no cameras.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ReconstructError {
+    /// Fewer than two photos.
+    #[error("{0} photo(s): cameras need at least two photos of the same object")]
+    TooFewPhotos(usize),
+    /// A match names a photo or keypoint that is not there.
+    #[error("matches between photos {a} and {b} name a photo or keypoint that is not there")]
+    BadMatch {
+        /// First photo.
+        a: usize,
+        /// Second photo.
+        b: usize,
+    },
+    /// No two photos share enough consistent matches.
+    #[error(
+        "no two photos share enough matches that agree with one another ({best} at best, {needed} needed): {photos}"
+    )]
+    NothingShared {
+        /// The best pair's inliers.
+        best: usize,
+        /// The least accepted.
+        needed: usize,
+        /// The photos and their best pair, in words.
+        photos: String,
+    },
+    /// The best pairs were taken from (nearly) the same place.
+    #[error(
+        "photos {a} and {b} share {inliers} matches but were taken from nearly the same place ({parallax_deg:.2}° of parallax, {min_deg}° needed): move around the object between photos"
+    )]
+    NoParallax {
+        /// First photo.
+        a: usize,
+        /// Second photo.
+        b: usize,
+        /// Their agreeing matches.
+        inliers: usize,
+        /// Their median parallax.
+        parallax_deg: f64,
+        /// The least accepted.
+        min_deg: f64,
+    },
+    /// A photo's size or focal length cannot make a camera.
+    #[error("photo {photo}: {source}")]
+    BadCamera {
+        /// Which photo.
+        photo: usize,
+        /// Why.
+        source: CameraError,
+    },
+}
+
+/// Union–find over (photo, keypoint) nodes.
+struct Tracks {
+    parent: Vec<usize>,
+}
+
+impl Tracks {
+    fn find(&mut self, mut i: usize) -> usize {
+        while self.parent[i] != i {
+            self.parent[i] = self.parent[self.parent[i]];
+            i = self.parent[i];
+        }
+        i
+    }
+
+    fn union(&mut self, a: usize, b: usize) {
+        let (ra, rb) = (self.find(a), self.find(b));
+        if ra != rb {
+            self.parent[ra.max(rb)] = ra.min(rb);
+        }
+    }
+}
+
+/// The tracks of `matches`: each a list of (photo, keypoint), at most one keypoint per photo
+/// (a track that reaches two keypoints of one photo is contradictory and dropped).
+fn tracks(photos: &[Photo], matches: &[Matches]) -> Vec<Vec<(usize, usize)>> {
+    let offsets: Vec<usize> = photos
+        .iter()
+        .scan(0, |at, p| {
+            let start = *at;
+            *at += p.keypoints.len();
+            Some(start)
+        })
+        .collect();
+    let total = photos.iter().map(|p| p.keypoints.len()).sum();
+    let mut uf = Tracks {
+        parent: (0..total).collect(),
+    };
+    let mut linked = vec![false; total];
+    for m in matches {
+        for &(i, j) in &m.pairs {
+            let (x, y) = (offsets[m.a] + i, offsets[m.b] + j);
+            uf.union(x, y);
+            linked[x] = true;
+            linked[y] = true;
+        }
+    }
+    let mut groups: std::collections::BTreeMap<usize, Vec<(usize, usize)>> = Default::default();
+    for (photo, &offset) in offsets.iter().enumerate() {
+        for k in 0..photos[photo].keypoints.len() {
+            if linked[offset + k] {
+                let root = uf.find(offset + k);
+                groups.entry(root).or_default().push((photo, k));
+            }
+        }
+    }
+    groups
+        .into_values()
+        .filter(|t| t.len() >= 2 && t.windows(2).all(|w| w[0].0 != w[1].0))
+        .collect()
+}
+
+/// A photo's starting camera model: focal length (from the file or the default field of view)
+/// and the principal point at the image centre.
+fn starting_camera(
+    photo: &Photo,
+    config: &ReconstructConfig,
+    pose: Isometry3<f64>,
+) -> BundleCamera {
+    let focal = photo.focal_px.unwrap_or_else(|| {
+        0.5 * f64::from(photo.width) / (0.5 * config.default_fov_deg.to_radians()).tan()
+    });
+    BundleCamera {
+        camera_from_world: pose,
+        focal,
+        principal: Point2::new(
+            (f64::from(photo.width) - 1.0) / 2.0,
+            (f64::from(photo.height) - 1.0) / 2.0,
+        ),
+    }
+}
+
+fn normalised(camera: &BundleCamera, pixel: &Point2<f64>) -> Point2<f64> {
+    Point2::from((pixel - camera.principal) / camera.focal)
+}
+
+fn to_camera(photo: &Photo, c: &BundleCamera) -> Result<Camera, CameraError> {
+    Camera::new(
+        Intrinsics {
+            fx: c.focal,
+            fy: c.focal,
+            cx: c.principal.x,
+            cy: c.principal.y,
+        },
+        photo.width,
+        photo.height,
+        c.camera_from_world.inverse(),
+    )
+}
+
+/// The state of a reconstruction in progress.
+struct Builder<'a> {
+    photos: &'a [Photo],
+    tracks: Vec<Vec<(usize, usize)>>,
+    config: ReconstructConfig,
+    cameras: Vec<Option<BundleCamera>>,
+    /// Per track, its point once triangulated.
+    points: Vec<Option<Point3<f64>>>,
+}
+
+impl Builder<'_> {
+    /// Triangulates every track seen by at least two registered cameras that has no point yet,
+    /// keeping those in front of their cameras, with parallax, within the threshold.
+    fn triangulate(&mut self) {
+        let config = TriangulationConfig {
+            min_ray_angle_deg: 1.0,
+            ..TriangulationConfig::default()
+        };
+        for (t, track) in self.tracks.iter().enumerate() {
+            if self.points[t].is_some() {
+                continue;
+            }
+            let seen: Vec<(usize, BundleCamera, Point2<f64>)> = track
+                .iter()
+                .filter_map(|&(photo, k)| {
+                    self.cameras[photo].map(|c| (photo, c, self.photos[photo].keypoints[k]))
+                })
+                .collect();
+            if seen.len() < 2 {
+                continue;
+            }
+            let rays: Vec<_> = seen
+                .iter()
+                .filter_map(|(photo, c, pixel)| {
+                    to_camera(&self.photos[*photo], c)
+                        .ok()
+                        .map(|cam| cam.ray(pixel))
+                })
+                .collect();
+            let Ok(point) = intersect_rays(&rays, &config) else {
+                continue;
+            };
+            let fits = seen.iter().all(|(_, c, pixel)| {
+                let (p, depth) = c.project(&point);
+                depth > 0.0 && (p - pixel).norm() < 2.0 * self.config.threshold_px
+            });
+            if fits {
+                self.points[t] = Some(point);
+            }
+        }
+    }
+
+    /// Bundle adjustment of every registered camera and triangulated point; points left far
+    /// from any of their observations are dropped afterwards.
+    fn adjust(&mut self, refine_focal: bool) -> f64 {
+        let registered: Vec<usize> = (0..self.photos.len())
+            .filter(|&i| self.cameras[i].is_some())
+            .collect();
+        let index_of = |photo: usize| registered.iter().position(|&r| r == photo);
+        let known: Vec<usize> = (0..self.tracks.len())
+            .filter(|&t| self.points[t].is_some())
+            .collect();
+        let mut cameras: Vec<BundleCamera> =
+            registered.iter().filter_map(|&i| self.cameras[i]).collect();
+        let mut points: Vec<Point3<f64>> = known.iter().filter_map(|&t| self.points[t]).collect();
+        let photos = self.photos;
+        let tracks = &self.tracks;
+        let index_of = &index_of;
+        let observations: Vec<BundleObservation> = known
+            .iter()
+            .enumerate()
+            .flat_map(|(p, &t)| {
+                tracks[t].iter().filter_map(move |&(photo, k)| {
+                    index_of(photo).map(|camera| BundleObservation {
+                        camera,
+                        point: p,
+                        pixel: photos[photo].keypoints[k],
+                    })
+                })
+            })
+            .collect();
+        let config = BundleConfig {
+            huber_px: self.config.threshold_px,
+            refine_focal,
+            ..BundleConfig::default()
+        };
+        let Ok(report) = bundle::adjust(&mut cameras, &mut points, &observations, &config) else {
+            unreachable!("observations are built from the registered cameras and known points")
+        };
+        for (&photo, camera) in registered.iter().zip(&cameras) {
+            self.cameras[photo] = Some(*camera);
+        }
+        for (&t, point) in known.iter().zip(&points) {
+            let far = self.tracks[t].iter().any(|&(photo, k)| {
+                self.cameras[photo].is_some_and(|c| {
+                    let (p, depth) = c.project(point);
+                    depth <= 0.0
+                        || (p - self.photos[photo].keypoints[k]).norm()
+                            > 4.0 * self.config.threshold_px
+                })
+            });
+            self.points[t] = (!far).then_some(*point);
+        }
+        report.final_rms_px
+    }
+
+    /// The starting camera of a photo to register: without a focal length of its own, the
+    /// median of those the adjustment found for the registered photos without one (photos of
+    /// one object are mostly from one camera), or the default field of view's.
+    fn starting_camera(&self, photo: usize) -> BundleCamera {
+        let mut start = starting_camera(&self.photos[photo], &self.config, Isometry3::identity());
+        if self.photos[photo].focal_px.is_none() {
+            let mut found: Vec<f64> = self
+                .cameras
+                .iter()
+                .zip(self.photos)
+                .filter_map(|(c, p)| c.filter(|_| p.focal_px.is_none()).map(|c| c.focal))
+                .collect();
+            found.sort_by(f64::total_cmp);
+            if let Some(&median) = found.get(found.len() / 2) {
+                start.focal = median;
+            }
+        }
+        start
+    }
+
+    /// Registers the unregistered photo that sees the most triangulated points, if PnP finds
+    /// its pose; `false` when no photo can be added.
+    fn register_next(&mut self) -> bool {
+        let mut candidates: Vec<(usize, Vec<Observation>, BundleCamera)> = (0..self.photos.len())
+            .filter(|&i| self.cameras[i].is_none())
+            .map(|photo| {
+                let start = self.starting_camera(photo);
+                let observations = self
+                    .tracks
+                    .iter()
+                    .zip(&self.points)
+                    .filter_map(|(track, point)| {
+                        let point = (*point)?;
+                        let &(_, k) = track.iter().find(|&&(p, _)| p == photo)?;
+                        Some(Observation {
+                            world: point,
+                            image: normalised(&start, &self.photos[photo].keypoints[k]),
+                        })
+                    })
+                    .collect();
+                (photo, observations, start)
+            })
+            .collect();
+        candidates.sort_by_key(|(_, obs, _)| std::cmp::Reverse(obs.len()));
+        for (photo, observations, start) in candidates {
+            let config = RansacConfig {
+                min_inliers: self.config.min_inliers.min(observations.len().max(12)),
+                seed: self.config.seed,
+                // Twice the threshold: the focal length is the other photos' so far, and the
+                // bundle adjustment that follows fits it.
+                ..RansacConfig::pixels(2.0 * self.config.threshold_px, start.focal)
+            };
+            if let Ok(found) = pnp::estimate(&observations, &config) {
+                self.cameras[photo] = Some(BundleCamera {
+                    camera_from_world: found.camera_from_world,
+                    ..start
+                });
+                return true;
+            }
+        }
+        false
+    }
+}
+
+/// The best starting pair: its photos, relative pose, inliers and parallax.
+struct Start {
+    a: usize,
+    b: usize,
+    b_from_a: Isometry3<f64>,
+    inliers: usize,
+    parallax_deg: f64,
+}
+
+/// Cameras for `photos` from `matches` between them.
+pub fn reconstruct(
+    photos: &[Photo],
+    matches: &[Matches],
+    config: &ReconstructConfig,
+) -> Result<Reconstruction, ReconstructError> {
+    if photos.len() < 2 {
+        return Err(ReconstructError::TooFewPhotos(photos.len()));
+    }
+    for (photo, p) in photos.iter().enumerate() {
+        let c = starting_camera(p, config, Isometry3::identity());
+        to_camera(p, &c).map_err(|source| ReconstructError::BadCamera { photo, source })?;
+    }
+    for m in matches {
+        let bad = m.a >= photos.len()
+            || m.b >= photos.len()
+            || m.a == m.b
+            || m.pairs.iter().any(|&(i, j)| {
+                i >= photos[m.a].keypoints.len() || j >= photos[m.b].keypoints.len()
+            });
+        if bad {
+            return Err(ReconstructError::BadMatch { a: m.a, b: m.b });
+        }
+    }
+    // Every pair's matches checked against a fundamental matrix, in pixels (the focal lengths
+    // are guesses yet); its relative pose from the essential matrix the guesses make of it.
+    // The start is the pair with the most inliers among those with parallax enough (the best
+    // without it says why nothing starts).
+    let mut best: Option<Start> = None;
+    let mut best_without_parallax: Option<Start> = None;
+    let mut best_inliers = (0, 0, 0);
+    // Tracks join only matches that agree with their pair's geometry: one wrong match between
+    // two tracks would otherwise merge them, and a few hundred merge everything.
+    let mut verified = Vec::new();
+    for m in matches {
+        let (ca, cb) = (
+            starting_camera(&photos[m.a], config, Isometry3::identity()),
+            starting_camera(&photos[m.b], config, Isometry3::identity()),
+        );
+        let pixels: Vec<Correspondence> = m
+            .pairs
+            .iter()
+            .map(|&(i, j)| Correspondence {
+                a: photos[m.a].keypoints[i],
+                b: photos[m.b].keypoints[j],
+            })
+            .collect();
+        let ransac = RansacConfig {
+            min_inliers: config.min_inliers,
+            seed: config.seed,
+            ..RansacConfig::pixels(config.threshold_px, 1.0)
+        };
+        let checked = match two_view::ransac(&pixels, &ransac, Epipolar::Fundamental) {
+            Ok(checked)
+                if checked.inlier_count() as f64
+                    >= config.min_inlier_ratio * pixels.len() as f64 =>
+            {
+                checked
+            }
+            Ok(checked) => {
+                if checked.inlier_count() > best_inliers.0 {
+                    best_inliers = (checked.inlier_count(), m.a, m.b);
+                }
+                continue;
+            }
+            Err(RansacError::NoConsensus { inliers, .. }) => {
+                if inliers > best_inliers.0 {
+                    best_inliers = (inliers, m.a, m.b);
+                }
+                continue;
+            }
+            Err(_) => continue,
+        };
+        verified.push(Matches {
+            pairs: m
+                .pairs
+                .iter()
+                .zip(&checked.inliers)
+                .filter(|(_, inlier)| **inlier)
+                .map(|(pair, _)| *pair)
+                .collect(),
+            ..m.clone()
+        });
+        let normalised_pairs: Vec<Correspondence> = pixels
+            .iter()
+            .map(|p| Correspondence {
+                a: normalised(&ca, &p.a),
+                b: normalised(&cb, &p.b),
+            })
+            .collect();
+        let Some(pose) = two_view::essential_from_fundamental(
+            &checked.matrix,
+            &ca.intrinsics_matrix(),
+            &cb.intrinsics_matrix(),
+        )
+        .and_then(|e| two_view::relative_pose(&e, &normalised_pairs, &checked.inliers)) else {
+            continue;
+        };
+        let start = Start {
+            a: m.a,
+            b: m.b,
+            b_from_a: pose.b_from_a,
+            inliers: pose.inlier_count(),
+            parallax_deg: pose.median_parallax_deg,
+        };
+        if start.inliers > best_inliers.0 {
+            best_inliers = (start.inliers, m.a, m.b);
+        }
+        if start.inliers < config.min_inliers {
+            continue;
+        }
+        let slot = if start.parallax_deg >= config.min_parallax_deg {
+            &mut best
+        } else {
+            &mut best_without_parallax
+        };
+        if slot.as_ref().is_none_or(|s| start.inliers > s.inliers) {
+            *slot = Some(start);
+        }
+    }
+    let Some(start) = best else {
+        if let Some(s) = best_without_parallax {
+            return Err(ReconstructError::NoParallax {
+                a: s.a,
+                b: s.b,
+                inliers: s.inliers,
+                parallax_deg: s.parallax_deg,
+                min_deg: config.min_parallax_deg,
+            });
+        }
+        let (best, a, b) = best_inliers;
+        return Err(ReconstructError::NothingShared {
+            best,
+            needed: config.min_inliers,
+            photos: if best > 0 {
+                format!("{} photos, the best pair photos {a} and {b}", photos.len())
+            } else {
+                format!("none of the {} photos' pairs", photos.len())
+            },
+        });
+    };
+    let mut builder = Builder {
+        photos,
+        tracks: tracks(photos, &verified),
+        config: *config,
+        cameras: vec![None; photos.len()],
+        points: Vec::new(),
+    };
+    builder.points = vec![None; builder.tracks.len()];
+    builder.cameras[start.a] = Some(starting_camera(
+        &photos[start.a],
+        config,
+        Isometry3::identity(),
+    ));
+    builder.cameras[start.b] = Some(starting_camera(&photos[start.b], config, start.b_from_a));
+    builder.triangulate();
+    let refine_focal = photos.iter().any(|p| p.focal_px.is_none());
+    let mut rms_px = builder.adjust(refine_focal);
+    let started = builder.points.iter().flatten().count();
+    if started < config.min_inliers {
+        return Err(ReconstructError::NothingShared {
+            best: started,
+            needed: config.min_inliers,
+            photos: format!(
+                "photos {} and {} agree on a pose but only {started} of their points triangulate",
+                start.a, start.b
+            ),
+        });
+    }
+    while builder.register_next() {
+        builder.triangulate();
+        rms_px = builder.adjust(refine_focal);
+        builder.triangulate();
+    }
+    let cameras = photos
+        .iter()
+        .zip(&builder.cameras)
+        .enumerate()
+        .map(|(photo, (p, c))| {
+            c.map(|c| to_camera(p, &c))
+                .transpose()
+                .map_err(|source| ReconstructError::BadCamera { photo, source })
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let points = builder
+        .tracks
+        .iter()
+        .zip(&builder.points)
+        .filter_map(|(track, point)| {
+            point.map(|position| ScenePoint {
+                position,
+                track: track.clone(),
+            })
+        })
+        .collect();
+    Ok(Reconstruction {
+        cameras,
+        points,
+        initial_pair: (start.a, start.b),
+        rms_px,
+        metric: false,
+    })
+}
+
+impl Reconstruction {
+    /// The reconstruction scaled so that `a` and `b` (points in its frame, say the shoe's toe
+    /// and heel) lie `metres` apart; `None` if they coincide.
+    pub fn scaled(&self, a: &Point3<f64>, b: &Point3<f64>, metres: f64) -> Option<Self> {
+        let length = (b - a).norm();
+        if length <= 0.0 || !metres.is_finite() || metres <= 0.0 {
+            return None;
+        }
+        let s = metres / length;
+        let cameras = self
+            .cameras
+            .iter()
+            .map(|c| {
+                c.as_ref().map(|c| {
+                    let mut pose = c.world_from_camera;
+                    pose.translation.vector *= s;
+                    Camera {
+                        world_from_camera: pose,
+                        ..c.clone()
+                    }
+                })
+            })
+            .collect();
+        Some(Self {
+            cameras,
+            points: self
+                .points
+                .iter()
+                .map(|p| ScenePoint {
+                    position: Point3::from(p.position.coords * s),
+                    track: p.track.clone(),
+                })
+                .collect(),
+            metric: true,
+            ..self.clone()
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Vector2, Vector3};
+    use rand::rngs::Xoshiro256PlusPlus;
+    use rand::{RngExt, SeedableRng};
+
+    /// `views` cameras on an arc around 400 points on a 30 cm object, 800×600 at focal 700;
+    /// each photo's keypoint `i` is point `i` where the photo sees it, with `noise_px` of noise,
+    /// and matches join every pair of photos, a fraction `wrong` of them to a random keypoint.
+    fn scene(
+        views: usize,
+        noise_px: f64,
+        wrong: f64,
+    ) -> (Vec<Photo>, Vec<Matches>, Vec<Camera>, Vec<Point3<f64>>) {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(11);
+        let points: Vec<Point3<f64>> = (0..400)
+            .map(|_| {
+                Point3::new(
+                    rng.random_range(-0.15..0.15),
+                    rng.random_range(-0.05..0.05),
+                    rng.random_range(-0.05..0.05),
+                )
+            })
+            .collect();
+        let intrinsics = Intrinsics {
+            fx: 700.0,
+            fy: 700.0,
+            cx: 399.5,
+            cy: 299.5,
+        };
+        let cameras: Vec<Camera> = (0..views)
+            .map(|i| {
+                let angle = -0.8 + 1.6 * i as f64 / (views - 1) as f64;
+                let eye = Point3::new(0.6 * angle.sin(), 0.25, -0.6 * angle.cos());
+                Camera::look_at(intrinsics, 800, 600, eye, Point3::origin(), Vector3::y()).unwrap()
+            })
+            .collect();
+        let photos: Vec<Photo> = cameras
+            .iter()
+            .map(|c| Photo {
+                width: 800,
+                height: 600,
+                keypoints: points
+                    .iter()
+                    .map(|p| {
+                        c.project(p).unwrap().pixel
+                            + Vector2::new(
+                                rng.random_range(-noise_px..=noise_px),
+                                rng.random_range(-noise_px..=noise_px),
+                            )
+                    })
+                    .collect(),
+                focal_px: None,
+            })
+            .collect();
+        let mut matches = Vec::new();
+        for a in 0..views {
+            for b in a + 1..views {
+                let pairs = (0..points.len())
+                    .map(|i| {
+                        if rng.random_range(0.0..1.0) < wrong {
+                            (i, rng.random_range(0..points.len()))
+                        } else {
+                            (i, i)
+                        }
+                    })
+                    .collect();
+                matches.push(Matches { a, b, pairs });
+            }
+        }
+        (photos, matches, cameras, points)
+    }
+
+    #[test]
+    fn six_photos_with_noise_and_wrong_matches_give_their_cameras() {
+        let (photos, matches, truth, points) = scene(6, 0.5, 0.2);
+        let found = reconstruct(&photos, &matches, &ReconstructConfig::default()).unwrap();
+        assert!(found.cameras.iter().all(Option::is_some));
+        // Scaled by the true distance between two triangulated points (as by a shoe's length),
+        // then aligned on the first camera: rotations, centres and focal lengths are the truth's.
+        let truth_of = |p: &ScenePoint| points[p.track[0].1];
+        let (p, q) = (&found.points[0], &found.points[1]);
+        let metric = found
+            .scaled(&p.position, &q.position, (truth_of(p) - truth_of(q)).norm())
+            .unwrap();
+        assert!(metric.metric && found.rms_px < 1.0, "{}", found.rms_px);
+        let (a, _) = found.initial_pair;
+        let found_first = metric.cameras[a].as_ref().unwrap().world_from_camera;
+        let true_first = truth[a].world_from_camera;
+        for (found, truth) in metric.cameras.iter().flatten().zip(&truth) {
+            let f = found_first.inverse() * found.world_from_camera;
+            let t = true_first.inverse() * truth.world_from_camera;
+            let rotation = f.rotation.angle_to(&t.rotation).to_degrees();
+            let centre = (f.translation.vector - t.translation.vector).norm();
+            assert!(rotation < 0.5, "{rotation}°");
+            assert!(centre < 0.01, "{centre} m");
+            assert!(
+                (found.intrinsics.fx - 700.0).abs() < 10.0,
+                "{}",
+                found.intrinsics.fx
+            );
+        }
+    }
+
+    #[test]
+    fn photos_that_share_nothing_or_one_place_are_refused_by_name() {
+        let (photos, ..) = scene(3, 0.0, 0.0);
+        assert_eq!(
+            reconstruct(&photos[..1], &[], &ReconstructConfig::default()),
+            Err(ReconstructError::TooFewPhotos(1))
+        );
+        // Unrelated photos: every match random.
+        let (photos, matches, ..) = scene(3, 0.5, 1.0);
+        let err = reconstruct(&photos, &matches, &ReconstructConfig::default()).unwrap_err();
+        assert!(
+            matches!(err, ReconstructError::NothingShared { .. }),
+            "{err}"
+        );
+        // The same photo twice: no parallax.
+        let (mut photos, ..) = scene(2, 0.0, 0.0);
+        photos[1] = photos[0].clone();
+        let same = vec![Matches {
+            a: 0,
+            b: 1,
+            pairs: (0..400).map(|i| (i, i)).collect(),
+        }];
+        let err = reconstruct(&photos, &same, &ReconstructConfig::default()).unwrap_err();
+        assert!(
+            matches!(
+                err,
+                ReconstructError::NoParallax { .. } | ReconstructError::NothingShared { .. }
+            ),
+            "{err}"
+        );
+        // A match that names a keypoint that is not there.
+        let bad = vec![Matches {
+            a: 0,
+            b: 1,
+            pairs: vec![(0, 9999)],
+        }];
+        assert_eq!(
+            reconstruct(&photos, &bad, &ReconstructConfig::default()),
+            Err(ReconstructError::BadMatch { a: 0, b: 1 })
+        );
+    }
+}
