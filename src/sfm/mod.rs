@@ -5,10 +5,13 @@
 //! pose from correspondences, robust to wrong matches), triangulates what they share, and
 //! registers every further view by [`pnp`] (its pose from the points it sees that are already
 //! known), and [`bundle`] refines every camera and point together; [`reconstruct`] runs the
-//! whole of it on a photo set's keypoint matches.
+//! whole of it on a photo set's keypoint matches. [`exif`] gives a photo's focal length where
+//! its file says it, and [`shoe_size`] a metric scale from a shoe size.
 
 pub mod bundle;
+pub mod exif;
 pub mod pnp;
 pub mod ransac;
 pub mod reconstruct;
+pub mod shoe_size;
 pub mod two_view;
