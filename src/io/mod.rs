@@ -1,7 +1,8 @@
 //! File plumbing every writer and reader shares: the checked binary container of weights and
-//! checkpoints ([`container`]), writes that never leave a torn file ([`atomic`]) and the
-//! append-only logs ([`json_lines`]).
+//! checkpoints ([`container`]), writes that never leave a torn file ([`atomic`]), the
+//! append-only logs ([`json_lines`]) and imported networks' weights ([`safetensors`]).
 
 pub mod atomic;
 pub mod container;
 pub mod json_lines;
+pub mod safetensors;

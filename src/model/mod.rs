@@ -382,7 +382,7 @@ pub enum PretrainedError {
     Config(#[from] ModelError),
     /// The trunk's weights cannot be read.
     #[error(transparent)]
-    Weights(#[from] objectron::TrunkWeightsError),
+    Weights(#[from] crate::io::safetensors::PretrainedWeightsError),
 }
 
 /// The TACK model: the paper's encoder and decoder, a shared trunk, or the descriptor baseline

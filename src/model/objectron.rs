@@ -16,10 +16,12 @@
 //! Padding is TensorFlow's SAME for even input sizes (one pixel more at the bottom and right of
 //! a stride-2 layer), so inputs must have sides divisible by 16 ([`STRIDE`]).
 
-use burn::module::{Module, Param};
+use burn::module::Module;
 use burn::nn::PaddingConfig2d;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
-use burn::tensor::{DType, Device, Tensor, TensorData};
+use burn::tensor::{Device, Tensor};
+
+use crate::io::safetensors::{NamedTensors, PretrainedWeightsError};
 
 /// The trunk's coarsest stride: input sides must be multiples of it.
 pub const STRIDE: usize = 16;
@@ -169,17 +171,6 @@ pub struct ObjectronTrunk {
     blocks: Vec<InvertedResidual>,
 }
 
-/// Why trunk weights cannot be read.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum TrunkWeightsError {
-    /// Not a safetensors file.
-    #[error("trunk weights are not a safetensors file: {0}")]
-    Format(String),
-    /// A parameter is missing, of another shape, or not f16/f32.
-    #[error("trunk weights: {0}")]
-    Tensor(String),
-}
-
 impl ObjectronTrunk {
     /// The trunk's layers with Burn's random initialisation (to be overwritten by a record).
     pub fn new(device: &Device) -> Self {
@@ -193,23 +184,9 @@ impl ObjectronTrunk {
     }
 
     /// The pretrained trunk from `scripts/import-trunk`'s safetensors bytes (f16 or f32).
-    pub fn from_safetensors(bytes: &[u8], device: &Device) -> Result<Self, TrunkWeightsError> {
-        let tensors = safetensors::SafeTensors::deserialize(bytes)
-            .map_err(|e| TrunkWeightsError::Format(e.to_string()))?;
-        let load = |name: String, conv: &mut Conv2d| -> Result<(), TrunkWeightsError> {
-            let weight = read(&tensors, &format!("{name}.weight"), &conv.weight.dims())?;
-            conv.weight = Param::from_data(weight, device);
-            let bias = conv
-                .bias
-                .as_ref()
-                .map(|b| b.dims())
-                .ok_or_else(|| TrunkWeightsError::Tensor(format!("{name} has no bias")))?;
-            conv.bias = Some(Param::from_data(
-                read(&tensors, &format!("{name}.bias"), &bias)?,
-                device,
-            ));
-            Ok(())
-        };
+    pub fn from_safetensors(bytes: &[u8], device: &Device) -> Result<Self, PretrainedWeightsError> {
+        let tensors = NamedTensors::parse(bytes)?;
+        let load = |name: String, conv: &mut Conv2d| tensors.load_conv(&name, conv, device);
         let mut trunk = Self::new(device);
         load("stem".into(), &mut trunk.stem)?;
         for (i, block) in trunk.blocks.iter_mut().enumerate() {
@@ -273,36 +250,10 @@ impl ObjectronTrunk {
     }
 }
 
-/// A tensor of `tensors` as f32 data of shape `dims`.
-fn read(
-    tensors: &safetensors::SafeTensors<'_>,
-    name: &str,
-    dims: &[usize],
-) -> Result<TensorData, TrunkWeightsError> {
-    let view = tensors
-        .tensor(name)
-        .map_err(|e| TrunkWeightsError::Tensor(format!("{name}: {e}")))?;
-    if view.shape() != dims {
-        return Err(TrunkWeightsError::Tensor(format!(
-            "{name} has shape {:?}, the trunk's layer {dims:?}",
-            view.shape()
-        )));
-    }
-    let dtype = match view.dtype() {
-        safetensors::Dtype::F16 => DType::F16,
-        safetensors::Dtype::F32 => DType::F32,
-        other => {
-            return Err(TrunkWeightsError::Tensor(format!(
-                "{name} is {other:?}, not f16 or f32"
-            )));
-        }
-    };
-    Ok(TensorData::from_bytes_vec(view.data().to_vec(), dims.to_vec(), dtype).convert::<f32>())
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use burn::tensor::TensorData;
 
     const INPUT: &[u8] = include_bytes!("../../tests/fixtures/objectron/input.png");
     const REFERENCE: &[u8] = include_bytes!("../../tests/fixtures/objectron/reference.safetensors");
@@ -331,14 +282,15 @@ mod tests {
         }
         let images = Tensor::<4>::from_data(TensorData::new(planar, [1, 3, h, w]), &dev);
         let features = trunk.forward(images);
-        let reference = safetensors::SafeTensors::deserialize(REFERENCE).unwrap();
+        let reference = NamedTensors::parse(REFERENCE).unwrap();
         for (name, ours) in [
             ("stride4", features.stride4),
             ("stride8", features.stride8),
             ("stride16", features.stride16),
         ] {
             let dims = ours.dims().to_vec();
-            let want = read(&reference, name, &dims)
+            let want = reference
+                .read(name, &dims)
                 .unwrap()
                 .try_to_vec::<f32>()
                 .unwrap();
@@ -356,7 +308,7 @@ mod tests {
     fn bad_weight_files_are_refused_with_a_reason() {
         let dev = Device::flex();
         let err = ObjectronTrunk::from_safetensors(b"not safetensors", &dev).unwrap_err();
-        assert!(matches!(err, TrunkWeightsError::Format(_)), "{err}");
+        assert!(matches!(err, PretrainedWeightsError::Format(_)), "{err}");
         // The reference features are a safetensors file without the trunk's parameters.
         let err = ObjectronTrunk::from_safetensors(REFERENCE, &dev).unwrap_err();
         assert!(err.to_string().contains("stem.weight"), "{err}");

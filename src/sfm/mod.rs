@@ -6,7 +6,8 @@
 //! registers every further view by [`pnp`] (its pose from the points it sees that are already
 //! known), and [`bundle`] refines every camera and point together; [`reconstruct`] runs the
 //! whole of it on a photo set's keypoint matches. [`exif`] gives a photo's focal length where
-//! its file says it, and [`shoe_size`] a metric scale from a shoe size.
+//! its file says it, [`shoe_size`] a metric scale from a shoe size, and [`xfeat`] the local
+//! features whose matches feed it all.
 
 pub mod bundle;
 pub mod exif;
@@ -15,3 +16,4 @@ pub mod ransac;
 pub mod reconstruct;
 pub mod shoe_size;
 pub mod two_view;
+pub mod xfeat;
