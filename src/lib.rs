@@ -12,6 +12,8 @@
 #![deny(missing_docs)]
 
 pub mod calibration;
+#[cfg(not(target_arch = "wasm32"))]
+pub mod chart;
 pub mod data;
 pub mod detect;
 #[cfg(not(target_arch = "wasm32"))]

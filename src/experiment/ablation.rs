@@ -24,7 +24,7 @@ use crate::model::{Conditioning, TackConfig, Trunk};
 use crate::train::run::{Start, TrainError, Until, read_config, train};
 use crate::train::{LossWeights, TrainConfig};
 
-use super::chart::{Chart, Reference, Series};
+use crate::chart::{Chart, Reference, Series};
 
 /// One variant: a training config and a name; `seed` sets its initial parameters and data.
 #[derive(Debug, Clone, PartialEq)]

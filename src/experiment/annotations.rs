@@ -12,7 +12,7 @@ use crate::data::task::TaskSampler;
 use crate::detect::Detector;
 use crate::eval::{EVAL_SEED, ErrorStats, EvalError, detect_all, embed, task_images};
 
-use super::chart::{Chart, Reference, Series};
+use crate::chart::{Chart, Reference, Series};
 
 /// The annotation counts measured.
 pub const COUNTS: [usize; 5] = [1, 2, 3, 5, 8];

@@ -1,12 +1,11 @@
 //! The paper's experiments (Section IV and the appendix), rerun at this machine's scale (native
 //! only). `tack experiment NAME` runs one into a folder: `results.json` with every number, a
-//! figure drawn by the tool ([`chart::Chart`]), and `commands.txt` with the command that made
+//! figure drawn by the tool ([`crate::chart::Chart`]), and `commands.txt` with the command that made
 //! them. Each experiment is a module with a `run` function and a result type that draws its
 //! chart; the command line only loads weights and data and writes the files.
 
 pub mod ablation;
 pub mod annotations;
-pub mod chart;
 pub mod embedding_map;
 pub mod interpolation;
 pub mod off_surface;

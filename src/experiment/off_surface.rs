@@ -15,7 +15,7 @@ use crate::detect::Detector;
 use crate::eval::{EVAL_SEED, ErrorStats, detect_all, embed, task_images};
 use crate::geometry::closest_point::closest_on_mesh;
 
-use super::chart::{Chart, Series};
+use crate::chart::{Chart, Series};
 
 /// Lower edges of the distance bins, centimetres (the last bin is open).
 pub const BIN_EDGES_CM: [f64; 5] = [0.0, 2.0, 4.0, 8.0, 16.0];

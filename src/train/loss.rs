@@ -215,13 +215,9 @@ pub fn binary_cross_entropy_with_logits<const D: usize>(
 }
 
 /// Computes the losses of a batch from one [`Tack::episode`]: the embedding of each task's
-/// conditioning views, decoded in every view. A descriptor network ([`crate::model::Trunk`])
-/// minimises the pixelwise contrastive loss instead ([`super::contrastive`]); its KL terms are
-/// still measured, so its curves read like a TACK run's.
+/// conditioning views, decoded in every view. (A descriptor network trains on the pixelwise
+/// contrastive loss instead; [`super::step_losses`] picks.)
 pub fn losses(model: &Tack, batch: &Batch, weights: &LossWeights) -> Losses {
-    if let Some(net) = &model.descriptor {
-        return super::contrastive::losses(net, batch);
-    }
     let (_, out) = model.episode(
         batch.images.clone(),
         batch.distinct.clone(),

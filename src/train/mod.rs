@@ -24,7 +24,7 @@ pub mod study;
 use serde::{Deserialize, Serialize};
 
 use crate::data::source::DataSource;
-use crate::model::{TackConfig, Trunk, objectron};
+use crate::model::{Tack, TackConfig, Trunk, objectron};
 pub use loss::LossWeights;
 
 /// Everything that defines a training run.
@@ -98,6 +98,17 @@ fn default_checkpoint_every() -> u64 {
 }
 fn default_keep() -> usize {
     3
+}
+
+/// The losses one training step minimises: TACK's ([`loss::losses`]: L_adapt, L_auto-enc and
+/// segmentation), or for a descriptor network the pixelwise contrastive loss
+/// ([`contrastive::losses`], which still measures the KL terms so its curves read like a TACK
+/// run's). The choice lives here, above both, so neither loss module needs the other's model.
+pub fn step_losses(model: &Tack, batch: &loss::Batch, weights: &LossWeights) -> loss::Losses {
+    match &model.descriptor {
+        Some(net) => contrastive::losses(net, batch),
+        None => loss::losses(model, batch, weights),
+    }
 }
 
 /// A training config that cannot run.

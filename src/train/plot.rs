@@ -5,18 +5,7 @@ use std::path::Path;
 use plotters::prelude::*;
 
 use super::metrics::StepMetrics;
-
-/// DejaVu Sans (see `assets/DejaVuSans-LICENSE`), embedded so plots need no system fonts.
-static FONT: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
-
-/// Registers the embedded font as plotters' "sans-serif" once per process.
-pub fn ensure_font() {
-    static ONCE: std::sync::Once = std::sync::Once::new();
-    ONCE.call_once(|| {
-        // The font is valid by construction (it is compiled in).
-        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
-    });
-}
+use crate::chart::ensure_font;
 
 /// Mean over a trailing window, so noisy per-batch losses show a trend.
 fn smoothed(values: &[f64], window: usize) -> Vec<f64> {

@@ -10,9 +10,10 @@ use burn::tensor::{Device, Tensor};
 
 use super::TrainConfig;
 use super::checkpoint::{self, CheckpointError, RunState};
-use super::loss::{Batch, losses};
+use super::loss::Batch;
 use super::metrics::{self, StepMetrics};
 use super::plot::plot_curves;
+use super::step_losses;
 use crate::data::source::SourceError;
 use crate::data::task::{Task, TaskError, TaskSampler, TaskStream};
 use crate::io::atomic::write_atomically;
@@ -220,7 +221,7 @@ pub fn train(
                 sigma,
                 &device,
             );
-            let l = losses(&model, &batch, &config.loss);
+            let l = step_losses(&model, &batch, &config.loss);
             let [adapt, autoenc, segmentation, total] =
                 [&l.adapt, &l.autoenc, &l.segmentation, &l.total].map(scalar);
             if !total.is_finite() {

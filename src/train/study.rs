@@ -5,7 +5,7 @@ use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
-use crate::experiment::chart::{Chart, Reference, Series};
+use crate::chart::{Chart, Reference, Series};
 
 /// One measurement of a variant: its newest weights after `minutes` of training.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -1,12 +1,23 @@
 //! Line charts of numbers against a budget or a count (the experiments' figures and the
 //! training study's): units on both axes, a legend, the budget note under the title, dashed
-//! reference lines (a floor, a bar), and the paper's values marked where it gives them.
+//! reference lines (a floor, a bar), and the paper's values marked where it gives them; and the
+//! font every plot of the tool draws with.
 
 use std::path::Path;
 
 use plotters::prelude::*;
 
-use crate::train::plot::ensure_font;
+/// DejaVu Sans (see `assets/DejaVuSans-LICENSE`), embedded so plots need no system fonts.
+static FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+
+/// Registers the embedded font as plotters' "sans-serif" once per process.
+pub fn ensure_font() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        // The font is valid by construction (it is compiled in).
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
+    });
+}
 
 /// One line of a chart.
 #[derive(Debug, Clone, PartialEq)]
