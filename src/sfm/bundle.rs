@@ -119,12 +119,17 @@ pub enum BundleError {
 const CAMERA_PARAMS: usize = 7;
 
 /// Huber's loss of a residual of length `r` at `k`.
-fn huber_cost(r: f64, k: f64) -> f64 {
+pub(super) fn huber_cost(r: f64, k: f64) -> f64 {
     if r <= k {
         0.5 * r * r
     } else {
         k * (r - 0.5 * k)
     }
+}
+
+/// The iteratively reweighted least-squares weight of Huber's loss at `k`.
+pub(super) fn huber_weight(r: f64, k: f64) -> f64 {
+    if r <= k { 1.0 } else { k / r }
 }
 
 /// The residual of one observation, or `None` when the point is behind the camera.
@@ -241,7 +246,7 @@ pub fn adjust(
             let Some(r) = residual(camera, &points[o.point], &o.pixel) else {
                 continue;
             };
-            let weight = if r.norm() <= k { 1.0 } else { k / r.norm() };
+            let weight = huber_weight(r.norm(), k);
             let (mut jc, jp) = jacobians(camera, &points[o.point]);
             if !config.refine_focal {
                 jc.column_mut(6).fill(0.0);

@@ -6,6 +6,7 @@
 //! triangulated and their matches in the new view give its pose. Image points are normalised
 //! image coordinates, as in [`super::two_view`]; the pose is `camera_from_world`.
 
+use super::bundle::{huber_cost, huber_weight};
 use super::ransac::{RansacConfig, RansacError, best_model};
 use nalgebra::{
     Isometry3, Matrix3, Matrix6, Point2, Point3, Rotation3, SMatrix, Translation3, UnitQuaternion,
@@ -116,7 +117,11 @@ pub fn refine(pose: &Isometry3<f64>, observations: &[Observation], huber: f64) -
     let cost = |p: &Isometry3<f64>| -> f64 {
         observations
             .iter()
-            .map(|o| huber_cost(reprojection_error(p, o), huber))
+            .map(|o| match reprojection_error(p, o) {
+                // Behind the camera: far costlier than any residual in front.
+                r if !r.is_finite() => huber * huber * 1e6,
+                r => huber_cost(r, huber),
+            })
             .sum()
     };
     let mut pose = *pose;
@@ -178,22 +183,6 @@ pub fn refine(pose: &Isometry3<f64>, observations: &[Observation], huber: f64) -
         }
     }
     pose
-}
-
-/// Huber's loss of a residual of length `r`: quadratic within `k`, linear beyond.
-fn huber_cost(r: f64, k: f64) -> f64 {
-    if !r.is_finite() {
-        k * k * 1e6
-    } else if r <= k {
-        0.5 * r * r
-    } else {
-        k * (r - 0.5 * k)
-    }
-}
-
-/// The iteratively reweighted least-squares weight of Huber's loss.
-fn huber_weight(r: f64, k: f64) -> f64 {
-    if r <= k { 1.0 } else { k / r }
 }
 
 /// The pose of a view from `observations` (some of which may be wrong matches): RANSAC over

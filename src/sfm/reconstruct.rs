@@ -271,6 +271,12 @@ impl Builder<'_> {
             min_ray_angle_deg: 1.0,
             ..TriangulationConfig::default()
         };
+        let cameras: Vec<Option<Camera>> = self
+            .cameras
+            .iter()
+            .zip(self.photos)
+            .map(|(c, photo)| c.and_then(|c| to_camera(photo, &c).ok()))
+            .collect();
         for (t, track) in self.tracks.iter().enumerate() {
             if self.points[t].is_some() {
                 continue;
@@ -286,11 +292,7 @@ impl Builder<'_> {
             }
             let rays: Vec<_> = seen
                 .iter()
-                .filter_map(|(photo, c, pixel)| {
-                    to_camera(&self.photos[*photo], c)
-                        .ok()
-                        .map(|cam| cam.ray(pixel))
-                })
+                .filter_map(|(photo, _, pixel)| cameras[*photo].as_ref().map(|cam| cam.ray(pixel)))
                 .collect();
             let Ok(point) = intersect_rays(&rays, &config) else {
                 continue;
