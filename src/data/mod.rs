@@ -5,6 +5,7 @@
 
 pub mod load;
 pub mod mesh;
+pub mod photo_set;
 pub mod photometric;
 pub mod preview;
 pub mod raster;

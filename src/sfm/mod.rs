@@ -7,10 +7,14 @@
 //! known), and [`bundle`] refines every camera and point together; [`reconstruct`] runs the
 //! whole of it on a photo set's keypoint matches. [`exif`] gives a photo's focal length where
 //! its file says it, [`shoe_size`] a metric scale from a shoe size, and [`xfeat`] the local
-//! features whose matches feed it all.
+//! features whose matches feed it all; [`photos`] runs the whole path from photos to cameras,
+//! and [`accuracy`] measures it against known cameras.
 
+pub mod accuracy;
 pub mod bundle;
 pub mod exif;
+pub mod homography;
+pub mod photos;
 pub mod pnp;
 pub mod ransac;
 pub mod reconstruct;

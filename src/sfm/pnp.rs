@@ -1,5 +1,5 @@
 //! A calibrated camera's pose from points whose 3D position is known (perspective-n-point):
-//! the direct linear transform on six points inside RANSAC on the reprojection error, then
+//! Grunert's three-point solution inside RANSAC on the reprojection error, then
 //! Levenberg–Marquardt on the inliers' reprojection error (Hartley & Zisserman §7.1, §A6).
 //!
 //! This is how a reconstruction registers each view after its first two: the points already
@@ -8,9 +8,10 @@
 
 use super::bundle::{huber_cost, huber_weight};
 use super::ransac::{RansacConfig, RansacError, best_model};
+use crate::geometry::rigid_fit;
 use nalgebra::{
-    Isometry3, Matrix3, Matrix6, Point2, Point3, Rotation3, SMatrix, Translation3, UnitQuaternion,
-    Vector3, Vector6,
+    Isometry3, Matrix3, Matrix4, Matrix6, Point2, Point3, SMatrix, Translation3, UnitQuaternion,
+    Vector6,
 };
 
 /// A scene point and where one view sees it, in normalised image coordinates.
@@ -31,8 +32,8 @@ pub struct Pnp {
     pub inliers: Vec<bool>,
 }
 
-/// Points in one minimal sample of the DLT.
-const SAMPLE: usize = 6;
+/// Points in one minimal sample.
+const SAMPLE: usize = 3;
 
 /// The reprojection error of `obs` under `pose`, or infinity behind the camera.
 pub fn reprojection_error(pose: &Isometry3<f64>, obs: &Observation) -> f64 {
@@ -43,71 +44,90 @@ pub fn reprojection_error(pose: &Isometry3<f64>, obs: &Observation) -> f64 {
     (Point2::new(c.x / c.z, c.y / c.z) - obs.image).norm()
 }
 
-/// The pose of at least six observations by the direct linear transform: the least-squares
-/// 3×4 matrix `P` with `x × P X = 0`, its left 3×3 block made the nearest rotation, with the
-/// scale and sign that put the points in front. `None` for degenerate points (coplanar with
-/// the camera centre, or too few).
-pub fn dlt(observations: &[Observation]) -> Option<Isometry3<f64>> {
-    if observations.len() < SAMPLE {
-        return None;
+/// The poses (at most four) that put three observed points where the view sees them:
+/// Grunert's solution of the perspective-three-point problem (Haralick et al., "Review and
+/// analysis of solutions of the three point perspective pose estimation problem", IJCV 1994,
+/// §2.1). The three depths follow from a quartic in the ratio of two of them; the pose is the
+/// rigid motion from the world points to the points at those depths. Unlike the linear
+/// transform on six points it needs no points off a plane, which matters because a
+/// reconstruction of a shoe on a floor is mostly floor. Empty for collinear points.
+pub fn p3p(observations: &[Observation; 3]) -> Vec<Isometry3<f64>> {
+    let [p1, p2, p3] = observations.map(|o| o.world);
+    let [j1, j2, j3] = observations.map(|o| o.image.to_homogeneous().normalize());
+    let (a2, b2, c2) = (
+        (p2 - p3).norm_squared(),
+        (p1 - p3).norm_squared(),
+        (p1 - p2).norm_squared(),
+    );
+    if !(a2 > 0.0 && b2 > 0.0 && c2 > 0.0) {
+        return Vec::new();
     }
-    // Centre and scale the world points so the system is well conditioned; the image points
-    // are normalised coordinates already.
-    let n = observations.len() as f64;
-    let centroid = observations
-        .iter()
-        .fold(Vector3::zeros(), |s, o| s + o.world.coords)
-        / n;
-    let spread = observations
-        .iter()
-        .map(|o| (o.world.coords - centroid).norm())
-        .sum::<f64>()
-        / n;
-    if spread <= 0.0 {
-        return None;
-    }
-    let s = 3f64.sqrt() / spread;
-    let mut ata = SMatrix::<f64, 12, 12>::zeros();
-    for o in observations {
-        let w = ((o.world.coords - centroid) * s).push(1.0);
-        let (x, y) = (o.image.x, o.image.y);
-        // Rows of x × (P X) = 0: (P₃·X) x − P₁·X = 0 and (P₃·X) y − P₂·X = 0.
-        let mut r1 = SMatrix::<f64, 12, 1>::zeros();
-        let mut r2 = SMatrix::<f64, 12, 1>::zeros();
-        for j in 0..4 {
-            r1[j] = -w[j];
-            r1[8 + j] = x * w[j];
-            r2[4 + j] = -w[j];
-            r2[8 + j] = y * w[j];
+    let (ca, cb, cg) = (j2.dot(&j3), j1.dot(&j3), j1.dot(&j2));
+    let (d, e) = ((a2 - c2) / b2, (a2 + c2) / b2);
+    let coefficients = [
+        (d - 1.0).powi(2) - 4.0 * c2 / b2 * ca * ca,
+        4.0 * (d * (1.0 - d) * cb - (1.0 - e) * ca * cg + 2.0 * c2 / b2 * ca * ca * cb),
+        2.0 * (d * d - 1.0 + 2.0 * d * d * cb * cb + 2.0 * (b2 - c2) / b2 * ca * ca
+            - 4.0 * e * ca * cb * cg
+            + 2.0 * (b2 - a2) / b2 * cg * cg),
+        4.0 * (-d * (1.0 + d) * cb + 2.0 * a2 / b2 * cg * cg * cb - (1.0 - e) * ca * cg),
+        (1.0 + d).powi(2) - 4.0 * a2 / b2 * cg * cg,
+    ];
+    let mut poses = Vec::new();
+    for v in real_roots(&coefficients) {
+        let denominator = 2.0 * (cg - v * ca);
+        if denominator.abs() < 1e-12 {
+            continue;
         }
-        ata += r1 * r1.transpose() + r2 * r2.transpose();
+        let u = ((d - 1.0) * v * v - 2.0 * d * cb * v + 1.0 + d) / denominator;
+        let s1_squared = c2 / (1.0 + u * u - 2.0 * u * cg);
+        if !(s1_squared > 0.0) || u <= 0.0 || v <= 0.0 {
+            continue; // a point behind the camera
+        }
+        let s1 = s1_squared.sqrt();
+        let in_camera = [
+            Point3::from(j1 * s1),
+            Point3::from(j2 * (u * s1)),
+            Point3::from(j3 * (v * s1)),
+        ];
+        if let Some((rotation, translation)) = rigid_fit(&[p1, p2, p3], &in_camera) {
+            poses.push(Isometry3::from_parts(
+                Translation3::from(translation),
+                UnitQuaternion::from_rotation_matrix(&rotation),
+            ));
+        }
     }
-    let eigen = ata.symmetric_eigen();
-    let p = eigen.eigenvectors.column(eigen.eigenvalues.imin());
-    let m = Matrix3::from_fn(|i, j| p[4 * i + j]);
-    let t = Vector3::new(p[3], p[7], p[11]);
-    let svd = m.svd(true, true);
-    let (u, v_t) = (svd.u?, svd.v_t?);
-    let scale = svd.singular_values.mean();
-    if scale <= 0.0 || !scale.is_finite() {
-        return None;
+    poses
+}
+
+/// The real roots of `c₀ x⁴ + c₁ x³ + c₂ x² + c₃ x + c₄`: the eigenvalues of its companion
+/// matrix with (nearly) no imaginary part, each polished by Newton's method.
+fn real_roots(c: &[f64; 5]) -> Vec<f64> {
+    if !(c[0].abs() > 1e-12) || c.iter().any(|v| !v.is_finite()) {
+        return Vec::new();
     }
-    let mut r = u * v_t;
-    let mut t = t / scale;
-    if r.determinant() < 0.0 {
-        r = -r;
-        t = -t;
-    }
-    // P acts on centred, scaled points: X' = s (X − c), so t_world = t' s... folded back:
-    // R X' + t' = s R X − s R c + t' ∝ R X + (t'/s − R c).
-    let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r));
-    let t = t / s - (rotation * centroid);
-    let pose = Isometry3::from_parts(Translation3::from(t), rotation);
-    let ahead = observations
+    let [b, cc, dd, ee] = [c[1] / c[0], c[2] / c[0], c[3] / c[0], c[4] / c[0]];
+    let companion = Matrix4::new(
+        -b, -cc, -dd, -ee, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0,
+    );
+    let f = |x: f64| (((x + b) * x + cc) * x + dd) * x + ee;
+    let df = |x: f64| ((4.0 * x + 3.0 * b) * x + 2.0 * cc) * x + dd;
+    companion
+        .complex_eigenvalues()
         .iter()
-        .filter(|o| (pose * o.world).z > 0.0)
-        .count();
-    Some(pose).filter(|_| 2 * ahead >= observations.len())
+        .filter(|z| z.im.abs() <= 1e-6 * (1.0 + z.re.abs()))
+        .map(|z| {
+            let mut x = z.re;
+            for _ in 0..5 {
+                let slope = df(x);
+                if slope.abs() < 1e-300 {
+                    break;
+                }
+                x -= f(x) / slope;
+            }
+            x
+        })
+        .collect()
 }
 
 /// Refines `pose` on `observations` by Levenberg–Marquardt on the reprojection errors, each
@@ -186,7 +206,8 @@ pub fn refine(pose: &Isometry3<f64>, observations: &[Observation], huber: f64) -
 }
 
 /// The pose of a view from `observations` (some of which may be wrong matches): RANSAC over
-/// six-point DLT samples, then Levenberg–Marquardt on the inliers.
+/// three-point samples (the pose of each sample that the most observations agree with), then
+/// Levenberg–Marquardt on the inliers.
 pub fn estimate(observations: &[Observation], config: &RansacConfig) -> Result<Pnp, RansacError> {
     if let Some(i) = observations.iter().position(|o| {
         !o.world
@@ -216,8 +237,10 @@ pub fn estimate(observations: &[Observation], config: &RansacConfig) -> Result<P
         SAMPLE,
         config,
         |sample| {
-            let chosen: Vec<Observation> = sample.iter().map(|&i| observations[i]).collect();
-            dlt(&chosen)
+            let chosen = [0, 1, 2].map(|k| observations[sample[k]]);
+            p3p(&chosen)
+                .into_iter()
+                .max_by_key(|pose| count(&inliers_of(pose)))
         },
         |pose| count(&inliers_of(pose)),
     );
@@ -253,6 +276,7 @@ pub fn estimate(observations: &[Observation], config: &RansacConfig) -> Result<P
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::Vector3;
     use rand::rngs::Xoshiro256PlusPlus;
     use rand::{RngExt, SeedableRng};
 
@@ -300,11 +324,48 @@ mod tests {
     }
 
     #[test]
-    fn six_exact_points_give_the_pose() {
-        let truth = camera(1);
-        let pose = dlt(&observations(&truth, 6, 2)).unwrap();
-        let (rot, centre) = errors(&pose, &truth);
-        assert!(rot < 1e-6 && centre < 1e-6, "{rot}° {centre} m");
+    fn one_of_the_three_point_poses_is_the_truth() {
+        for seed in 0..50 {
+            let truth = camera(seed);
+            let obs = observations(&truth, 3, seed + 100);
+            let poses = p3p(&[obs[0], obs[1], obs[2]]);
+            assert!(
+                !poses.is_empty() && poses.len() <= 4,
+                "seed {seed}: {}",
+                poses.len()
+            );
+            let (rot, centre) = poses
+                .iter()
+                .map(|p| errors(p, &truth))
+                .min_by(|a, b| (a.0 + a.1).total_cmp(&(b.0 + b.1)))
+                .unwrap();
+            assert!(
+                rot < 1e-5 && centre < 1e-6,
+                "seed {seed}: {rot}° {centre} m"
+            );
+        }
+    }
+
+    #[test]
+    fn points_on_one_plane_give_the_pose() {
+        // The case the linear transform cannot solve: every point on the floor z = 0.
+        let truth = camera(12);
+        let mut obs = observations(&truth, 60, 13);
+        for o in &mut obs {
+            o.world.z = 0.0;
+            let c = truth * o.world;
+            o.image = Point2::new(c.x / c.z, c.y / c.z);
+        }
+        let found = estimate(
+            &obs,
+            &RansacConfig {
+                min_inliers: 12,
+                ..RansacConfig::pixels(1.0, 500.0)
+            },
+        )
+        .unwrap();
+        let (rot, centre) = errors(&found.camera_from_world, &truth);
+        assert!(rot < 1e-4 && centre < 1e-4, "{rot}° {centre} m");
     }
 
     #[test]
@@ -354,7 +415,12 @@ mod tests {
     fn degenerate_and_broken_inputs_are_refused() {
         let truth = camera(9);
         let obs = observations(&truth, 5, 10);
-        assert!(dlt(&obs).is_none());
+        // Three points on a line allow no pose.
+        let line = [0.0, 1.0, 2.0].map(|x| Observation {
+            world: Point3::new(x, 0.0, 0.0),
+            image: Point2::new(0.1 * x, 0.0),
+        });
+        assert!(p3p(&line).is_empty());
         assert_eq!(
             estimate(
                 &obs,

@@ -14,6 +14,7 @@
 use nalgebra::{Isometry3, Point2, Point3};
 
 use super::bundle::{self, BundleCamera, BundleConfig, BundleObservation};
+use super::homography;
 use super::pnp::{self, Observation};
 use super::ransac::{RansacConfig, RansacError};
 use super::two_view::{self, Correspondence, Epipolar};
@@ -261,6 +262,9 @@ struct Builder<'a> {
     cameras: Vec<Option<BundleCamera>>,
     /// Per track, its point once triangulated.
     points: Vec<Option<Point3<f64>>>,
+    /// The relative pose of every verified photo pair `(a, b)`: `b`'s camera from `a`'s, up to
+    /// the translation's length.
+    pair_poses: Vec<((usize, usize), Isometry3<f64>)>,
 }
 
 impl Builder<'_> {
@@ -413,15 +417,84 @@ impl Builder<'_> {
                 // bundle adjustment that follows fits it.
                 ..RansacConfig::pixels(2.0 * self.config.threshold_px, start.focal)
             };
-            if let Ok(found) = pnp::estimate(&observations, &config) {
+            let pose = pnp::estimate(&observations, &config)
+                .map(|found| found.camera_from_world)
+                .ok()
+                .or_else(|| self.through_neighbour(photo, &observations, config.threshold));
+            if let Some(camera_from_world) = pose {
                 self.cameras[photo] = Some(BundleCamera {
-                    camera_from_world: found.camera_from_world,
+                    camera_from_world,
                     ..start
                 });
                 return true;
             }
         }
         false
+    }
+
+    /// The pose of `photo` from its relative pose to a registered photo, when too few of the
+    /// points it sees are known for PnP: photos taken 30° apart share many matches with
+    /// each neighbour but few tracks that reach three photos. The relative pose gives the
+    /// rotation and the translation's direction; the known points it sees give the
+    /// translation's length (each point's least-squares length along it, the median of them).
+    /// `None` unless at least [`MIN_SCALE_POINTS`] points agree with the result.
+    fn through_neighbour(
+        &self,
+        photo: usize,
+        observations: &[Observation],
+        threshold: f64,
+    ) -> Option<Isometry3<f64>> {
+        let mut best: Option<(usize, Isometry3<f64>)> = None;
+        for &((a, b), b_from_a) in &self.pair_poses {
+            let (other, this_from_other) = match (a == photo, b == photo) {
+                (false, true) => (a, b_from_a),
+                (true, false) => (b, b_from_a.inverse()),
+                _ => continue,
+            };
+            let Some(other_camera) = self.cameras[other] else {
+                continue;
+            };
+            let rotation = this_from_other.rotation * other_camera.camera_from_world.rotation;
+            let direction = this_from_other.translation.vector;
+            // In `photo`'s frame a point X sits at R X + c + λ t, with c the turned origin;
+            // for each observation, the λ that best lines it up with its ray.
+            let offset =
+                this_from_other.rotation * other_camera.camera_from_world.translation.vector;
+            let mut lengths: Vec<f64> = observations
+                .iter()
+                .filter_map(|o| {
+                    let ray = o.image.to_homogeneous();
+                    let known = ray.cross(&(rotation * o.world.coords + offset));
+                    let along = ray.cross(&direction);
+                    let norm = along.norm_squared();
+                    (norm > 1e-12).then(|| -known.dot(&along) / norm)
+                })
+                .filter(|l| l.is_finite())
+                .collect();
+            if lengths.len() < MIN_SCALE_POINTS {
+                continue;
+            }
+            lengths.sort_by(f64::total_cmp);
+            let length = lengths[lengths.len() / 2];
+            // The relative pose is the two photos' alone, not yet adjusted with the others: a
+            // robust refinement on every known point it sees comes first.
+            let pose = pnp::refine(
+                &Isometry3::from_parts((offset + length * direction).into(), rotation),
+                observations,
+                threshold,
+            );
+            let agreeing: Vec<Observation> = observations
+                .iter()
+                .filter(|o| pnp::reprojection_error(&pose, o) < threshold)
+                .copied()
+                .collect();
+            if agreeing.len() >= MIN_SCALE_POINTS
+                && best.as_ref().is_none_or(|(n, _)| agreeing.len() > *n)
+            {
+                best = Some((agreeing.len(), pnp::refine(&pose, &agreeing, threshold)));
+            }
+        }
+        best.map(|(_, pose)| pose)
     }
 }
 
@@ -433,6 +506,13 @@ struct Start {
     inliers: usize,
     parallax_deg: f64,
 }
+
+/// Fewest known points that must agree with a pose found through a neighbouring photo.
+const MIN_SCALE_POINTS: usize = 6;
+
+/// How much looser than the pixel threshold a pose's epipolar check is (in normalised units,
+/// through guessed focal lengths that may be 20 % off).
+const POSE_TOLERANCE: f64 = 2.0;
 
 /// Cameras for `photos` from `matches` between them.
 pub fn reconstruct(
@@ -468,6 +548,7 @@ pub fn reconstruct(
     // Tracks join only matches that agree with their pair's geometry: one wrong match between
     // two tracks would otherwise merge them, and a few hundred merge everything.
     let mut verified = Vec::new();
+    let mut pair_poses = Vec::new();
     for m in matches {
         let (ca, cb) = (
             starting_camera(&photos[m.a], config, Isometry3::identity()),
@@ -507,16 +588,6 @@ pub fn reconstruct(
             }
             Err(_) => continue,
         };
-        verified.push(Matches {
-            pairs: m
-                .pairs
-                .iter()
-                .zip(&checked.inliers)
-                .filter(|(_, inlier)| **inlier)
-                .map(|(pair, _)| *pair)
-                .collect(),
-            ..m.clone()
-        });
         let normalised_pairs: Vec<Correspondence> = pixels
             .iter()
             .map(|p| Correspondence {
@@ -524,14 +595,47 @@ pub fn reconstruct(
                 b: normalised(&cb, &p.b),
             })
             .collect();
-        let Some(pose) = two_view::essential_from_fundamental(
+        // The pose: the essential matrix's four candidates and a plane's eight (photos of a
+        // shoe on a floor are mostly floor, where the fundamental matrix is degenerate), the
+        // one that the most matches agree with. Scored on every match, not only those the
+        // fundamental matrix kept: a degenerate one drops the matches off the plane.
+        let focal = (ca.focal + cb.focal) / 2.0;
+        let mut candidates: Vec<_> = two_view::essential_from_fundamental(
             &checked.matrix,
             &ca.intrinsics_matrix(),
             &cb.intrinsics_matrix(),
         )
-        .and_then(|e| two_view::relative_pose(&e, &normalised_pairs, &checked.inliers)) else {
+        .and_then(|e| two_view::decompose(&e))
+        .into_iter()
+        .flatten()
+        .collect();
+        let plane = RansacConfig {
+            seed: config.seed,
+            ..RansacConfig::pixels(config.threshold_px, focal)
+        };
+        if let Some((h, _)) = homography::ransac(&normalised_pairs, &plane) {
+            candidates.extend(homography::decompose(&h));
+        }
+        // The focal lengths are guesses yet, so the epipolar check in normalised units is
+        // looser than the pixel one.
+        let Some(pose) = two_view::best_pose(
+            &candidates,
+            &normalised_pairs,
+            POSE_TOLERANCE * config.threshold_px / focal,
+        ) else {
             continue;
         };
+        verified.push(Matches {
+            pairs: m
+                .pairs
+                .iter()
+                .zip(checked.inliers.iter().zip(&pose.inliers))
+                .filter(|(_, (f, e))| **f || **e)
+                .map(|(pair, _)| *pair)
+                .collect(),
+            ..m.clone()
+        });
+        pair_poses.push(((m.a, m.b), pose.b_from_a));
         let start = Start {
             a: m.a,
             b: m.b,
@@ -581,6 +685,7 @@ pub fn reconstruct(
         config: *config,
         cameras: vec![None; photos.len()],
         points: Vec::new(),
+        pair_poses,
     };
     builder.points = vec![None; builder.tracks.len()];
     builder.cameras[start.a] = Some(starting_camera(

@@ -334,6 +334,41 @@ pub fn relative_pose(
         .zip(agreeing)
         .map(|(p, &i)| i && in_front(&r, &t, p))
         .collect();
+    with_inliers(*e, r, t, pairs, inliers)
+}
+
+/// Of candidate poses `(R, t̂)` of view b from view a, the one that the most of `pairs`
+/// (normalised coordinates) agree with: within `threshold` (Sampson distance) of its essential
+/// matrix `[t̂]× R` and in front of both cameras. The candidates may come from several models
+/// (an essential matrix's four, a plane's eight): the correspondences off a plane, which a
+/// plane's wrong candidates cannot explain, decide between them.
+pub fn best_pose(
+    candidates: &[(Rotation3<f64>, Vector3<f64>)],
+    pairs: &[Correspondence],
+    threshold: f64,
+) -> Option<TwoView> {
+    let (e, r, t, inliers) = candidates
+        .iter()
+        .map(|(r, t)| {
+            let e = t.cross_matrix() * r.matrix();
+            let inliers: Vec<bool> = pairs
+                .iter()
+                .map(|p| sampson_distance(&e, p) < threshold && in_front(r, t, p))
+                .collect();
+            (e, *r, *t, inliers)
+        })
+        .max_by_key(|(.., inliers)| inliers.iter().filter(|&&i| i).count())?;
+    with_inliers(e, r, t, pairs, inliers)
+}
+
+/// The [`TwoView`] of a chosen pose and its inliers (`None` without inliers).
+fn with_inliers(
+    essential: Matrix3<f64>,
+    r: Rotation3<f64>,
+    t: Vector3<f64>,
+    pairs: &[Correspondence],
+    inliers: Vec<bool>,
+) -> Option<TwoView> {
     let mut parallax: Vec<f64> = pairs
         .iter()
         .zip(&inliers)
@@ -343,7 +378,7 @@ pub fn relative_pose(
     parallax.sort_by(f64::total_cmp);
     let median_parallax_deg = *parallax.get(parallax.len() / 2)?;
     Some(TwoView {
-        essential: *e,
+        essential,
         b_from_a: Isometry3::from_parts(
             Translation3::from(t),
             UnitQuaternion::from_rotation_matrix(&r),

@@ -330,28 +330,73 @@ fn sample(
         .collect()
 }
 
-/// Mutual nearest neighbours of two keypoint sets by descriptor cosine, kept when the cosine
-/// is at least `min_cosine` (the package matches at 0.82): pairs of indices into `a` and `b`.
-pub fn match_mutual(a: &[Keypoint], b: &[Keypoint], min_cosine: f32) -> Vec<(usize, usize)> {
-    let cosine = |p: &Keypoint, q: &Keypoint| -> f32 {
-        p.descriptor
-            .iter()
-            .zip(&q.descriptor)
-            .map(|(x, y)| x * y)
-            .sum()
-    };
-    let best = |p: &Keypoint, set: &[Keypoint]| -> Option<(usize, f32)> {
-        set.iter()
-            .enumerate()
-            .map(|(j, q)| (j, cosine(p, q)))
-            .max_by(|x, y| x.1.total_cmp(&y.1))
-    };
-    a.iter()
+/// How keypoints of two photos are matched.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MatchConfig {
+    /// Least descriptor cosine of a match (the package matches at 0.82).
+    pub min_cosine: f32,
+    /// Lowe's ratio test: a match is kept only if its descriptor distance is at most this
+    /// fraction of the distance to the second-nearest keypoint; 1 turns the test off.
+    pub max_ratio: f32,
+}
+
+impl Default for MatchConfig {
+    /// The package's cosine; a loose ratio (0.95), which drops the matches on repeated texture
+    /// without losing the many good ones that mutual neighbours of learnt descriptors give
+    /// (docs: README's "Cameras from photos" table, measured on the photo sets).
+    fn default() -> Self {
+        Self {
+            min_cosine: 0.82,
+            max_ratio: 0.95,
+        }
+    }
+}
+
+/// Mutual nearest neighbours of two keypoint sets by descriptor cosine that pass `config`'s
+/// cosine and ratio tests: pairs of indices into `a` and `b`.
+pub fn match_mutual(a: &[Keypoint], b: &[Keypoint], config: &MatchConfig) -> Vec<(usize, usize)> {
+    if a.is_empty() || b.is_empty() {
+        return Vec::new();
+    }
+    // Row i of the similarity matrix: keypoint i of `a` against every keypoint of `b`.
+    let similarity: Vec<f32> = a
+        .iter()
+        .flat_map(|p| {
+            b.iter().map(move |q| {
+                p.descriptor
+                    .iter()
+                    .zip(&q.descriptor)
+                    .map(|(x, y)| x * y)
+                    .sum::<f32>()
+            })
+        })
+        .collect();
+    let m = b.len();
+    let mut column_best = vec![(usize::MAX, f32::NEG_INFINITY); m];
+    for (i, row) in similarity.chunks_exact(m).enumerate() {
+        for (j, &c) in row.iter().enumerate() {
+            if c > column_best[j].1 {
+                column_best[j] = (i, c);
+            }
+        }
+    }
+    let distance = |c: f32| (2.0 - 2.0 * c).max(0.0).sqrt();
+    similarity
+        .chunks_exact(m)
         .enumerate()
-        .filter_map(|(i, p)| {
-            let (j, c) = best(p, b)?;
-            let (back, _) = best(&b[j], a)?;
-            (back == i && c >= min_cosine).then_some((i, j))
+        .filter_map(|(i, row)| {
+            let (mut best, mut first, mut second) = (0, f32::NEG_INFINITY, f32::NEG_INFINITY);
+            for (j, &c) in row.iter().enumerate() {
+                if c > first {
+                    (second, first, best) = (first, c, j);
+                } else if c > second {
+                    second = c;
+                }
+            }
+            let distinct = second == f32::NEG_INFINITY
+                || distance(first) <= config.max_ratio * distance(second);
+            (column_best[best].0 == i && first >= config.min_cosine && distinct)
+                .then_some((i, best))
         })
         .collect()
 }
@@ -420,7 +465,7 @@ mod tests {
             0.05,
         );
         assert!(a.len() >= 10, "{} keypoints", a.len());
-        let matches = match_mutual(&a, &b, 0.82);
+        let matches = match_mutual(&a, &b, &MatchConfig::default());
         let inner: Vec<_> = matches
             .iter()
             .filter(|&&(i, _)| a[i].x > 8.0 && a[i].x < 96.0 && a[i].y > 8.0 && a[i].y < 88.0)

@@ -9,6 +9,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod backend;
+mod cameras;
 mod data;
 mod detect;
 mod eval;
@@ -39,6 +40,12 @@ enum Command {
     /// Find an annotated point in images (and triangulate it, given their calibration): the
     /// demo page's pipeline. Prints JSON on stdout.
     Detect(Box<detect::DetectArgs>),
+    /// Estimate the cameras of photos of one object from the photos themselves (no
+    /// calibration file): writes tack JSON for `tack detect --cameras`, prints a summary.
+    Cameras(Box<cameras::CamerasArgs>),
+    /// Measure `tack cameras` on rendered photo sets with known cameras: rotation,
+    /// camera-direction and keypoint errors, and how often it refuses.
+    EvalCameras(Box<cameras::EvalCamerasArgs>),
     /// Render one mesh (OBJ, glTF/GLB, PLY, or a folder holding one) from a random view.
     Render(render::RenderArgs),
     /// Train a model (start a run in a folder, or resume it), checkpointing as it goes.
@@ -70,6 +77,8 @@ fn main() -> ExitCode {
     let result = match Cli::parse().command {
         Command::Triangulate(args) => triangulate::run(&args),
         Command::Detect(args) => detect::run(&args),
+        Command::Cameras(args) => cameras::run(&args),
+        Command::EvalCameras(args) => cameras::run_eval(&args),
         Command::Render(args) => render::run(&args),
         Command::Train(args) => train::run(&args),
         Command::Eval(args) => eval::run(&args),

@@ -1,0 +1,403 @@
+//! `tack cameras`: cameras estimated from the photos themselves, with no calibration file
+//! (`tack detect --cameras` takes the result); and `tack eval-cameras`: the same path measured
+//! on rendered photo sets whose cameras are known.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use serde::Serialize;
+
+use tack::calibration::{Calibration, NamedCamera, to_tack_json};
+use tack::data::photo_set::{PhotoSetConfig, photo_set};
+use tack::detect::PlanarRgb;
+use tack::sfm::accuracy::{keypoint_errors_m, median, pose_errors};
+use tack::sfm::exif::focal_length;
+use tack::sfm::photos::{FeatureConfig, PhotoFeatures, estimate_cameras, photo_features};
+use tack::sfm::reconstruct::ReconstructConfig;
+use tack::sfm::xfeat::{MatchConfig, WEIGHTS, XFeat};
+
+use crate::backend::{BackendArg, device};
+
+/// How photos are matched and cameras estimated (`cameras` and `eval-cameras`).
+#[derive(Args)]
+pub struct EstimateArgs {
+    /// Horizontal field of view assumed for a photo whose file gives no focal length, degrees
+    /// (refined by the bundle adjustment).
+    #[arg(long, default_value_t = ReconstructConfig::default().default_fov_deg)]
+    fov_deg: f64,
+    /// Inlier threshold of the relative poses and registrations, pixels of the photo.
+    #[arg(long, default_value_t = ReconstructConfig::default().threshold_px)]
+    threshold_px: f64,
+    /// Fewest agreeing matches that relate two photos or register one.
+    #[arg(long, default_value_t = ReconstructConfig::default().min_inliers)]
+    min_inliers: usize,
+    /// Longest side a photo is reduced to for finding keypoints, pixels.
+    #[arg(long, default_value_t = FeatureConfig::default().max_side)]
+    max_side: usize,
+    /// Most keypoints per photo.
+    #[arg(long, default_value_t = FeatureConfig::default().top_k)]
+    keypoints: usize,
+    /// Lowe's ratio test on matches (1: off).
+    #[arg(long, default_value_t = MatchConfig::default().max_ratio)]
+    ratio: f32,
+    /// Compute backend of the feature network.
+    #[arg(long, value_enum, default_value = "flex")]
+    backend: BackendArg,
+}
+
+impl EstimateArgs {
+    fn configs(&self) -> Result<(FeatureConfig, ReconstructConfig)> {
+        if !(self.fov_deg > 1.0 && self.fov_deg < 170.0) {
+            bail!("--fov-deg must lie between 1 and 170");
+        }
+        if !(self.threshold_px > 0.0 && self.threshold_px.is_finite()) || self.min_inliers < 8 {
+            bail!("--threshold-px must be positive and --min-inliers at least 8");
+        }
+        if self.max_side < 64 || self.keypoints == 0 || !(self.ratio > 0.0 && self.ratio <= 1.0) {
+            bail!("--max-side at least 64, --keypoints positive, --ratio within (0, 1]");
+        }
+        let features = FeatureConfig {
+            max_side: self.max_side,
+            top_k: self.keypoints,
+            matching: MatchConfig {
+                max_ratio: self.ratio,
+                ..MatchConfig::default()
+            },
+            ..FeatureConfig::default()
+        };
+        let reconstruct = ReconstructConfig {
+            default_fov_deg: self.fov_deg,
+            threshold_px: self.threshold_px,
+            min_inliers: self.min_inliers,
+            ..ReconstructConfig::default()
+        };
+        Ok((features, reconstruct))
+    }
+
+    fn network(&self) -> Result<XFeat> {
+        Ok(XFeat::from_safetensors(WEIGHTS, &device(self.backend)?)?)
+    }
+}
+
+/// Options of `tack cameras`.
+#[derive(Args)]
+pub struct CamerasArgs {
+    /// Photos of one object from different places (PNG, JPEG or WebP, any size; EXIF focal
+    /// lengths are used where present).
+    #[arg(required = true, num_args = 2..)]
+    images: Vec<PathBuf>,
+    /// Where to write the cameras (tack JSON; cameras named by the images' file names).
+    #[arg(long)]
+    out: PathBuf,
+    #[command(flatten)]
+    estimate: EstimateArgs,
+}
+
+#[derive(Serialize)]
+struct CamerasOutput {
+    cameras: PathBuf,
+    /// Images whose camera was estimated, and those that could not be placed.
+    registered: Vec<String>,
+    unregistered: Vec<String>,
+    /// The scale: "arbitrary" (the cameras' distances are right up to one unknown factor).
+    units: &'static str,
+    points: usize,
+    rms_px: f64,
+    focal_px: Vec<Option<f64>>,
+    seconds: f64,
+}
+
+/// Runs `tack cameras`.
+pub fn run(args: &CamerasArgs) -> Result<()> {
+    let (features_config, config) = args.estimate.configs()?;
+    let start = Instant::now();
+    let names: Vec<String> = args.images.iter().map(|p| file_name(p)).collect();
+    for (i, name) in names.iter().enumerate() {
+        if names[..i].contains(name) {
+            bail!("two images are named {name}: the cameras are named by file name");
+        }
+    }
+    let network = args.estimate.network()?;
+    let bar = progress(args.images.len(), "photos");
+    let mut photos = Vec::with_capacity(args.images.len());
+    for path in &args.images {
+        let bytes =
+            std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
+        let image = PlanarRgb::decode(&bytes).with_context(|| format!("{}", path.display()))?;
+        let focal = focal_length(&bytes, image.width() as u32, image.height() as u32);
+        photos.push(photo_features(
+            &network,
+            &image,
+            focal.map(|f| f.pixels),
+            &features_config,
+        ));
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let reconstruction = estimate_cameras(&photos, &features_config.matching, &config)
+        .map_err(|e| anyhow::anyhow!(name_photos(&e.to_string(), &names)))?;
+    let mut calibration = Calibration {
+        cameras: Vec::new(),
+        warnings: Vec::new(),
+    };
+    let (mut registered, mut unregistered) = (Vec::new(), Vec::new());
+    for (name, camera) in names.iter().zip(&reconstruction.cameras) {
+        match camera {
+            Some(camera) => {
+                calibration.cameras.push(NamedCamera {
+                    name: name.clone(),
+                    camera: camera.clone(),
+                });
+                registered.push(name.clone());
+            }
+            None => unregistered.push(name.clone()),
+        }
+    }
+    std::fs::write(&args.out, to_tack_json(&calibration))
+        .with_context(|| format!("{}: cannot write", args.out.display()))?;
+    for name in &unregistered {
+        eprintln!("tack: warning: {name} shares too little with the other photos to be placed");
+    }
+    let output = CamerasOutput {
+        cameras: args.out.clone(),
+        registered,
+        unregistered,
+        units: "arbitrary",
+        points: reconstruction.points.len(),
+        rms_px: reconstruction.rms_px,
+        focal_px: reconstruction
+            .cameras
+            .iter()
+            .map(|c| c.as_ref().map(|c| c.intrinsics.fx))
+            .collect(),
+        seconds: start.elapsed().as_secs_f64(),
+    };
+    println!("{}", serde_json::to_string(&output)?);
+    Ok(())
+}
+
+fn file_name(path: &Path) -> String {
+    path.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| path.display().to_string())
+}
+
+/// The library's messages name photos by index ("photos 0 and 3"); the user named files.
+fn name_photos(message: &str, names: &[String]) -> String {
+    let listed: Vec<String> = names
+        .iter()
+        .enumerate()
+        .map(|(i, n)| format!("{i} = {n}"))
+        .collect();
+    format!("{message} (photos: {})", listed.join(", "))
+}
+
+fn progress(len: usize, what: &str) -> indicatif::ProgressBar {
+    indicatif::ProgressBar::new(len as u64).with_style(
+        indicatif::ProgressStyle::with_template(&format!(
+            "{{bar:30}} {{pos}}/{{len}} {what}  {{msg}}"
+        ))
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    )
+}
+
+/// Options of `tack eval-cameras`.
+#[derive(Args)]
+pub struct EvalCamerasArgs {
+    /// Photo sets to render and estimate (set `i` has `4 + i mod 9` photos: 4 to 12).
+    #[arg(long, default_value_t = 20)]
+    sets: u64,
+    /// First set's index.
+    #[arg(long, default_value_t = 0)]
+    first: u64,
+    /// Photo size, WIDTHxHEIGHT.
+    #[arg(long, default_value = "640x480", value_parser = crate::parse_size)]
+    size: (usize, usize),
+    /// Give the estimate every photo's true focal length, as EXIF would (else the default
+    /// field of view, refined).
+    #[arg(long)]
+    known_focal: bool,
+    /// Write results.json (one record per set and the summary) into this folder, and with
+    /// `--photos` each set's photos and true cameras (setN/viewM.png, setN/cameras.json).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Also write the photos and their true cameras (needs `--out`).
+    #[arg(long, requires = "out")]
+    photos: bool,
+    #[command(flatten)]
+    estimate: EstimateArgs,
+}
+
+#[derive(Serialize)]
+struct SetResult {
+    set: u64,
+    views: usize,
+    registered: usize,
+    /// Why the estimate refused, if it did.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    refused: Option<String>,
+    rotation_deg: Option<f64>,
+    direction_deg: Option<f64>,
+    keypoint_mm: Option<f64>,
+    rms_px: Option<f64>,
+    seconds: f64,
+}
+
+#[derive(Serialize)]
+struct Summary {
+    sets: usize,
+    refused: usize,
+    /// Medians over the sets that were not refused, of each set's median.
+    rotation_deg: Option<f64>,
+    direction_deg: Option<f64>,
+    keypoint_mm: Option<f64>,
+    /// Photos placed, of those in sets that were not refused.
+    registered: usize,
+    photos: usize,
+    seconds_per_set: f64,
+}
+
+/// Runs `tack eval-cameras`.
+pub fn run_eval(args: &EvalCamerasArgs) -> Result<()> {
+    let (features_config, config) = args.estimate.configs()?;
+    let network = args.estimate.network()?;
+    let bar = progress(args.sets as usize, "photo sets");
+    let mut results = Vec::new();
+    for set in args.first..args.first + args.sets {
+        let start = Instant::now();
+        let photo_config = PhotoSetConfig {
+            views: 4 + (set % 9) as usize,
+            width: args.size.0 as u32,
+            height: args.size.1 as u32,
+            ..PhotoSetConfig::default()
+        };
+        let truth = photo_set(set, &photo_config)?;
+        if let (true, Some(dir)) = (args.photos, &args.out) {
+            save_set(&dir.join(format!("set{set}")), &truth)?;
+        }
+        let photos: Vec<PhotoFeatures> = truth
+            .photos
+            .iter()
+            .zip(&truth.cameras)
+            .map(|(frame, camera)| {
+                let image = frame_image(frame);
+                let focal = args.known_focal.then_some(camera.intrinsics.fx);
+                photo_features(&network, &image, focal, &features_config)
+            })
+            .collect();
+        let result = match estimate_cameras(&photos, &features_config.matching, &config) {
+            Err(e) => SetResult {
+                set,
+                views: photos.len(),
+                registered: 0,
+                refused: Some(e.to_string()),
+                rotation_deg: None,
+                direction_deg: None,
+                keypoint_mm: None,
+                rms_px: None,
+                seconds: start.elapsed().as_secs_f64(),
+            },
+            Ok(r) => {
+                let errors = pose_errors(&r.cameras, &truth.cameras);
+                let keypoints = keypoint_errors_m(
+                    &truth.surface_points,
+                    &truth.toe,
+                    &truth.heel,
+                    &r.cameras,
+                    &truth.cameras,
+                );
+                SetResult {
+                    set,
+                    views: photos.len(),
+                    registered: r.cameras.iter().flatten().count(),
+                    refused: None,
+                    rotation_deg: median(&errors.rotation_deg),
+                    direction_deg: median(&errors.direction_deg),
+                    keypoint_mm: keypoints.and_then(|k| median(&k)).map(|m| m * 1e3),
+                    rms_px: Some(r.rms_px),
+                    seconds: start.elapsed().as_secs_f64(),
+                }
+            }
+        };
+        bar.set_message(format!(
+            "set {set}: {}",
+            match (&result.refused, result.rotation_deg) {
+                (Some(_), _) => "refused".to_string(),
+                (None, Some(r)) => format!("{r:.2}°"),
+                (None, None) => "-".to_string(),
+            }
+        ));
+        bar.inc(1);
+        eprintln!("{}", serde_json::to_string(&result)?);
+        results.push(result);
+    }
+    bar.finish_and_clear();
+    let accepted: Vec<&SetResult> = results.iter().filter(|r| r.refused.is_none()).collect();
+    let of = |f: fn(&SetResult) -> Option<f64>| {
+        median(&accepted.iter().filter_map(|r| f(r)).collect::<Vec<_>>())
+    };
+    let summary = Summary {
+        sets: results.len(),
+        refused: results.len() - accepted.len(),
+        rotation_deg: of(|r| r.rotation_deg),
+        direction_deg: of(|r| r.direction_deg),
+        keypoint_mm: of(|r| r.keypoint_mm),
+        registered: accepted.iter().map(|r| r.registered).sum(),
+        photos: accepted.iter().map(|r| r.views).sum(),
+        seconds_per_set: results.iter().map(|r| r.seconds).sum::<f64>()
+            / results.len().max(1) as f64,
+    };
+    let json = serde_json::json!({ "sets": results, "summary": summary });
+    if let Some(dir) = &args.out {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("{}: cannot create", dir.display()))?;
+        let path = dir.join("results.json");
+        std::fs::write(&path, serde_json::to_string_pretty(&json)?)
+            .with_context(|| format!("{}: cannot write", path.display()))?;
+    }
+    println!("{}", serde_json::to_string(&summary)?);
+    Ok(())
+}
+
+/// A photo set's photos as PNGs and its true cameras as tack JSON, named as `tack cameras`
+/// names them, so its output compares with them directly.
+fn save_set(dir: &Path, set: &tack::data::photo_set::PhotoSet) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+    let mut calibration = Calibration {
+        cameras: Vec::new(),
+        warnings: Vec::new(),
+    };
+    for (i, (frame, camera)) in set.photos.iter().zip(&set.cameras).enumerate() {
+        let name = format!("view{i}.png");
+        let image = image::RgbImage::from_fn(frame.width as u32, frame.height as u32, |x, y| {
+            let px = frame.rgb[y as usize * frame.width + x as usize];
+            image::Rgb(px.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8))
+        });
+        let path = dir.join(&name);
+        image
+            .save(&path)
+            .with_context(|| format!("{}: cannot write", path.display()))?;
+        calibration.cameras.push(NamedCamera {
+            name,
+            camera: camera.clone(),
+        });
+    }
+    let path = dir.join("cameras.json");
+    std::fs::write(&path, to_tack_json(&calibration))
+        .with_context(|| format!("{}: cannot write", path.display()))
+}
+
+/// A rendered photo as the image type the features take.
+fn frame_image(frame: &tack::data::raster::Frame) -> PlanarRgb {
+    let plane = frame.width * frame.height;
+    let mut planar = vec![0.0; 3 * plane];
+    for (i, px) in frame.rgb.iter().enumerate() {
+        for c in 0..3 {
+            planar[c * plane + i] = px[c];
+        }
+    }
+    PlanarRgb::from_planar(frame.width, frame.height, planar)
+        .unwrap_or_else(|_| unreachable!("a rendered frame"))
+}
