@@ -736,3 +736,90 @@ fn data_preview_shows_the_realistic_options() {
     ]);
     assert!(!ok && err.contains("expected LO-HI"), "{err}");
 }
+
+/// `tack eval-cameras` writes a rendered photo set with its true cameras; `tack cameras` on
+/// those photos alone (no calibration) must give back cameras that agree with the truth, and
+/// refuse photo sets that cannot have cameras.
+#[test]
+fn cameras_from_photos_match_the_rendered_truth_and_bad_sets_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let os = |s: &str| std::ffi::OsString::from(s);
+    let (ok, err) = tack(&[
+        &os("eval-cameras"),
+        &os("--sets"),
+        &os("1"),
+        &os("--out"),
+        dir.path().as_os_str(),
+        &os("--photos"),
+    ]);
+    assert!(ok, "{err}");
+    let set = dir.path().join("set0");
+    let photos: Vec<std::path::PathBuf> =
+        (0..4).map(|i| set.join(format!("view{i}.png"))).collect();
+    let estimate = dir.path().join("estimate.json");
+    let (ok, out, err) = outcome(
+        Command::new(env!("CARGO_BIN_EXE_tack"))
+            .arg("cameras")
+            .args(&photos)
+            .arg("--out")
+            .arg(&estimate),
+    );
+    assert!(ok, "{err}");
+    let summary: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(summary["units"], "arbitrary");
+    let truth = tack::calibration::load_calibration(&set.join("cameras.json")).unwrap();
+    let found = tack::calibration::load_calibration(&estimate).unwrap();
+    assert!(found.cameras.len() >= 3, "{summary}");
+    let estimated: Vec<Option<Camera>> = truth
+        .cameras
+        .iter()
+        .map(|t| found.get(&t.name).cloned())
+        .collect();
+    let truth: Vec<Camera> = truth.cameras.into_iter().map(|c| c.camera).collect();
+    // PNGs carry no focal length: the default field of view, refined. Measured: median
+    // 1.0°, worst pair 2.1°.
+    let errors = tack::sfm::accuracy::pose_errors(&estimated, &truth);
+    let median = tack::sfm::accuracy::median(&errors.rotation_deg).unwrap();
+    assert!(
+        median < 1.5 && errors.rotation_deg.iter().all(|&e| e < 3.0),
+        "{:?}",
+        errors.rotation_deg
+    );
+    // The same photo twice has no parallax; a photo of another set shares nothing.
+    let other = dir.path().join("other");
+    let (ok, err) = tack(&[
+        &os("eval-cameras"),
+        &os("--sets"),
+        &os("1"),
+        &os("--first"),
+        &os("3"),
+        &os("--out"),
+        other.as_os_str(),
+        &os("--photos"),
+    ]);
+    assert!(ok, "{err}");
+    let copy = dir.path().join("copy.png");
+    std::fs::copy(&photos[0], &copy).unwrap();
+    for (pair, expected) in [
+        ([photos[0].clone(), copy], "nearly the same place"),
+        ([photos[0].clone(), other.join("set3/view3.png")], "share"),
+    ] {
+        let (ok, _, err) = outcome(
+            Command::new(env!("CARGO_BIN_EXE_tack"))
+                .arg("cameras")
+                .args(&pair)
+                .arg("--out")
+                .arg(dir.path().join("refused.json")),
+        );
+        assert!(!ok && err.contains(expected), "{err}");
+        assert_eq!(err.trim().lines().count(), 1, "{err}");
+    }
+    assert!(!dir.path().join("refused.json").exists());
+    let (ok, err) = tack(&[
+        &os("cameras"),
+        photos[0].as_os_str(),
+        &os("--out"),
+        dir.path().join("one.json").as_os_str(),
+    ]);
+    assert!(!ok && err.contains("2"), "{err}");
+}

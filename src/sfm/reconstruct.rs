@@ -155,7 +155,8 @@ pub enum ReconstructError {
     },
 }
 
-/// Union–find over (photo, keypoint) nodes.
+/// Union–find: over (photo, keypoint) nodes for the tracks, over photos for the groups that
+/// verified pairs link.
 struct Tracks {
     parent: Vec<usize>,
 }
@@ -542,8 +543,11 @@ pub fn reconstruct(
     // are guesses yet); its relative pose from the essential matrix the guesses make of it.
     // The start is the pair with the most inliers among those with parallax enough (the best
     // without it says why nothing starts).
-    let mut best: Option<Start> = None;
+    let mut starts: Vec<Start> = Vec::new();
     let mut best_without_parallax: Option<Start> = None;
+    let mut linked = Tracks {
+        parent: (0..photos.len()).collect(),
+    };
     let mut best_inliers = (0, 0, 0);
     // Tracks join only matches that agree with their pair's geometry: one wrong match between
     // two tracks would otherwise merge them, and a few hundred merge everything.
@@ -568,18 +572,7 @@ pub fn reconstruct(
             ..RansacConfig::pixels(config.threshold_px, 1.0)
         };
         let checked = match two_view::ransac(&pixels, &ransac, Epipolar::Fundamental) {
-            Ok(checked)
-                if checked.inlier_count() as f64
-                    >= config.min_inlier_ratio * pixels.len() as f64 =>
-            {
-                checked
-            }
-            Ok(checked) => {
-                if checked.inlier_count() > best_inliers.0 {
-                    best_inliers = (checked.inlier_count(), m.a, m.b);
-                }
-                continue;
-            }
+            Ok(checked) => checked,
             Err(RansacError::NoConsensus { inliers, .. }) => {
                 if inliers > best_inliers.0 {
                     best_inliers = (inliers, m.a, m.b);
@@ -613,8 +606,30 @@ pub fn reconstruct(
             seed: config.seed,
             ..RansacConfig::pixels(config.threshold_px, focal)
         };
-        if let Some((h, _)) = homography::ransac(&normalised_pairs, &plane) {
-            candidates.extend(homography::decompose(&h));
+        if let Some((h, on_plane)) = homography::ransac(&normalised_pairs, &plane) {
+            let poses = homography::decompose(&h);
+            // Nearly every match on one homography that allows no translation: the photos
+            // were taken from one place (or are one photo twice), and depth is unobservable.
+            let on_plane = on_plane.iter().filter(|&&i| i).count();
+            if poses.is_empty()
+                && on_plane >= config.min_inliers
+                && 10 * on_plane >= 9 * pixels.len()
+            {
+                if best_without_parallax
+                    .as_ref()
+                    .is_none_or(|s| on_plane > s.inliers)
+                {
+                    best_without_parallax = Some(Start {
+                        a: m.a,
+                        b: m.b,
+                        b_from_a: Isometry3::identity(),
+                        inliers: on_plane,
+                        parallax_deg: 0.0,
+                    });
+                }
+                continue;
+            }
+            candidates.extend(poses);
         }
         // The focal lengths are guesses yet, so the epipolar check in normalised units is
         // looser than the pixel one.
@@ -625,6 +640,20 @@ pub fn reconstruct(
         ) else {
             continue;
         };
+        // The share of matches that agree, with the fundamental matrix or the pose (which
+        // also counts the matches off a plane that a degenerate fundamental matrix drops).
+        let agreeing = checked
+            .inliers
+            .iter()
+            .zip(&pose.inliers)
+            .filter(|(f, e)| **f || **e)
+            .count();
+        if (agreeing as f64) < config.min_inlier_ratio * pixels.len() as f64 {
+            if agreeing > best_inliers.0 {
+                best_inliers = (agreeing, m.a, m.b);
+            }
+            continue;
+        }
         verified.push(Matches {
             pairs: m
                 .pairs
@@ -649,15 +678,26 @@ pub fn reconstruct(
         if start.inliers < config.min_inliers {
             continue;
         }
-        let slot = if start.parallax_deg >= config.min_parallax_deg {
-            &mut best
-        } else {
-            &mut best_without_parallax
-        };
-        if slot.as_ref().is_none_or(|s| start.inliers > s.inliers) {
-            *slot = Some(start);
+        linked.union(m.a, m.b);
+        if start.parallax_deg >= config.min_parallax_deg {
+            starts.push(start);
+        } else if best_without_parallax
+            .as_ref()
+            .is_none_or(|s| start.inliers > s.inliers)
+        {
+            best_without_parallax = Some(start);
         }
     }
+    // The start lies among the photos that pairs link into the largest group, so a small
+    // group whose one pair happens to agree best cannot strand the rest (photos taken 30°
+    // apart are linked in a chain, and one weak pair splits it).
+    let mut group_size = vec![0usize; photos.len()];
+    for photo in 0..photos.len() {
+        group_size[linked.find(photo)] += 1;
+    }
+    let best = starts
+        .into_iter()
+        .max_by_key(|s| (group_size[linked.find(s.a)], s.inliers));
     let Some(start) = best else {
         if let Some(s) = best_without_parallax {
             return Err(ReconstructError::NoParallax {
