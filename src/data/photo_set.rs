@@ -288,11 +288,10 @@ pub fn pattern(width: usize, height: usize, rng: &mut Xoshiro256PlusPlus) -> Tex
                 let (x0, y0) = (gx as usize, gy as usize);
                 let (fx, fy) = (gx - x0 as f32, gy - y0 as f32);
                 let at = |i: usize, j: usize| grid[(j.min(gh - 1)) * gw + i.min(gw - 1)];
-                let t = &mut texels[y * width + x];
-                for c in 0..3 {
+                for (c, t) in texels[y * width + x].iter_mut().enumerate() {
                     let top = at(x0, y0)[c] * (1.0 - fx) + at(x0 + 1, y0)[c] * fx;
                     let bottom = at(x0, y0 + 1)[c] * (1.0 - fx) + at(x0 + 1, y0 + 1)[c] * fx;
-                    t[c] += top * (1.0 - fy) + bottom * fy;
+                    *t += top * (1.0 - fy) + bottom * fy;
                 }
             }
         }
@@ -370,8 +369,8 @@ fn render(
             for yy in y * s..(y + 1) * s {
                 for xx in x * s..(x + 1) * s {
                     let i = yy * fw + xx;
-                    for c in 0..3 {
-                        sum[c] += frame.rgb[i][c];
+                    for (total, v) in sum.iter_mut().zip(frame.rgb[i]) {
+                        *total += v;
                     }
                     depth = depth.min(frame.depth[i]);
                 }

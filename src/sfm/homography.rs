@@ -69,7 +69,9 @@ pub fn dlt(pairs: &[Correspondence]) -> Option<Matrix3<f64>> {
     order.sort_by(|&i, &j| eigen.eigenvalues[i].total_cmp(&eigen.eigenvalues[j]));
     // A one-dimensional null space: the second-smallest eigenvalue must stand clear of zero.
     let (smallest, next) = (eigen.eigenvalues[order[0]], eigen.eigenvalues[order[1]]);
-    if !(next > 1e-10 * eigen.eigenvalues.max()) || !smallest.is_finite() {
+    if next.partial_cmp(&(1e-10 * eigen.eigenvalues.max())) != Some(std::cmp::Ordering::Greater)
+        || !smallest.is_finite()
+    {
         return None;
     }
     let h = eigen.eigenvectors.column(order[0]);
@@ -141,7 +143,7 @@ pub fn decompose(h: &Matrix3<f64>) -> Vec<(Rotation3<f64>, Vector3<f64>)> {
         svd.singular_values[1],
         svd.singular_values[2],
     );
-    if !(d3 > 0.0) || d1 / d2 < 1.000_01 || d2 / d3 < 1.000_01 {
+    if d3.is_nan() || d3 <= 0.0 || d1 / d2 < 1.000_01 || d2 / d3 < 1.000_01 {
         return Vec::new();
     }
     let s = u.determinant() * v_t.determinant();

@@ -81,7 +81,7 @@ pub fn p3p(observations: &[Observation; 3]) -> Vec<Isometry3<f64>> {
         }
         let u = ((d - 1.0) * v * v - 2.0 * d * cb * v + 1.0 + d) / denominator;
         let s1_squared = c2 / (1.0 + u * u - 2.0 * u * cg);
-        if !(s1_squared > 0.0) || u <= 0.0 || v <= 0.0 {
+        if s1_squared.is_nan() || s1_squared <= 0.0 || u <= 0.0 || v <= 0.0 {
             continue; // a point behind the camera
         }
         let s1 = s1_squared.sqrt();
@@ -103,7 +103,7 @@ pub fn p3p(observations: &[Observation; 3]) -> Vec<Isometry3<f64>> {
 /// The real roots of `c₀ x⁴ + c₁ x³ + c₂ x² + c₃ x + c₄`: the eigenvalues of its companion
 /// matrix with (nearly) no imaginary part, each polished by Newton's method.
 fn real_roots(c: &[f64; 5]) -> Vec<f64> {
-    if !(c[0].abs() > 1e-12) || c.iter().any(|v| !v.is_finite()) {
+    if c.iter().any(|v| !v.is_finite()) || c[0].abs() <= 1e-12 {
         return Vec::new();
     }
     let [b, cc, dd, ee] = [c[1] / c[0], c[2] / c[0], c[3] / c[0], c[4] / c[0]];
