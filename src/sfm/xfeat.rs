@@ -341,9 +341,9 @@ pub struct MatchConfig {
 }
 
 impl Default for MatchConfig {
-    /// The package's cosine; a loose ratio (0.95), which drops the matches on repeated texture
-    /// without losing the many good ones that mutual neighbours of learnt descriptors give
-    /// (docs: README's "Cameras from photos" table, measured on the photo sets).
+    /// The package's cosine; a loose ratio (0.95), meant to drop matches on repeated texture
+    /// while keeping the many good ones mutual neighbours of learnt descriptors give. On four
+    /// rendered photo sets, 0.9 and no ratio test placed as many photos as 0.95 did.
     fn default() -> Self {
         Self {
             min_cosine: 0.82,
