@@ -785,6 +785,62 @@ fn cameras_from_photos_match_the_rendered_truth_and_bad_sets_are_refused() {
         "{:?}",
         errors.rotation_deg
     );
+    // Metric: the toe and heel clicked in two photos each, at their true pixels (shoe.json),
+    // scale the world to the shoe's true length. What is left is the estimate's own shape
+    // error (its focal lengths are guessed): measured, camera distances 9 % long (median).
+    let shoe: Value =
+        serde_json::from_str(&std::fs::read_to_string(set.join("shoe.json")).unwrap()).unwrap();
+    let click = |view: &str, point: &str| {
+        let p = &shoe["pixels"][view][point];
+        let path = set.join(view);
+        format!("{}@{},{}", path.display(), p[0], p[1])
+    };
+    let length = format!("{}m", shoe["length_m"].as_f64().unwrap());
+    let metric = dir.path().join("metric.json");
+    let (ok, out, err) = outcome(
+        Command::new(env!("CARGO_BIN_EXE_tack"))
+            .arg("cameras")
+            .args(&photos)
+            .args(["--out".as_ref(), metric.as_os_str()])
+            .args(["--shoe-length", &length])
+            .args(["--toe", &click("view0.png", "toe")])
+            .args(["--toe", &click("view1.png", "toe")])
+            .args(["--heel", &click("view0.png", "heel")])
+            .args(["--heel", &click("view2.png", "heel")]),
+    );
+    assert!(ok, "{err}");
+    let summary: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(summary["units"], "metres");
+    assert_eq!(summary["scale"]["toe_from"]["by"], "clicks");
+    let metric = tack::calibration::load_calibration(&metric).unwrap();
+    let centre = |c: &Camera| c.world_from_camera.translation.vector;
+    let mut ratios: Vec<f64> = Vec::new();
+    for (i, a) in truth.iter().enumerate() {
+        for (j, b) in truth.iter().enumerate().skip(i + 1) {
+            let names = [format!("view{i}.png"), format!("view{j}.png")];
+            if let (Some(ea), Some(eb)) = (metric.get(&names[0]), metric.get(&names[1])) {
+                ratios.push((centre(ea) - centre(eb)).norm() / (centre(a) - centre(b)).norm());
+            }
+        }
+    }
+    let ratio = tack::sfm::accuracy::median(&ratios).unwrap();
+    assert!((0.85..1.15).contains(&ratio), "{ratios:?}");
+    let (ok, err) = tack(&[
+        &os("cameras"),
+        photos[0].as_os_str(),
+        photos[1].as_os_str(),
+        &os("--out"),
+        dir.path().join("furlongs.json").as_os_str(),
+        &os("--shoe-length"),
+        &os("27 furlongs"),
+        &os("--toe"),
+        &os(&click("view0.png", "toe")),
+        &os("--heel"),
+        &os(&click("view0.png", "heel")),
+    ]);
+    assert!(!ok && err.contains("neither a length"), "{err}");
+    assert!(!dir.path().join("furlongs.json").exists());
+
     // The same photo twice has no parallax; a photo of another set shares nothing.
     let other = dir.path().join("other");
     let (ok, err) = tack(&[

@@ -37,6 +37,58 @@ pub(crate) fn looks_like_colmap(text: &str) -> bool {
     }
 }
 
+/// A COLMAP text model's two files.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ColmapText {
+    /// `cameras.txt`: one PINHOLE camera per image.
+    pub cameras: String,
+    /// `images.txt`: each image's pose and an empty line of 2D points.
+    pub images: String,
+}
+
+/// `calibration` as a COLMAP text model that [`parse_colmap`] and COLMAP read back: camera `i + 1`
+/// and image `i + 1` for the `i`-th camera, principal points moved by +½ into COLMAP's
+/// convention, poses written as `camera_from_world`. A name COLMAP cannot hold (empty, or with
+/// a line break) is an error.
+pub fn to_colmap_text(calibration: &Calibration) -> Result<ColmapText, CalibError> {
+    let mut cameras = String::from(
+        "# Camera list with one line of data per camera:\n#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n",
+    );
+    let mut images = String::from(
+        "# Image list with two lines of data per image:\n#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME\n#   POINTS2D[] as (X, Y, POINT3D_ID)\n",
+    );
+    for (i, NamedCamera { name, camera }) in calibration.cameras.iter().enumerate() {
+        if name.trim().is_empty() || name.contains(['\n', '\r']) || name != name.trim() {
+            return Err(CalibError::field(
+                "images.txt",
+                "NAME",
+                format!(
+                    "camera {i}'s name {name:?} cannot be a COLMAP image name (empty, a line break, or spaces at its ends)"
+                ),
+            ));
+        }
+        let id = i + 1;
+        let k = &camera.intrinsics;
+        cameras += &format!(
+            "{id} PINHOLE {} {} {} {} {} {}\n",
+            camera.width,
+            camera.height,
+            k.fx,
+            k.fy,
+            k.cx + 0.5,
+            k.cy + 0.5
+        );
+        let pose = camera.world_from_camera.inverse();
+        let q = pose.rotation.quaternion();
+        let t = pose.translation.vector;
+        images += &format!(
+            "{id} {} {} {} {} {} {} {} {id} {name}\n\n",
+            q.w, q.i, q.j, q.k, t.x, t.y, t.z
+        );
+    }
+    Ok(ColmapText { cameras, images })
+}
+
 /// Parses a COLMAP text model from the contents of its two files (names used in errors).
 pub fn parse_colmap(
     cameras_file: &str,
@@ -239,6 +291,36 @@ mod tests {
         assert!(c.warnings[0].contains("OPENCV") && c.warnings[0].contains("ignored"));
         assert!(looks_like_colmap(CAMERAS) && looks_like_colmap(IMAGES));
         assert!(!looks_like_colmap("hello world"));
+    }
+
+    #[test]
+    fn a_written_model_reads_back_as_the_same_cameras() {
+        let c = parse_colmap("cameras.txt", CAMERAS, "images.txt", IMAGES).unwrap();
+        let text = to_colmap_text(&c).unwrap();
+        let back = parse_colmap("cameras.txt", &text.cameras, "images.txt", &text.images).unwrap();
+        assert_eq!(back.cameras.len(), 2);
+        for (a, b) in c.cameras.iter().zip(&back.cameras) {
+            assert_eq!(a.name, b.name);
+            assert_eq!(a.camera.intrinsics, b.camera.intrinsics);
+            let difference = a.camera.world_from_camera.inverse() * b.camera.world_from_camera;
+            assert!(difference.translation.vector.norm() < 1e-12);
+            assert!(difference.rotation.angle() < 1e-12);
+        }
+        // Its images.txt is what the parser's own fixture spells: ids, quaternion, name.
+        assert!(text.images.contains(" 1 front view.png\n\n2 "));
+        assert!(
+            text.cameras
+                .contains("\n1 PINHOLE 640 480 500 400 320 240\n")
+        );
+        assert!(looks_like_colmap(&text.cameras) && looks_like_colmap(&text.images));
+        let mut bad = c.clone();
+        bad.cameras[1].name = "two\nlines.png".into();
+        assert!(
+            to_colmap_text(&bad)
+                .unwrap_err()
+                .to_string()
+                .contains("line break")
+        );
     }
 
     #[test]

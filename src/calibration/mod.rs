@@ -9,7 +9,7 @@ mod colmap;
 mod tack_json;
 mod transforms;
 
-pub use colmap::parse_colmap;
+pub use colmap::{ColmapText, parse_colmap, to_colmap_text};
 pub use tack_json::{CalibrationRecord, CameraRecord, parse_tack_json, to_tack_json};
 pub use transforms::parse_transforms;
 
@@ -63,6 +63,21 @@ impl Calibration {
         find(&|s| s.to_owned())
             .or_else(|| find(&last))
             .or_else(|| find(&stem))
+    }
+
+    /// The same cameras in a world scaled by `factor` about its origin: each camera centre's
+    /// position times `factor`, rotations and intrinsics unchanged. This is how cameras known
+    /// only up to scale (estimated from photos) become metric from one known length. `None`
+    /// unless `factor` is finite and positive.
+    pub fn scaled(&self, factor: f64) -> Option<Self> {
+        if !(factor.is_finite() && factor > 0.0) {
+            return None;
+        }
+        let mut scaled = self.clone();
+        for named in &mut scaled.cameras {
+            named.camera.world_from_camera.translation.vector *= factor;
+        }
+        Some(scaled)
     }
 
     /// Adds a camera, refusing a name already present.
@@ -449,6 +464,35 @@ pub(crate) mod tests {
             })
             .collect();
         format!(r#"{{"cameras":[{}]}}"#, cameras.join(","))
+    }
+
+    #[test]
+    fn a_scaled_world_images_every_point_scaled_where_it_was() {
+        let calibration = Calibration {
+            cameras: ring()
+                .into_iter()
+                .enumerate()
+                .map(|(i, camera)| NamedCamera {
+                    name: format!("cam{i}"),
+                    camera,
+                })
+                .collect(),
+            warnings: vec![],
+        };
+        let scaled = calibration.scaled(0.27).unwrap();
+        let point = Point3::new(0.1, -0.2, 0.3);
+        for (a, b) in calibration.cameras.iter().zip(&scaled.cameras) {
+            let p = a.camera.project(&point).unwrap();
+            let q = b
+                .camera
+                .project(&Point3::from(point.coords * 0.27))
+                .unwrap();
+            assert!((p.pixel - q.pixel).norm() < 1e-9);
+            assert!((q.depth - 0.27 * p.depth).abs() < 1e-12);
+        }
+        for bad in [0.0, -1.0, f64::NAN, f64::INFINITY] {
+            assert!(calibration.scaled(bad).is_none());
+        }
     }
 
     #[test]

@@ -123,3 +123,14 @@ pub fn estimate_cameras(
         .collect();
     super::reconstruct::reconstruct(&photos, &matches, config)
 }
+
+/// A reconstruction's refusal with its photos named: the library names photos by index
+/// ("photos 0 and 3"), a person by file name.
+pub fn name_photos(error: &ReconstructError, names: &[String]) -> String {
+    let listed: Vec<String> = names
+        .iter()
+        .enumerate()
+        .map(|(i, n)| format!("{i} = {n}"))
+        .collect();
+    format!("{error} (photos: {})", listed.join(", "))
+}

@@ -31,6 +31,69 @@ pub struct BadShoeSize(pub ShoeSize, pub f64);
 
 const INCH_M: f64 = 0.0254;
 
+/// How much longer a shoe is than its last, toe to heel on the outside: the middle of the 1–2 cm
+/// a sole overhangs. A size says the last; the keypoints a person clicks are on the shoe.
+pub const SOLE_OVERHANG_M: f64 = 0.015;
+
+/// A shoe's length as a person writes it: "27 cm", "270mm", "0.27 m", "10.6 in", or a shoe size
+/// ("EU 42", "US men's 9"), taken as its last plus [`SOLE_OVERHANG_M`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ShoeLength {
+    /// Measured on the shoe, metres.
+    Measured(f64),
+    /// A shoe size.
+    Size(ShoeSize),
+}
+
+/// A length that names no shoe.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum BadShoeLength {
+    /// Neither a length with its unit nor a size.
+    #[error(
+        "{0:?} is neither a length (\"27 cm\", \"270 mm\", \"10.6 in\") nor a shoe size (\"EU 42\", \"UK 8\", \"US men 9\", \"US women 10\")"
+    )]
+    Unreadable(String),
+    /// A length no shoe has.
+    #[error("{0:.1} cm is not a shoe's length (5–60 cm is accepted)")]
+    OutOfRange(f64),
+    /// A size no adult shoe has.
+    #[error(transparent)]
+    Size(#[from] BadShoeSize),
+}
+
+impl ShoeLength {
+    /// Reads a length with its unit (mm, cm, m, in, inch, inches, ″) or a shoe size.
+    pub fn parse(text: &str) -> Result<Self, BadShoeLength> {
+        let lower = text.trim().to_ascii_lowercase();
+        let split = lower
+            .find(|c: char| !(c.is_ascii_digit() || c == '.'))
+            .unwrap_or(lower.len());
+        let (number, unit) = lower.split_at(split);
+        let metres_per_unit = match unit.trim() {
+            "mm" => Some(0.001),
+            "cm" => Some(0.01),
+            "m" => Some(1.0),
+            "in" | "inch" | "inches" | "\"" | "″" => Some(INCH_M),
+            _ => None,
+        };
+        match (number.parse::<f64>(), metres_per_unit) {
+            (Ok(value), Some(unit)) => Ok(Self::Measured(value * unit)),
+            _ => ShoeSize::parse(text)
+                .map(Self::Size)
+                .ok_or_else(|| BadShoeLength::Unreadable(text.to_owned())),
+        }
+    }
+
+    /// The shoe's length toe to heel, metres.
+    pub fn metres(self) -> Result<f64, BadShoeLength> {
+        match self {
+            Self::Measured(m) if (0.05..=0.6).contains(&m) => Ok(m),
+            Self::Measured(m) => Err(BadShoeLength::OutOfRange(m * 100.0)),
+            Self::Size(size) => Ok(size.last_length_m()? + SOLE_OVERHANG_M),
+        }
+    }
+}
+
 impl ShoeSize {
     /// The length of the size's last in metres.
     pub fn last_length_m(self) -> Result<f64, BadShoeSize> {
@@ -88,6 +151,27 @@ mod tests {
         );
         assert!(ShoeSize::Eu(4.0).last_length_m().is_err());
         assert!(ShoeSize::Uk(f64::NAN).last_length_m().is_err());
+    }
+
+    #[test]
+    fn lengths_parse_with_their_units_and_sizes_add_the_overhang() {
+        let m = |t: &str| ShoeLength::parse(t).and_then(ShoeLength::metres);
+        assert_eq!(m("27cm"), Ok(0.27));
+        assert_eq!(m(" 270 mm "), Ok(0.27));
+        assert_eq!(m("0.27 m"), Ok(0.27));
+        assert!((m("10 in").unwrap() - 0.254).abs() < 1e-12);
+        assert!((m("EU 42").unwrap() - (0.28 + SOLE_OVERHANG_M)).abs() < 1e-12);
+        assert!(matches!(m("27"), Err(BadShoeLength::Unreadable(_))));
+        assert!(matches!(
+            m("27 furlongs"),
+            Err(BadShoeLength::Unreadable(_))
+        ));
+        assert!(matches!(m("3 m"), Err(BadShoeLength::OutOfRange(_))));
+        assert!(matches!(m("EU 4"), Err(BadShoeLength::Size(_))));
+        assert_eq!(
+            m("nan cm").unwrap_err(),
+            BadShoeLength::Unreadable("nan cm".into())
+        );
     }
 
     #[test]

@@ -9,16 +9,28 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use serde::Serialize;
 
+use futures_lite::future::block_on;
+use nalgebra::{Point2, Point3};
+
 use tack::calibration::{Calibration, NamedCamera, to_tack_json};
 use tack::data::photo_set::{PhotoSetConfig, photo_set};
-use tack::detect::PlanarRgb;
+use tack::detect::{
+    Annotation, CameraDetection, Detection, Detector, PlanarRgb, Triangulation,
+    triangulate_detections, triangulate_observations,
+};
+use tack::geometry::TriangulationConfig;
+
 use tack::sfm::accuracy::{keypoint_errors_m, median, pose_errors};
 use tack::sfm::exif::focal_length;
-use tack::sfm::photos::{FeatureConfig, PhotoFeatures, estimate_cameras, photo_features};
+use tack::sfm::photos::{
+    FeatureConfig, PhotoFeatures, estimate_cameras, name_photos, photo_features,
+};
 use tack::sfm::reconstruct::ReconstructConfig;
+use tack::sfm::shoe_size::ShoeLength;
 use tack::sfm::xfeat::{MatchConfig, WEIGHTS, XFeat};
 
 use crate::backend::{BackendArg, device};
+use crate::detect::{AnnotationArg, load_detector, parse_annotation};
 
 /// How photos are matched and cameras estimated (`cameras` and `eval-cameras`).
 #[derive(Args)]
@@ -91,8 +103,46 @@ pub struct CamerasArgs {
     /// Where to write the cameras (tack JSON; cameras named by the images' file names).
     #[arg(long)]
     out: PathBuf,
+    /// The shoe's length toe to heel ("27cm", "270 mm", "10.6 in") or its size ("EU 42",
+    /// "UK 8", "US men 9", "US women 10": its last plus 1.5 cm of sole), for cameras in
+    /// metres: the world is scaled so that the toe and heel lie this far apart. Needs --toe
+    /// and --heel.
+    #[arg(long, requires_all = ["toe", "heel"])]
+    shoe_length: Option<String>,
+    /// The toe clicked in a photo, IMAGE@X,Y in its pixels (with --shoe-length). Clicked in
+    /// two or more placed photos, it is triangulated from the clicks; clicked once, TACK
+    /// finds it in every placed photo (less exact: see the README).
+    #[arg(long, value_parser = parse_annotation, requires = "shoe_length")]
+    toe: Vec<AnnotationArg>,
+    /// The heel clicked in a photo, IMAGE@X,Y, as --toe.
+    #[arg(long, value_parser = parse_annotation, requires = "shoe_length")]
+    heel: Vec<AnnotationArg>,
+    /// TACK weights that find the toe and heel (default: the shipped ones).
+    #[arg(long, requires = "shoe_length")]
+    weights: Option<PathBuf>,
     #[command(flatten)]
     estimate: EstimateArgs,
+}
+
+/// The metric scale of `tack cameras`: the shoe's toe and heel in the estimated world.
+#[derive(Serialize)]
+struct ShoeScale {
+    /// The length the world was scaled to, metres.
+    shoe_length_m: f64,
+    /// What one unit of the estimate measured, metres.
+    metres_per_unit: f64,
+    /// The toe and heel in the scaled world, metres.
+    toe: [f64; 3],
+    heel: [f64; 3],
+    /// How each point was placed: "clicks" or "detections", and the photos whose rays made it.
+    toe_from: PointSource,
+    heel_from: PointSource,
+}
+
+#[derive(Serialize)]
+struct PointSource {
+    by: &'static str,
+    photos: Vec<String>,
 }
 
 #[derive(Serialize)]
@@ -101,8 +151,11 @@ struct CamerasOutput {
     /// Images whose camera was estimated, and those that could not be placed.
     registered: Vec<String>,
     unregistered: Vec<String>,
-    /// The scale: "arbitrary" (the cameras' distances are right up to one unknown factor).
+    /// The scale: "metres" with --shoe-length, else "arbitrary" (the cameras' distances are
+    /// right up to one unknown factor).
     units: &'static str,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    scale: Option<ShoeScale>,
     points: usize,
     rms_px: f64,
     focal_px: Vec<Option<f64>>,
@@ -112,6 +165,12 @@ struct CamerasOutput {
 /// Runs `tack cameras`.
 pub fn run(args: &CamerasArgs) -> Result<()> {
     let (features_config, config) = args.estimate.configs()?;
+    let shoe_length = args
+        .shoe_length
+        .as_deref()
+        .map(|text| ShoeLength::parse(text).and_then(ShoeLength::metres))
+        .transpose()
+        .context("--shoe-length")?;
     let start = Instant::now();
     let names: Vec<String> = args.images.iter().map(|p| file_name(p)).collect();
     for (i, name) in names.iter().enumerate() {
@@ -137,7 +196,7 @@ pub fn run(args: &CamerasArgs) -> Result<()> {
     }
     bar.finish_and_clear();
     let reconstruction = estimate_cameras(&photos, &features_config.matching, &config)
-        .map_err(|e| anyhow::anyhow!(name_photos(&e.to_string(), &names)))?;
+        .map_err(|e| anyhow::anyhow!(name_photos(&e, &names)))?;
     let mut calibration = Calibration {
         cameras: Vec::new(),
         warnings: Vec::new(),
@@ -155,6 +214,22 @@ pub fn run(args: &CamerasArgs) -> Result<()> {
             None => unregistered.push(name.clone()),
         }
     }
+    let scale = match shoe_length {
+        Some(length) => {
+            let placed: Vec<&Path> = args
+                .images
+                .iter()
+                .zip(&reconstruction.cameras)
+                .filter_map(|(path, camera)| camera.as_ref().map(|_| path.as_path()))
+                .collect();
+            let found = shoe_scale(args, &calibration, &placed, length)?;
+            calibration = calibration
+                .scaled(found.metres_per_unit)
+                .context("the toe and heel coincide: no scale")?;
+            Some(found)
+        }
+        _ => None,
+    };
     std::fs::write(&args.out, to_tack_json(&calibration))
         .with_context(|| format!("{}: cannot write", args.out.display()))?;
     for name in &unregistered {
@@ -164,7 +239,12 @@ pub fn run(args: &CamerasArgs) -> Result<()> {
         cameras: args.out.clone(),
         registered,
         unregistered,
-        units: "arbitrary",
+        units: if scale.is_some() {
+            "metres"
+        } else {
+            "arbitrary"
+        },
+        scale,
         points: reconstruction.points.len(),
         rms_px: reconstruction.rms_px,
         focal_px: reconstruction
@@ -178,20 +258,138 @@ pub fn run(args: &CamerasArgs) -> Result<()> {
     Ok(())
 }
 
+/// The toe and heel in the estimated world, and the scale that puts them `length_m` apart.
+/// `placed` are the photos of `calibration`'s cameras, in its order.
+fn shoe_scale(
+    args: &CamerasArgs,
+    calibration: &Calibration,
+    placed: &[&Path],
+    length_m: f64,
+) -> Result<ShoeScale> {
+    let mut detector = None;
+    let mut locate = |clicks: &[AnnotationArg], what: &str| {
+        locate_point(args, calibration, placed, clicks, &mut detector)
+            .with_context(|| format!("cannot place the {what} in 3D"))
+    };
+    let (toe, toe_by) = locate(&args.toe, "toe")?;
+    let (heel, heel_by) = locate(&args.heel, "heel")?;
+    let apart = (Point3::from(toe.point) - Point3::from(heel.point)).norm();
+    if !(apart.is_finite() && apart > 0.0) {
+        bail!("the toe and heel were found at one place: no scale");
+    }
+    let metres_per_unit = length_m / apart;
+    let source = |t: &Triangulation, by| PointSource {
+        by,
+        photos: t
+            .cameras_used
+            .iter()
+            .map(|&i| calibration.cameras[i].name.clone())
+            .collect(),
+    };
+    Ok(ShoeScale {
+        shoe_length_m: length_m,
+        metres_per_unit,
+        toe: toe.point.map(|v| v * metres_per_unit),
+        heel: heel.point.map(|v| v * metres_per_unit),
+        toe_from: source(&toe, toe_by),
+        heel_from: source(&heel, heel_by),
+    })
+}
+
+/// A clicked point in 3D: triangulated from the clicks where two or more are in placed photos
+/// (exact but for the clicks' own error), else found by TACK in every placed photo from the
+/// clicks' embedding (the detector loaded on first need). Triangulation indices follow
+/// `calibration`.
+fn locate_point(
+    args: &CamerasArgs,
+    calibration: &Calibration,
+    placed: &[&Path],
+    clicks: &[AnnotationArg],
+    detector: &mut Option<Detector>,
+) -> Result<(Triangulation, &'static str)> {
+    let config = TriangulationConfig::default();
+    let clicked: Vec<(&tack::geometry::Camera, Point2<f64>)> = clicks
+        .iter()
+        .filter_map(|click| {
+            let index = placed
+                .iter()
+                .position(|p| file_name(p) == file_name(&click.image))?;
+            Some((
+                &calibration.cameras[index].camera,
+                Point2::new(click.x, click.y),
+            ))
+        })
+        .collect();
+    if clicked.len() >= 2 {
+        // Indices of `clicked` back to the calibration's.
+        let mut t = triangulate_observations(&clicked, &config)?;
+        t.cameras_used = t
+            .cameras_used
+            .iter()
+            .map(|&k| {
+                calibration
+                    .cameras
+                    .iter()
+                    .position(|c| std::ptr::eq(&c.camera, clicked[k].0))
+                    .unwrap_or_else(|| unreachable!("a placed photo's camera"))
+            })
+            .collect();
+        return Ok((t, "clicks"));
+    }
+    let detector = match detector {
+        Some(d) => d,
+        None => detector.insert(load_detector(
+            args.weights.as_deref(),
+            args.estimate.backend,
+        )?),
+    };
+    let images = clicks
+        .iter()
+        .map(|click| {
+            let bytes = std::fs::read(&click.image)
+                .with_context(|| format!("{}: cannot read", click.image.display()))?;
+            PlanarRgb::decode(&bytes).with_context(|| format!("{}", click.image.display()))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let annotations: Vec<Annotation<'_>> = clicks
+        .iter()
+        .zip(&images)
+        .map(|(click, image)| Annotation {
+            image,
+            x: click.x,
+            y: click.y,
+        })
+        .collect();
+    let embedding = block_on(detector.embed(&annotations))?;
+    let bar = progress(placed.len(), "photos searched");
+    let mut detections: Vec<Detection> = Vec::with_capacity(placed.len());
+    for path in placed {
+        let bytes =
+            std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
+        let image = PlanarRgb::decode(&bytes).with_context(|| format!("{}", path.display()))?;
+        detections.extend(block_on(detector.detect_many(&embedding, &[&image]))?);
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let views: Vec<Option<CameraDetection<'_>>> = calibration
+        .cameras
+        .iter()
+        .zip(&detections)
+        .map(|(named, d)| {
+            Some(CameraDetection {
+                camera: &named.camera,
+                heatmap: &d.heatmap,
+                point: d.point,
+            })
+        })
+        .collect();
+    Ok((triangulate_detections(&views, &config)?, "detections"))
+}
+
 fn file_name(path: &Path) -> String {
     path.file_name()
         .map(|n| n.to_string_lossy().into_owned())
         .unwrap_or_else(|| path.display().to_string())
-}
-
-/// The library's messages name photos by index ("photos 0 and 3"); the user named files.
-fn name_photos(message: &str, names: &[String]) -> String {
-    let listed: Vec<String> = names
-        .iter()
-        .enumerate()
-        .map(|(i, n)| format!("{i} = {n}"))
-        .collect();
-    format!("{message} (photos: {})", listed.join(", "))
 }
 
 fn progress(len: usize, what: &str) -> indicatif::ProgressBar {
@@ -223,7 +421,8 @@ pub struct EvalCamerasArgs {
     /// `--photos` each set's photos and true cameras (setN/viewM.png, setN/cameras.json).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Also write the photos and their true cameras (needs `--out`).
+    /// Also write the photos, their true cameras, and the shoe's toe and heel (shoe.json: in
+    /// the world and in each photo's pixels) (needs `--out`).
     #[arg(long, requires = "out")]
     photos: bool,
     #[command(flatten)]
@@ -386,6 +585,23 @@ fn save_set(dir: &Path, set: &tack::data::photo_set::PhotoSet) -> Result<()> {
     }
     let path = dir.join("cameras.json");
     std::fs::write(&path, to_tack_json(&calibration))
+        .with_context(|| format!("{}: cannot write", path.display()))?;
+    // Where the shoe's toe and heel tips are, in the world and in each photo (the points a
+    // person clicks for `tack cameras --toe --heel`).
+    let pixel = |camera: &tack::geometry::Camera, p: &Point3<f64>| {
+        camera.project(p).map(|p| [p.pixel.x, p.pixel.y])
+    };
+    let shoe = serde_json::json!({
+        "toe": [set.toe.x, set.toe.y, set.toe.z],
+        "heel": [set.heel.x, set.heel.y, set.heel.z],
+        "length_m": (set.toe - set.heel).norm(),
+        "pixels": calibration.cameras.iter().map(|c| (c.name.clone(), serde_json::json!({
+            "toe": pixel(&c.camera, &set.toe),
+            "heel": pixel(&c.camera, &set.heel),
+        }))).collect::<serde_json::Map<_, _>>(),
+    });
+    let path = dir.join("shoe.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&shoe)?)
         .with_context(|| format!("{}: cannot write", path.display()))
 }
 

@@ -59,13 +59,14 @@ pub struct DetectArgs {
 
 /// `--annotate IMAGE@X,Y`.
 #[derive(Clone, Debug)]
-struct AnnotationArg {
-    image: PathBuf,
-    x: f64,
-    y: f64,
+pub struct AnnotationArg {
+    pub image: PathBuf,
+    pub x: f64,
+    pub y: f64,
 }
 
-fn parse_annotation(text: &str) -> Result<AnnotationArg, String> {
+/// Reads `IMAGE@X,Y`.
+pub fn parse_annotation(text: &str) -> Result<AnnotationArg, String> {
     let bad = || format!("{text:?} is not IMAGE@X,Y (e.g. view0.png@75.5,92)");
     let (image, at) = text.rsplit_once('@').ok_or_else(bad)?;
     let (x, y) = at.split_once(',').ok_or_else(bad)?;
@@ -171,19 +172,10 @@ pub fn run(args: &DetectArgs) -> Result<()> {
     };
 
     let start = Instant::now();
-    let (bytes, shown): (Cow<'_, [u8]>, String) = match &args.weights {
-        Some(path) => (
-            std::fs::read(path)
-                .with_context(|| format!("{}: cannot read", path.display()))?
-                .into(),
-            path.display().to_string(),
-        ),
-        None => (SHIPPED_WEIGHTS.into(), "the built-in weights".into()),
-    };
     let backend = args.backend.name().to_owned();
-    let detector =
-        Detector::from_weights(&bytes, device(args.backend)?, &backend).with_context(|| shown)?;
-    let detector = args.search.apply(detector);
+    let detector = args
+        .search
+        .apply(load_detector(args.weights.as_deref(), args.backend)?);
     let load = milliseconds(start);
 
     let start = Instant::now();
@@ -270,6 +262,20 @@ pub fn run(args: &DetectArgs) -> Result<()> {
     };
     println!("{}", serde_json::to_string(&out)?);
     Ok(())
+}
+
+/// The detector of a weights file, or of the shipped weights without one.
+pub fn load_detector(weights: Option<&Path>, backend: BackendArg) -> Result<Detector> {
+    let (bytes, shown): (Cow<'_, [u8]>, String) = match weights {
+        Some(path) => (
+            std::fs::read(path)
+                .with_context(|| format!("{}: cannot read", path.display()))?
+                .into(),
+            path.display().to_string(),
+        ),
+        None => (SHIPPED_WEIGHTS.into(), "the built-in weights".into()),
+    };
+    Detector::from_weights(&bytes, device(backend)?, backend.name()).with_context(|| shown)
 }
 
 /// Names the annotation (by its `--annotate` text) in an embedding error.
