@@ -24,3 +24,8 @@ fn cameras_match_by_exact_name_first() {
 async fn bad_input_is_an_error_and_the_module_lives_on() {
     web_common::bad_input_is_an_error_and_the_module_lives_on().await;
 }
+
+#[wasm_bindgen_test]
+fn cameras_from_photos_scale_and_export() {
+    web_common::cameras_from_photos_scale_and_export();
+}

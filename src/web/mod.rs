@@ -1,9 +1,14 @@
-//! The browser API (wasm32 only): a thin wasm-bindgen layer over [`crate::detect`] and
-//! [`crate::calibration`]; JS values are read and written through their serde shapes. Every failure is a JS `Error` with a message (a rejected promise for the async
-//! methods); Rust panics, which would kill the module, are not part of any path here, and
+//! The browser API (wasm32 only): a thin wasm-bindgen layer over [`crate::detect`],
+//! [`crate::calibration`] and (cameras from photos, `cameras.rs`) [`crate::sfm`]; JS values are
+//! read and written through their serde shapes. Every failure is a JS `Error` with a message (a
+//! rejected promise for the async methods); Rust panics, which would kill the module, are not part of any path here, and
 //! `console_error_panic_hook` prints one if a bug ever causes it.
 //!
 //! The ES module `js/index.js` wraps this with URL loading and a progress callback.
+
+mod cameras;
+
+pub use cameras::{CameraEstimator, cameras_to_colmap, cameras_to_tack_json, scale_cameras};
 
 use js_sys::{Float32Array, Uint8Array};
 use serde::{Deserialize, Serialize};

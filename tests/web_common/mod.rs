@@ -298,3 +298,138 @@ pub async fn bad_input_is_an_error_and_the_module_lives_on() {
     let list = Array::of1(&annotation(image_data(&task, 0), v0.point.x, v0.point.y));
     assert!(model.embed(list.into()).await.is_ok());
 }
+
+/// A rendered photo as `ImageData`-like `{width, height, data}`.
+fn frame_data(frame: &tack::data::raster::Frame) -> JsValue {
+    let rgba: Vec<u8> = frame
+        .rgb
+        .iter()
+        .flat_map(|px| {
+            let [r, g, b] = px.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8);
+            [r, g, b, 255]
+        })
+        .collect();
+    let o = js_sys::Object::new();
+    set(&o, "width", (frame.width as u32).into());
+    set(&o, "height", (frame.height as u32).into());
+    set(
+        &o,
+        "data",
+        js_sys::Uint8ClampedArray::from(rgba.as_slice()).into(),
+    );
+    o.into()
+}
+
+/// Cameras estimated in wasm from a rendered photo set (4 photos, 320×240), made metric by
+/// the true toe and heel, and exported as COLMAP text that parses back to the same cameras;
+/// refusals (one photo, a name twice, a length that is none) are errors.
+pub fn cameras_from_photos_scale_and_export() {
+    use tack::data::photo_set::{PhotoSetConfig, photo_set};
+    use tack::web::{CameraEstimator, cameras_to_colmap, scale_cameras};
+    let set = photo_set(
+        0,
+        &PhotoSetConfig {
+            views: 4,
+            width: 320,
+            height: 240,
+            ..PhotoSetConfig::default()
+        },
+    )
+    .unwrap();
+    let mut estimator = CameraEstimator::load(Uint8Array::from(
+        &include_bytes!("../../weights/xfeat.safetensors")[..],
+    ))
+    .unwrap();
+    let e = estimator.estimate(JsValue::UNDEFINED).err().unwrap();
+    assert!(message(e).contains("2 or more photos"));
+    for (i, frame) in set.photos.iter().enumerate() {
+        let summary = estimator
+            .add_photo(
+                format!("view{i}.png"),
+                frame_data(frame),
+                JsValue::UNDEFINED,
+            )
+            .map_err(JsValue::from)
+            .unwrap();
+        assert!(field(&summary, "keypoints").as_f64().unwrap() > 100.0);
+    }
+    let e = estimator
+        .add_photo(
+            "view0.png".into(),
+            frame_data(&set.photos[0]),
+            JsValue::UNDEFINED,
+        )
+        .err()
+        .unwrap();
+    assert!(message(e).contains("two photos are named view0.png"));
+    assert_eq!(estimator.count(), 4);
+    let estimate = estimator
+        .estimate(JsValue::UNDEFINED)
+        .map_err(JsValue::from)
+        .unwrap();
+    assert_eq!(field(&estimate, "units").as_string().unwrap(), "arbitrary");
+    let calibration = field(&estimate, "calibration");
+    let record: tack::calibration::CalibrationRecord =
+        serde_wasm_bindgen::from_value(calibration.clone()).unwrap();
+    let found = tack::calibration::Calibration::from_record("estimate", record).unwrap();
+    // Measured natively on this set at 320×240: 3 of 4 placed, median rotation 1.6°.
+    assert!(
+        found.cameras.len() >= 3,
+        "{:?}",
+        field(&estimate, "unplaced")
+    );
+    let estimated: Vec<Option<tack::geometry::Camera>> = (0..4)
+        .map(|i| found.get(&format!("view{i}.png")).cloned())
+        .collect();
+    let errors = tack::sfm::accuracy::pose_errors(&estimated, &set.cameras);
+    let median = tack::sfm::accuracy::median(&errors.rotation_deg).unwrap();
+    assert!(median < 3.0, "{:?}", errors.rotation_deg);
+
+    // Metric: the true toe and heel, triangulated from their true pixels in the estimate.
+    let [toe, heel] = [set.toe, set.heel]
+        .map(|p| tack::sfm::accuracy::triangulate_truth(&p, &estimated, &set.cameras).unwrap());
+    let length = format!("{} m", (set.toe - set.heel).norm());
+    let scaled = scale_cameras(
+        calibration.clone(),
+        toe.coords.as_slice().to_vec(),
+        heel.coords.as_slice().to_vec(),
+        &length,
+    )
+    .map_err(JsValue::from)
+    .unwrap();
+    let per_unit = field(&scaled, "metresPerUnit").as_f64().unwrap();
+    assert!(
+        ((heel - toe).norm() * per_unit - (set.toe - set.heel).norm()).abs() < 1e-9,
+        "{per_unit}"
+    );
+    for bad in ["27 furlongs", "3 m"] {
+        let e = scale_cameras(calibration.clone(), vec![0.0; 3], vec![1.0; 3], bad)
+            .err()
+            .unwrap();
+        assert!(message(e).contains(bad.split(' ').next().unwrap()));
+    }
+    let e = scale_cameras(calibration.clone(), vec![0.0; 3], vec![0.0; 3], "27 cm")
+        .err()
+        .unwrap();
+    assert!(message(e).contains("coincide"));
+
+    // COLMAP text back through parseCameras: the same cameras.
+    let colmap = cameras_to_colmap(field(&scaled, "calibration"))
+        .map_err(JsValue::from)
+        .unwrap();
+    let text = |k: &str| field(&colmap, k).as_string().unwrap();
+    let back = parse_cameras(&text("cameras"), "colmap", Some(text("images")))
+        .map_err(JsValue::from)
+        .unwrap();
+    let back: tack::calibration::CalibrationRecord = serde_wasm_bindgen::from_value(back).unwrap();
+    let back = tack::calibration::Calibration::from_record("colmap", back).unwrap();
+    let metric = found.scaled(per_unit).unwrap();
+    assert_eq!(back.cameras.len(), metric.cameras.len());
+    for (a, b) in metric.cameras.iter().zip(&back.cameras) {
+        assert_eq!(a.name, b.name);
+        let d = a.camera.world_from_camera.inverse() * b.camera.world_from_camera;
+        assert!(d.translation.vector.norm() < 1e-9 && d.rotation.angle() < 1e-9);
+    }
+    estimator.clear();
+    assert_eq!(estimator.count(), 0);
+}
