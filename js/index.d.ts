@@ -124,3 +124,68 @@ export declare function triangulate(
   detections: (Detection | null)[],
   cameras: Calibration | CameraEntry[],
 ): Promise<Triangulation>;
+
+/** XFeat's weights, shipped with the package. */
+export declare const DEFAULT_FEATURES_URL: URL;
+
+export interface PhotoOptions {
+  /** The photo's file, where `image` is pixels: its EXIF focal length is used. */
+  file?: Uint8Array | ArrayBuffer;
+  /** The photo's own size, where `image` is a reduced copy of it (same shape). */
+  width?: number;
+  height?: number;
+}
+
+export interface PhotoSummary {
+  name: string;
+  width: number;
+  height: number;
+  keypoints: number;
+  /** From the file's EXIF data, pixels; null where it says none. */
+  focalPx: number | null;
+}
+
+export interface CameraEstimate {
+  /** The placed photos' cameras, named by photo. */
+  calibration: Calibration;
+  placed: string[];
+  unplaced: string[];
+  /** Distances are right up to one unknown factor until `scaleCameras`. */
+  units: 'arbitrary';
+  rmsPx: number;
+  points: number;
+}
+
+export declare class CameraEstimator {
+  static load(options?: {
+    weights?: string | URL | Uint8Array | ArrayBuffer;
+    onProgress?: (progress: { loaded: number; total: number }) => void;
+    wasmUrl?: string | URL | BufferSource;
+  }): Promise<CameraEstimator>;
+  addPhoto(name: string, image: ImageInput, options?: PhotoOptions): Promise<PhotoSummary>;
+  readonly count: number;
+  clear(): void;
+  estimate(options?: { fovDeg?: number }): Promise<CameraEstimate>;
+  free(): void;
+}
+
+export interface ScaledCameras {
+  calibration: Calibration;
+  metresPerUnit: number;
+  /** The length the two points were put apart, metres. */
+  lengthM: number;
+}
+
+/** Scales cameras so that points `a` and `b` lie `length` apart ("27 cm", "EU 42", …). */
+export declare function scaleCameras(
+  cameras: Calibration | CameraEntry[],
+  a: [number, number, number],
+  b: [number, number, number],
+  length: string,
+): Promise<ScaledCameras>;
+
+export declare function camerasToTackJson(cameras: Calibration | CameraEntry[]): Promise<string>;
+
+export declare function camerasToColmap(
+  cameras: Calibration | CameraEntry[],
+): Promise<{ cameras: string; images: string }>;

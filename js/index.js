@@ -278,3 +278,78 @@ export async function matchCameras(images, cameras) {
 export async function triangulate(detections, cameras) {
   return (await anyStarted()).triangulate(detections, cameras);
 }
+
+/** XFeat's weights, shipped with the package: the local features `CameraEstimator` matches. */
+export const DEFAULT_FEATURES_URL = new URL('../weights/xfeat.safetensors', import.meta.url);
+
+/**
+ * Cameras from a person's own photos, with no calibration file: XFeat keypoints on each photo,
+ * matches between every pair, relative poses, registration and bundle adjustment (all in the
+ * CPU build). Add the photos one by one (each is reduced to its keypoints at once), then
+ * `estimate()`.
+ */
+export class CameraEstimator {
+  /**
+   * Loads XFeat (`weights`: a URL or the bytes of `xfeat.safetensors`; default: the package's).
+   * `onProgress({loaded, total})` follows the download; `wasmUrl` as for `Tack.load`.
+   */
+  static async load({ weights = DEFAULT_FEATURES_URL, onProgress, wasmUrl } = {}) {
+    const bytes = weights instanceof Uint8Array ? weights
+      : weights instanceof ArrayBuffer ? new Uint8Array(weights)
+      : await fetchBytes(weights, onProgress);
+    const module = wasmUrl ? await start('cpu', wasmUrl) : await anyStarted();
+    return new CameraEstimator(module.CameraEstimator.load(bytes));
+  }
+
+  constructor(estimator) { this.estimator = estimator; }
+
+  /**
+   * Adds a photo under `name` (names must differ; the cameras are named by them). `image`: an
+   * ImageData (or `{width, height, data}` RGBA) or the bytes of a PNG/JPEG/WebP file.
+   * `options.file`: the file's bytes where `image` is pixels (for its EXIF focal length);
+   * `options.width, options.height`: the photo's own size where `image` is a reduced copy (the
+   * cameras are then for the photo's pixels). Resolves to `{name, width, height, keypoints,
+   * focalPx}`.
+   */
+  async addPhoto(name, image, options) {
+    const file = options?.file instanceof ArrayBuffer ? new Uint8Array(options.file) : options?.file;
+    return this.estimator.addPhoto(name, image, options ? { ...options, file } : undefined);
+  }
+
+  /** Photos added so far. */
+  get count() { return this.estimator.count; }
+
+  /** Forgets every photo. */
+  clear() { this.estimator.clear(); }
+
+  /**
+   * The cameras of the photos added: `{calibration, placed, unplaced, units: "arbitrary",
+   * rmsPx, points}` (`calibration` is what `matchCameras` and `triangulate` take).
+   * `options.fovDeg`: the field of view assumed where a file gives no focal length (60).
+   * Rejects, naming the photos, where they share too little or were taken from one place.
+   */
+  async estimate(options) { return this.estimator.estimate(options); }
+
+  /** Frees the estimator's memory. */
+  free() { this.estimator.free(); }
+}
+
+/**
+ * `cameras` (known up to scale) in metres: scaled so that points `a` and `b` ([x, y, z], say the
+ * toe and heel triangulated in them) lie `length` apart: "27 cm", "270 mm", "10.6 in", or a
+ * shoe size ("EU 42", "UK 8", "US men 9", "US women 10": its last plus 1.5 cm of sole).
+ * Resolves to `{calibration, metresPerUnit, lengthM}`.
+ */
+export async function scaleCameras(cameras, a, b, length) {
+  return (await anyStarted()).scaleCameras(cameras, Float64Array.from(a), Float64Array.from(b), length);
+}
+
+/** `cameras` as tack's JSON text (what `parseCameras` and `tack detect --cameras` read). */
+export async function camerasToTackJson(cameras) {
+  return (await anyStarted()).camerasToTackJson(cameras);
+}
+
+/** `cameras` as a COLMAP text model: `{cameras, images}`, the texts of cameras.txt and images.txt. */
+export async function camerasToColmap(cameras) {
+  return (await anyStarted()).camerasToColmap(cameras);
+}

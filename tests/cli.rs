@@ -361,6 +361,16 @@ fn the_bundled_sample_scenes_are_reproducible() {
             files.push(format!("scene{scene}/{f}"));
         }
     }
+    for f in [
+        "cameras.json",
+        "shoe.json",
+        "view0.jpg",
+        "view1.jpg",
+        "view2.jpg",
+        "view3.jpg",
+    ] {
+        files.push(format!("photos0/{f}"));
+    }
     for f in files {
         let made = std::fs::read(dir.path().join(&f)).unwrap();
         let committed = std::fs::read(shipped.join(&f)).unwrap();

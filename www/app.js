@@ -20,6 +20,10 @@ const state = {
   busy: 0,
   timings: { embedMs: null, detectMs: [] },
   scene: null, // sample scene name, or null for uploads
+  // Cameras estimated from the photos: {units: 'arbitrary' | 'metres', placed, unplaced, rmsPx,
+  // seconds, metresPerUnit}; null when the calibration came from a file or a sample.
+  estimated: null,
+  scalePick: null, // [keypoint index, keypoint index] chosen for the scale, or null: the first two
 };
 window.tackState = state;
 
@@ -33,6 +37,7 @@ const pending = new Map();
 let nextId = 1;
 worker.onmessage = ({ data }) => {
   if (data.type === 'progress') return showProgress(data.loaded, data.total);
+  if (data.type === 'estimate') return showEstimateProgress(data);
   const p = pending.get(data.id);
   if (!p) return;
   pending.delete(data.id);
@@ -75,6 +80,17 @@ function showProgress(loaded, total) {
   $('load-text').textContent = total
     ? `Loading the model… ${mb(loaded)} / ${mb(total)} MB`
     : `Loading the model… ${mb(loaded)} MB`;
+}
+
+function showEstimateProgress({ stage, done, total }) {
+  const bar = $('estimate-progress');
+  bar.hidden = false;
+  bar.max = total || 1;
+  bar.value = done;
+  const mb = (n) => (n / 1e6).toFixed(1);
+  $('estimate-text').textContent = stage === 'weights' ? `Loading the feature network… ${mb(done)} MB`
+    : stage === 'keypoints' ? `Keypoints of photo ${done + 1} of ${total}…`
+    : `Matching ${total} photos and solving for the cameras…`;
 }
 
 function showError(message) {
@@ -144,6 +160,8 @@ function resetAll() {
   state.images = [];
   shareImages([]).catch((e) => showError(e.message));
   state.cameras = null;
+  state.estimated = null;
+  state.scalePick = null;
   state.keypoints = [];
   state.active = -1;
   state.scene = null;
@@ -157,7 +175,7 @@ async function addImages(files) {
   for (const file of files) {
     await guarded(file.name, async () => {
       const data = await decodeImage(file, file.name);
-      added.push({ name: file.name, data, camera: -1 });
+      added.push({ name: file.name, data, camera: -1, file });
     });
   }
   if (!added.length) return;
@@ -175,16 +193,21 @@ async function loadSample(scene) {
     for (const path of scene.views) {
       const response = await fetch(`samples/${path}`);
       if (!response.ok) throw new Error(`cannot fetch ${path}: HTTP ${response.status}`);
-      images.push({ name: path.split('/').pop(), data: await decodeImage(await response.blob(), path), camera: -1 });
+      const file = await response.blob();
+      images.push({ name: path.split('/').pop(), data: await decodeImage(file, path), camera: -1, file });
     }
-    const text = await (await fetch(`samples/${scene.cameras}`)).text();
-    const cameras = await call('parseCameras', { text, format: 'tack' });
+    // A sample without cameras is photos as a phone takes them: "Estimate cameras" is the way.
+    const cameras = scene.cameras
+      ? await call('parseCameras', { text: await (await fetch(`samples/${scene.cameras}`)).text(), format: 'tack' })
+      : null;
     resetAll();
     await shareImages(images);
     state.scene = scene.name;
     state.images = images;
     await useCameras(cameras);
-    $('calibration-text').textContent = `${scene.name}: ${cameras.cameras.length} cameras (built in)`;
+    $('calibration-text').textContent = cameras
+      ? `${scene.name}: ${cameras.cameras.length} cameras (built in)`
+      : `${scene.name}: no calibration — estimate the cameras from the photos`;
     render();
   });
 }
@@ -203,6 +226,7 @@ async function loadCalibration(files) {
       throw new Error('choose one calibration file (or COLMAP\'s cameras.txt and images.txt together)');
     }
     const matched = await useCameras(cameras);
+    state.estimated = null;
     const names = texts.map((t) => t.name).join(' + ');
     $('calibration-text').textContent = `${names}: ${cameras.cameras.length} cameras, ${matched} matched to images`;
     for (const w of cameras.warnings) showError(`calibration warning: ${w}`);
@@ -235,6 +259,95 @@ async function useCameras(cameras) {
   found.forEach((c, i) => { state.images[i].camera = c ?? -1; });
   return found.filter((c) => c !== null).length;
 }
+
+/**
+ * Cameras from the photos themselves (the worker's CameraEstimator): each photo reduced to its
+ * keypoints, every pair matched, then structure from motion. The result, named by image, is
+ * the page's calibration, in arbitrary units until a length sets the scale.
+ */
+async function estimateCameras() {
+  $('estimate').disabled = true;
+  await guarded('estimating cameras', async () => {
+    const photos = [];
+    for (const img of state.images) {
+      photos.push({ imageId: img.id, name: img.name, file: img.file ? await img.file.arrayBuffer() : null });
+    }
+    const result = await call('estimateCameras', { photos });
+    await useCameras(result.calibration);
+    state.estimated = {
+      units: 'arbitrary',
+      placed: result.placed,
+      unplaced: result.unplaced,
+      rmsPx: result.rmsPx,
+      seconds: result.ms / 1000,
+      metresPerUnit: null,
+    };
+    describeEstimate();
+    for (const name of result.unplaced) showError(`${name} shares too little with the other photos to be placed`);
+    render();
+    for (const k of state.keypoints) await triangulateKeypoint(k);
+    render();
+  });
+  $('estimate').disabled = false;
+  $('estimate-progress').hidden = true;
+}
+
+function describeEstimate() {
+  const e = state.estimated;
+  const scale = e.units === 'metres'
+    ? `metres (1 unit was ${e.metresPerUnit.toPrecision(3)} m)` : 'arbitrary scale';
+  const text = `estimated from the photos: ${e.placed.length} of ${e.placed.length + e.unplaced.length} placed, RMS ${e.rmsPx.toFixed(2)} px, ${scale}, in ${e.seconds.toFixed(1)} s`;
+  $('calibration-text').textContent = text;
+  $('estimate-text').textContent = `done in ${e.seconds.toFixed(1)} s; estimate again after adding photos`;
+}
+
+/** Makes estimated cameras metric: the two chosen keypoints' 3D points lie the given length apart. */
+async function applyScale() {
+  await guarded('scale', async () => {
+    const [a, b] = [+$('scale-a').value, +$('scale-b').value];
+    const [ka, kb] = [state.keypoints[a], state.keypoints[b]];
+    if (!ka?.triangulation || !kb?.triangulation || a === b) {
+      throw new Error('choose two different keypoints that both have a 3D point');
+    }
+    const length = $('shoe-length').value;
+    const result = await call('scaleCameras', {
+      cameras: state.cameras, a: ka.triangulation.point, b: kb.triangulation.point, length,
+    });
+    await useCameras(result.calibration);
+    const e = state.estimated;
+    e.metresPerUnit = (e.metresPerUnit ?? 1) * result.metresPerUnit;
+    e.units = 'metres';
+    describeEstimate();
+    for (const k of state.keypoints) await triangulateKeypoint(k);
+    render();
+  });
+}
+
+function download(name, text, type = 'text/plain') {
+  const url = URL.createObjectURL(new Blob([text], { type }));
+  const a = document.createElement('a');
+  a.href = url;
+  a.download = name;
+  a.click();
+  setTimeout(() => URL.revokeObjectURL(url), 1000);
+}
+
+/** Writes the page's cameras as tack JSON (cameras.json) or COLMAP text (cameras.txt, images.txt); returns the texts. */
+async function exportCameras(format) {
+  return guarded('exporting the cameras', async () => {
+    if (!state.cameras) throw new Error('there are no cameras to export');
+    if (format === 'colmap') {
+      const text = await call('camerasToColmap', { cameras: state.cameras });
+      download('cameras.txt', text.cameras);
+      download('images.txt', text.images);
+      return text;
+    }
+    const text = await call('camerasToTackJson', { cameras: state.cameras });
+    download('cameras.json', text, 'application/json');
+    return text;
+  });
+}
+window.tackExportCameras = exportCameras;
 
 // ---- keypoints ------------------------------------------------------------------------------
 
@@ -428,16 +541,37 @@ function render() {
   const t = state.timings;
   $('timings').textContent = t.embedMs == null ? '' :
     `embedding ${t.embedMs.toFixed(0)} ms · detection ${t.detectMs.map((m) => m.toFixed(0)).join(', ')} ms per view`;
+  const units = state.estimated?.units === 'arbitrary' ? 'units (arbitrary scale)' : 'm';
   $('points3d').innerHTML = state.keypoints.map((k, i) => k.triangulation
-    ? `<div><span style="color:${k.colour}">●</span> keypoint ${i + 1}: (${k.triangulation.point.map((v) => v.toFixed(3)).join(', ')}) m from cameras ${k.triangulation.camerasUsed.map((c) => state.cameras.cameras[c].name).join(', ')}</div>`
+    ? `<div><span style="color:${k.colour}">●</span> keypoint ${i + 1}: (${k.triangulation.point.map((v) => v.toFixed(3)).join(', ')}) ${units} from cameras ${k.triangulation.camerasUsed.map((c) => escapeHtml(state.cameras.cameras[c].name)).join(', ')}</div>`
     : '').join('');
+  renderCameraTools();
   view3d.update(state);
+}
+
+/** Estimate, scale and export: shown where they apply. */
+function renderCameraTools() {
+  $('estimate-row').hidden = state.images.length < 2 || !!(state.cameras && !state.estimated);
+  $('export-cameras').hidden = $('export-colmap').hidden = !state.cameras;
+  const triangulated = state.keypoints.map((k, i) => [k, i]).filter(([k]) => k.triangulation);
+  $('scale-row').hidden = !state.estimated || triangulated.length < 2;
+  // The user's choice where it still has a 3D point, else the first two keypoints that do.
+  ['scale-a', 'scale-b'].forEach((id, n) => {
+    const select = $(id);
+    select.innerHTML = triangulated.map(([, i]) => `<option value="${i}">keypoint ${i + 1}</option>`).join('');
+    const chosen = state.scalePick?.[n];
+    const want = triangulated.some(([, i]) => i === chosen) ? chosen : triangulated[n]?.[1];
+    if (want !== undefined) select.value = String(want);
+    select.onchange = () => { state.scalePick = [+$('scale-a').value, +$('scale-b').value]; };
+  });
 }
 
 // ---- export ---------------------------------------------------------------------------------
 
 function exportJson() {
   const out = {
+    // Cameras estimated from photos stay in arbitrary units until a length sets the scale.
+    units: state.estimated?.units ?? 'metres',
     images: state.images.map((img) => ({ name: img.name, width: img.data.width, height: img.data.height, camera: state.cameras?.cameras[img.camera]?.name ?? null })),
     keypoints: state.keypoints.map((k, i) => ({
       name: `keypoint ${i + 1}`,
@@ -472,6 +606,10 @@ drop.addEventListener('drop', (e) => {
 $('new-keypoint').onclick = newKeypoint;
 $('reset').onclick = resetAll;
 $('export').onclick = exportJson;
+$('estimate').onclick = estimateCameras;
+$('apply-scale').onclick = applyScale;
+$('export-cameras').onclick = () => exportCameras('tack');
+$('export-colmap').onclick = () => exportCameras('colmap');
 $('backend').onchange = () => {
   const url = new URL(location.href);
   url.searchParams.set('backend', $('backend').value);

@@ -1,9 +1,30 @@
 // Runs the model off the main thread so the page stays responsive. Messages are
 // {id, type, ...args}; replies are {id, ok: true, result} or {id, ok: false, error}, plus
 // {type: 'progress', loaded, total} while the weights download.
-import { Tack, matchCameras, parseCameras, triangulate } from '../js/index.js';
+import {
+  CameraEstimator, Tack, camerasToColmap, camerasToTackJson, matchCameras, parseCameras,
+  scaleCameras, triangulate,
+} from '../js/index.js';
 
 let model = null;
+// XFeat, loaded on the first "Estimate cameras".
+let estimator = null;
+// The longest side a photo is reduced to before its keypoints are found (the estimator's own
+// working size, sfm::photos::FeatureConfig): a 12-megapixel photo then crosses into wasm as
+// 3 MB instead of 48.
+const FEATURE_SIDE = 1024;
+
+/** `data` (ImageData) reduced to FEATURE_SIDE on its longest side, or itself when smaller. */
+async function reduced(data) {
+  const s = FEATURE_SIDE / Math.max(data.width, data.height);
+  if (s >= 1) return data;
+  const [w, h] = [Math.max(1, Math.round(data.width * s)), Math.max(1, Math.round(data.height * s))];
+  const bitmap = await createImageBitmap(data, { resizeWidth: w, resizeHeight: h, resizeQuality: 'high' });
+  const ctx = new OffscreenCanvas(w, h).getContext('2d');
+  ctx.drawImage(bitmap, 0, 0);
+  bitmap.close();
+  return ctx.getImageData(0, 0, w, h);
+}
 // The page's images by id, each sent once (app.js shareImages).
 const images = new Map();
 
@@ -43,6 +64,31 @@ const handlers = {
     const t0 = performance.now();
     const detection = await needModel().detect(embedding, image(imageId));
     return { detection, ms: performance.now() - t0 };
+  },
+  async estimateCameras({ photos }) {
+    const t0 = performance.now();
+    estimator ??= await CameraEstimator.load({
+      onProgress: ({ loaded, total }) => postMessage({ type: 'estimate', stage: 'weights', done: loaded, total }),
+    });
+    estimator.clear();
+    for (const [i, { imageId, name, file }] of photos.entries()) {
+      postMessage({ type: 'estimate', stage: 'keypoints', done: i, total: photos.length });
+      const full = image(imageId);
+      await estimator.addPhoto(name, await reduced(full), { file: file ?? undefined, width: full.width, height: full.height });
+    }
+    postMessage({ type: 'estimate', stage: 'cameras', done: photos.length, total: photos.length });
+    const estimate = await estimator.estimate();
+    estimator.clear();
+    return { ...estimate, ms: performance.now() - t0 };
+  },
+  async scaleCameras({ cameras, a, b, length }) {
+    return scaleCameras(cameras, a, b, length);
+  },
+  async camerasToTackJson({ cameras }) {
+    return camerasToTackJson(cameras);
+  },
+  async camerasToColmap({ cameras }) {
+    return camerasToColmap(cameras);
   },
   async triangulate({ detections, cameras }) {
     return triangulate(detections, cameras);

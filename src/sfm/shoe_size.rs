@@ -26,7 +26,7 @@ pub enum ShoeSize {
 
 /// A size that names no adult shoe.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{0:?} is not an adult shoe size (its last would be {1:.1} cm; 20–35 cm is accepted)")]
+#[error("{0} is not an adult shoe size (its last would be {1:.1} cm; 20–35 cm is accepted)")]
 pub struct BadShoeSize(pub ShoeSize, pub f64);
 
 const INCH_M: f64 = 0.0254;
@@ -94,6 +94,18 @@ impl ShoeLength {
     }
 }
 
+impl std::fmt::Display for ShoeSize {
+    /// As people write it: "EU 42", "UK 8", "US men 9", "US women 10.5".
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Eu(s) => write!(f, "EU {s}"),
+            Self::Uk(s) => write!(f, "UK {s}"),
+            Self::UsMen(s) => write!(f, "US men {s}"),
+            Self::UsWomen(s) => write!(f, "US women {s}"),
+        }
+    }
+}
+
 impl ShoeSize {
     /// The length of the size's last in metres.
     pub fn last_length_m(self) -> Result<f64, BadShoeSize> {
@@ -149,7 +161,10 @@ mod tests {
             ShoeSize::UsWomen(10.0).last_length_m(),
             ShoeSize::Uk(8.0).last_length_m()
         );
-        assert!(ShoeSize::Eu(4.0).last_length_m().is_err());
+        assert_eq!(
+            ShoeSize::Eu(4.0).last_length_m().unwrap_err().to_string(),
+            "EU 4 is not an adult shoe size (its last would be 2.7 cm; 20–35 cm is accepted)"
+        );
         assert!(ShoeSize::Uk(f64::NAN).last_length_m().is_err());
     }
 

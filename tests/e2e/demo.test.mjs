@@ -200,6 +200,83 @@ for (const mode of [
       assert.deepEqual(errors, [], 'no uncaught errors in the page');
       rmSync(dir, { recursive: true, force: true });
     });
+
+    // The estimator runs on the CPU in both builds: once is enough.
+    const CPU_ONLY = mode.name === 'cpu' ? {} : { skip: 'cameras are estimated on the CPU in either build' };
+
+    test('photos without calibration: estimate the cameras, set the scale, export them', CPU_ONLY, async () => {
+      const photos = join(samples, 'photos0');
+      const shoe = JSON.parse(readFileSync(join(photos, 'shoe.json'), 'utf8'));
+      const truth = JSON.parse(readFileSync(join(photos, 'cameras.json'), 'utf8'));
+      await page.click('[data-testid="sample-photos0"]');
+      await page.waitForFunction(() => window.tackState.images.length === 4 && window.tackState.scene === 'photos0');
+      assert.equal(await page.evaluate(() => window.tackState.cameras), null);
+      await page.click('[data-testid="estimate"]');
+      await page.waitForFunction(() => window.tackState.estimated);
+      await idle();
+      const cameras = await page.evaluate(() => window.tackState.cameras.cameras);
+      assert.ok(cameras.length >= 3, `${cameras.length} of 4 photos placed`);
+      // Relative rotations against the renderer's cameras (measured natively on these JPEGs:
+      // all 4 placed).
+      const R = (c) => c.world_from_camera.slice(0, 3).map((row) => row.slice(0, 3));
+      const rel = (a, b) => [0, 1, 2].map((i) => [0, 1, 2].map((j) => [0, 1, 2].reduce((s, k) => s + a[k][i] * b[k][j], 0)));
+      const byName = Object.fromEntries(truth.cameras.map((c) => [c.name, c]));
+      const errors = [];
+      for (let i = 0; i < cameras.length; i++) {
+        for (let j = i + 1; j < cameras.length; j++) {
+          const e = rel(R(cameras[i]), R(cameras[j]));
+          const t = rel(R(byName[cameras[i].name]), R(byName[cameras[j].name]));
+          const trace = [0, 1, 2].reduce((s, k) => s + [0, 1, 2].reduce((u, m) => u + e[m][k] * t[m][k], 0), 0);
+          errors.push((Math.acos(Math.min(1, Math.max(-1, (trace - 1) / 2))) * 180) / Math.PI);
+        }
+      }
+      errors.sort((a, b) => a - b);
+      console.log(`# estimated cameras: pair rotation errors ${errors.map((e) => e.toFixed(2)).join(', ')}°`);
+      assert.ok(errors[Math.floor(errors.length / 2)] < 3, `median rotation error ${errors}`);
+      assert.match(await page.textContent('[data-testid="calibration-text"]'), /arbitrary scale/);
+
+      // The toe and the heel, clicked once each, give two 3D points; a length makes metres.
+      await clickImage(0, ...shoe.pixels['view0.jpg'].toe);
+      await page.waitForFunction(() => window.tackState.keypoints[0]?.triangulation);
+      await idle();
+      assert.match(await page.textContent('[data-testid="points3d"]'), /arbitrary scale/);
+      await page.click('#new-keypoint');
+      await clickImage(0, ...shoe.pixels['view0.jpg'].heel);
+      await page.waitForFunction(() => window.tackState.keypoints[1]?.triangulation);
+      await idle();
+      await page.waitForSelector('[data-testid="scale-row"]:not([hidden])');
+      await page.fill('#shoe-length', 'EU 4');
+      await page.click('[data-testid="apply-scale"]');
+      await page.waitForSelector('[data-testid="error"]:has-text("not an adult shoe size")');
+      await page.fill('#shoe-length', `${(shoe.length_m * 100).toFixed(2)} cm`);
+      await page.click('[data-testid="apply-scale"]');
+      await page.waitForFunction(() => window.tackState.estimated.units === 'metres');
+      await idle();
+      const [a, b] = await page.evaluate(() => window.tackState.keypoints.map((k) => k.triangulation.point));
+      const apart = Math.hypot(a[0] - b[0], a[1] - b[1], a[2] - b[2]);
+      assert.ok(Math.abs(apart - shoe.length_m) < 1e-3, `toe to heel ${apart} m after scaling to ${shoe.length_m}`);
+      assert.match(await page.textContent('[data-testid="calibration-text"]'), /metres/);
+      await page.screenshot({ path: join(results, 'estimated-cameras.png'), fullPage: true });
+
+      // Exports: tack JSON that parses back to the same cameras, and COLMAP's two files.
+      const json = JSON.parse(await page.evaluate(() => window.tackExportCameras('tack')));
+      assert.equal(json.cameras.length, cameras.length);
+      const colmap = await page.evaluate(() => window.tackExportCameras('colmap'));
+      assert.equal(colmap.cameras.match(/ PINHOLE /g).length, cameras.length);
+      assert.ok(colmap.images.includes(' view0.jpg\n'));
+
+      // A photo twice (under another name) has no parallax: a clear refusal, nothing drawn.
+      await page.click('#reset');
+      const dir = mkdtempSync(join(tmpdir(), 'tack-twice-'));
+      writeFileSync(join(dir, 'again.jpg'), readFileSync(join(photos, 'view0.jpg')));
+      await page.setInputFiles('#files', [join(photos, 'view0.jpg'), join(dir, 'again.jpg')]);
+      await page.waitForFunction(() => window.tackState.images.length === 2);
+      await page.click('[data-testid="estimate"]');
+      await page.waitForSelector('[data-testid="error"]:has-text("nearly the same place")');
+      await idle();
+      assert.equal(await page.evaluate(() => window.tackState.cameras), null);
+      rmSync(dir, { recursive: true, force: true });
+    });
   });
 }
 

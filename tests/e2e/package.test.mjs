@@ -14,8 +14,9 @@ const samples = join(root, 'www/samples/scene0');
 
 const consumer = `
 import { readFileSync } from 'node:fs';
-import { Tack, parseCameras, triangulate } from 'tack-keypoints';
+import { CameraEstimator, Tack, camerasToColmap, parseCameras, triangulate } from 'tack-keypoints';
 const samples = process.argv[2];
+const photos = process.argv[3];
 const views = [0, 1, 2, 3].map((i) => new Uint8Array(readFileSync(\`\${samples}/view\${i}.png\`)));
 const truth = JSON.parse(readFileSync(\`\${samples}/truth.json\`, 'utf8'));
 const tack = await Tack.load();
@@ -27,7 +28,19 @@ const cameras = await parseCameras(readFileSync(\`\${samples}/cameras.json\`, 'u
 const found = await triangulate(detections, cameras);
 const outside = await tack.detect(embedding, { width: 0, height: 0, data: new Uint8Array() })
   .then(() => 'accepted', (e) => e.message);
+const estimator = await CameraEstimator.load();
+for (const i of [0, 1, 2, 3]) {
+  await estimator.addPhoto(\`view\${i}.jpg\`, new Uint8Array(readFileSync(\`\${photos}/view\${i}.jpg\`)));
+}
+const estimate = await estimator.estimate();
+const colmap = await camerasToColmap(estimate.calibration);
+const again = await estimator.addPhoto('view0.jpg', new Uint8Array(readFileSync(\`\${photos}/view0.jpg\`)))
+  .then(() => 'accepted', (e) => e.message);
 console.log(JSON.stringify({
+  placed: estimate.placed,
+  units: estimate.units,
+  colmapImages: colmap.images.split('\\n').filter((l) => l.includes('.jpg')).length,
+  again,
   backend: tack.backend,
   embedding: [...embedding],
   detections: detections.map((d) => [d.x, d.y]),
@@ -37,7 +50,7 @@ console.log(JSON.stringify({
 }));
 `;
 
-test('the packed package runs embed, detect and triangulate in Node with its defaults', () => {
+test('the packed package runs embed, detect, triangulate and camera estimation in Node with its defaults', () => {
   const dir = mkdtempSync(join(tmpdir(), 'tack-npm-'));
   try {
     execFileSync('npm', ['pack', '--ignore-scripts', '--silent', '--pack-destination', dir], { cwd: root });
@@ -48,7 +61,7 @@ test('the packed package runs embed, detect and triangulate in Node with its def
     writeFileSync(join(app, 'package.json'), '{"name": "consumer", "private": true, "type": "module"}');
     execFileSync('npm', ['install', '--offline', '--no-audit', '--no-fund', '--silent', join(dir, tarball)], { cwd: app });
     writeFileSync(join(app, 'main.mjs'), consumer);
-    const out = JSON.parse(execFileSync(process.execPath, ['main.mjs', samples], { cwd: app, encoding: 'utf8' }));
+    const out = JSON.parse(execFileSync(process.execPath, ['main.mjs', samples, join(root, 'www/samples/photos0')], { cwd: app, encoding: 'utf8' }));
     assert.equal(out.backend, 'cpu');
     assert.equal(out.embedding.length, 4);
     assert.ok(out.embedding.every(Number.isFinite));
@@ -60,6 +73,11 @@ test('the packed package runs embed, detect and triangulate in Node with its def
     assert.equal(out.point.length, 3);
     assert.ok(out.point.every(Number.isFinite));
     assert.match(out.outside, /empty/);
+    // Cameras from the photo sample's JPEGs with the package's own XFeat weights.
+    assert.ok(out.placed.length >= 3, `${out.placed} placed`);
+    assert.equal(out.units, 'arbitrary');
+    assert.equal(out.colmapImages, out.placed.length);
+    assert.match(out.again, /two photos are named view0.jpg/);
   } finally {
     rmSync(dir, { recursive: true, force: true });
   }

@@ -19,6 +19,7 @@ use tack::detect::{
     triangulate_detections, triangulate_observations,
 };
 use tack::geometry::TriangulationConfig;
+use tack::io::atomic::write_atomically;
 
 use tack::sfm::accuracy::{keypoint_errors_m, median, pose_errors};
 use tack::sfm::exif::focal_length;
@@ -474,7 +475,7 @@ pub fn run_eval(args: &EvalCamerasArgs) -> Result<()> {
         };
         let truth = photo_set(set, &photo_config)?;
         if let (true, Some(dir)) = (args.photos, &args.out) {
-            save_set(&dir.join(format!("set{set}")), &truth)?;
+            save_set(&dir.join(format!("set{set}")), &truth, PhotoFormat::Png)?;
         }
         let photos: Vec<PhotoFeatures> = truth
             .photos
@@ -560,23 +561,51 @@ pub fn run_eval(args: &EvalCamerasArgs) -> Result<()> {
     Ok(())
 }
 
-/// A photo set's photos as PNGs and its true cameras as tack JSON, named as `tack cameras`
-/// names them, so its output compares with them directly.
-fn save_set(dir: &Path, set: &tack::data::photo_set::PhotoSet) -> Result<()> {
+/// How [`save_set`] writes photos.
+#[derive(Clone, Copy)]
+pub enum PhotoFormat {
+    /// Lossless, as rendered.
+    Png,
+    /// JPEG at quality 90, as a phone would (smaller, for the page's bundled sample).
+    Jpeg,
+}
+
+/// A photo set's photos (`view{i}.png` or `.jpg`) and its true cameras as tack JSON
+/// (`cameras.json`), named as `tack cameras` names them, so its output compares with them
+/// directly, and the shoe's toe and heel (`shoe.json`). Returns the photos' file names.
+pub fn save_set(
+    dir: &Path,
+    set: &tack::data::photo_set::PhotoSet,
+    format: PhotoFormat,
+) -> Result<Vec<String>> {
     std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
     let mut calibration = Calibration {
         cameras: Vec::new(),
         warnings: Vec::new(),
     };
     for (i, (frame, camera)) in set.photos.iter().zip(&set.cameras).enumerate() {
-        let name = format!("view{i}.png");
         let image = image::RgbImage::from_fn(frame.width as u32, frame.height as u32, |x, y| {
             let px = frame.rgb[y as usize * frame.width + x as usize];
             image::Rgb(px.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8))
         });
+        let (name, bytes) = match format {
+            PhotoFormat::Png => {
+                let mut bytes = Vec::new();
+                image.write_to(
+                    &mut std::io::Cursor::new(&mut bytes),
+                    image::ImageFormat::Png,
+                )?;
+                (format!("view{i}.png"), bytes)
+            }
+            PhotoFormat::Jpeg => {
+                let mut bytes = Vec::new();
+                image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, 90)
+                    .encode_image(&image)?;
+                (format!("view{i}.jpg"), bytes)
+            }
+        };
         let path = dir.join(&name);
-        image
-            .save(&path)
+        write_atomically(&path, &bytes)
             .with_context(|| format!("{}: cannot write", path.display()))?;
         calibration.cameras.push(NamedCamera {
             name,
@@ -584,7 +613,7 @@ fn save_set(dir: &Path, set: &tack::data::photo_set::PhotoSet) -> Result<()> {
         });
     }
     let path = dir.join("cameras.json");
-    std::fs::write(&path, to_tack_json(&calibration))
+    write_atomically(&path, to_tack_json(&calibration).as_bytes())
         .with_context(|| format!("{}: cannot write", path.display()))?;
     // Where the shoe's toe and heel tips are, in the world and in each photo (the points a
     // person clicks for `tack cameras --toe --heel`).
@@ -601,8 +630,9 @@ fn save_set(dir: &Path, set: &tack::data::photo_set::PhotoSet) -> Result<()> {
         }))).collect::<serde_json::Map<_, _>>(),
     });
     let path = dir.join("shoe.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&shoe)?)
-        .with_context(|| format!("{}: cannot write", path.display()))
+    write_atomically(&path, serde_json::to_string_pretty(&shoe)?.as_bytes())
+        .with_context(|| format!("{}: cannot write", path.display()))?;
+    Ok(calibration.cameras.into_iter().map(|c| c.name).collect())
 }
 
 /// A rendered photo as the image type the features take.

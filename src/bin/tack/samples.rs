@@ -6,10 +6,13 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 
 use tack::calibration::to_tack_json;
+use tack::data::photo_set::{PhotoSetConfig, photo_set};
 use tack::data::preview::plain_image;
 use tack::data::scene::scene;
 use tack::data::shoe::Split;
 use tack::io::atomic::write_atomically;
+
+use crate::cameras::{PhotoFormat, save_set};
 
 /// Options of `tack samples`.
 #[derive(Args)]
@@ -36,10 +39,36 @@ pub fn run(args: &SamplesArgs) -> Result<()> {
     for i in 0..scenes {
         index.push(write_scene(out, i)?);
     }
+    index.push(write_photos(out, 0)?);
     let text = serde_json::to_string_pretty(&serde_json::json!({ "scenes": index }))?;
     write(out.join("index.json"), text.as_bytes())?;
-    eprintln!("tack: wrote {scenes} scenes to {}", out.display());
+    eprintln!(
+        "tack: wrote {scenes} scenes and a photo set without calibration to {}",
+        out.display()
+    );
     Ok(())
+}
+
+/// Writes photo set `i` (4 photos 640×480 of a held-out shoe on a patterned floor, as JPEG, as
+/// a phone takes them) into `photos{i}` under `out`: the page's sample without a calibration,
+/// for "Estimate cameras". Its true cameras and shoe (cameras.json, shoe.json) are for the
+/// tests; index.json gives it no cameras.
+fn write_photos(out: &Path, i: u64) -> Result<serde_json::Value> {
+    let config = PhotoSetConfig {
+        views: 4,
+        ..PhotoSetConfig::default()
+    };
+    let set = photo_set(i, &config)?;
+    let name = format!("photos{i}");
+    let files = save_set(&out.join(&name), &set, PhotoFormat::Jpeg)?;
+    Ok(serde_json::json!({
+        "name": name,
+        "shoe": "photos of a held-out shoe, no calibration",
+        "views": files.iter().map(|f| format!("{name}/{f}")).collect::<Vec<_>>(),
+        "cameras": null,
+        "truth": format!("{name}/shoe.json"),
+        "trueCameras": format!("{name}/cameras.json"),
+    }))
 }
 
 /// Writes scene `i` into its folder under `out`; its entry of index.json.
