@@ -7,6 +7,11 @@
 // from adding the files to their decoding, from the click to the last detection, and the peak
 // resident memory of the page's renderer process (page and worker) and of all of Chromium.
 //   scripts/build-wasm && node scripts/bench-web.mjs --photos 12
+// With --estimate DIR: the photos in DIR (PNG or JPEG, e.g. a rendered set from
+// `tack eval-cameras --sets 1 --first 4 --out /tmp/set --photos`, 8 photos) upscaled to
+// 4000×3000 JPEGs, uploaded, and "Estimate cameras" clicked; prints the time from the click to
+// the drawn frusta, how many photos were placed, and the peak memory as above.
+//   scripts/build-wasm && node scripts/bench-web.mjs --estimate /tmp/set/set4
 import { spawn } from 'node:child_process';
 import { mkdtempSync, readdirSync, readFileSync, rmSync, statSync } from 'node:fs';
 import { tmpdir } from 'node:os';
@@ -16,7 +21,8 @@ import { chromium } from 'playwright-core';
 
 const root = new URL('..', import.meta.url).pathname;
 const photos = process.argv[2] === '--photos' ? Number(process.argv[3] ?? 1) : 0;
-const repeats = photos ? 0 : Number(process.argv[2] ?? 10);
+const estimate = process.argv[2] === '--estimate' ? process.argv[3] : null;
+const repeats = photos || estimate ? 0 : Number(process.argv[2] ?? 10);
 const FLAGS = ['--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run',
   '--disable-background-networking', '--disable-component-update', '--disable-sync'];
 const median = (xs) => [...xs].sort((a, b) => a - b)[Math.floor(xs.length / 2)];
@@ -24,7 +30,7 @@ const median = (xs) => [...xs].sort((a, b) => a - b)[Math.floor(xs.length / 2)];
 const size = (p) => statSync(join(root, p)).size;
 const gz = (p) => gzipSync(readFileSync(join(root, p))).length;
 const mb = (n) => (n / 1e6).toFixed(2);
-for (const build of photos ? [] : ['pkg', 'pkg-webgpu']) {
+for (const build of photos || estimate ? [] : ['pkg', 'pkg-webgpu']) {
   const wasm = `${build}/tack_bg.wasm`;
   console.log(`${build}: wasm ${mb(size(wasm))} MB (${mb(gz(wasm))} MB gzipped), glue ${mb(size(`${build}/tack.js`) + size('js/index.js'))} MB, weights ${mb(size('weights/tack.tack'))} MB; wasm + weights ${mb(size(wasm) + size('weights/tack.tack'))} MB`);
 }
@@ -56,23 +62,30 @@ function chromiumProcesses(profile) {
   return procs.filter((p) => mine.has(p.pid));
 }
 
-/** `n` 4000×3000 JPEGs of sample scene 0's views, encoded by a throwaway browser. */
-async function bigPhotos(n) {
+/**
+ * `n` 4000×3000 JPEGs, encoded by a throwaway browser: of sample scene 0's views, or of the
+ * image files `sources` (one each).
+ */
+async function bigPhotos(n, sources = null) {
   const profile = mkdtempSync(join(tmpdir(), 'tack-bench-'));
   const context = await chromium.launchPersistentContext(profile, { executablePath: '/usr/bin/chromium', headless: true, args: FLAGS });
   const page = await context.newPage();
   await page.goto(`http://127.0.0.1:${port}/www/`);
   const files = [];
   for (let i = 0; i < n; i++) {
-    const base64 = await page.evaluate(async (k) => {
-      const bitmap = await createImageBitmap(await (await fetch(`samples/scene0/view${k}.png`)).blob());
+    const source = sources ? readFileSync(sources[i]).toString('base64') : null;
+    const base64 = await page.evaluate(async ([k, source]) => {
+      const blob = source
+        ? new Blob([Uint8Array.from(atob(source), (c) => c.charCodeAt(0))])
+        : await (await fetch(`samples/scene0/view${k}.png`)).blob();
+      const bitmap = await createImageBitmap(blob);
       const canvas = new OffscreenCanvas(4000, 3000);
       canvas.getContext('2d').drawImage(bitmap, 0, 0, 4000, 3000);
       const bytes = new Uint8Array(await (await canvas.convertToBlob({ type: 'image/jpeg', quality: 0.9 })).arrayBuffer());
       let s = '';
       for (let j = 0; j < bytes.length; j += 0x8000) s += String.fromCharCode(...bytes.subarray(j, j + 0x8000));
       return btoa(s);
-    }, i % 4);
+    }, [i % 4, source]);
     files.push({ name: `photo${i}.jpg`, mimeType: 'image/jpeg', buffer: Buffer.from(base64, 'base64') });
   }
   await context.close();
@@ -108,9 +121,41 @@ async function benchPhotos(n) {
   rmSync(profile, { recursive: true, force: true });
 }
 
+/** The photos of `dir` as 4000×3000 JPEGs, uploaded, then "Estimate cameras" timed. */
+async function benchEstimate(dir) {
+  const sources = readdirSync(dir).filter((f) => /\.(png|jpe?g)$/i.test(f)).sort().map((f) => join(dir, f));
+  if (sources.length < 2) throw new Error(`${dir} holds ${sources.length} photos; give 2 or more`);
+  const files = await bigPhotos(sources.length, sources);
+  const profile = mkdtempSync(join(tmpdir(), 'tack-bench-'));
+  const context = await chromium.launchPersistentContext(profile, { executablePath: '/usr/bin/chromium', headless: true, args: FLAGS });
+  const page = await context.newPage();
+  page.setDefaultTimeout(600_000);
+  await page.goto(`http://127.0.0.1:${port}/www/?backend=cpu`);
+  await page.waitForSelector('body[data-ready="true"]', { timeout: 120_000 });
+  await page.setInputFiles('#files', files);
+  await page.waitForFunction((k) => window.tackState.images.length === k && window.tackState.busy === 0, files.length);
+  const t0 = performance.now();
+  await page.click('[data-testid="estimate"]');
+  await page.waitForFunction(() => window.tackState.busy === 0 && (window.tackState.estimated || document.querySelector('[data-testid="error"]')));
+  const seconds = (performance.now() - t0) / 1000;
+  const result = await page.evaluate(() => ({
+    placed: window.tackState.estimated?.placed.length ?? 0,
+    error: document.querySelector('[data-testid="error"]')?.textContent ?? null,
+  }));
+  const procs = chromiumProcesses(profile);
+  const renderer = Math.max(...procs.filter((p) => p.cmd.includes('--type=renderer ')).map((p) => p.peakKb));
+  const total = procs.reduce((sum, p) => sum + p.peakKb, 0);
+  console.log(`${files.length} photos of 4000×3000: "Estimate cameras" to drawn frusta in ${seconds.toFixed(1)} s, `
+    + `${result.placed} of ${files.length} placed${result.error ? ` (${result.error})` : ''}; `
+    + `peak memory: renderer ${(renderer / 1024).toFixed(0)} MB, all Chromium processes ${(total / 1024).toFixed(0)} MB (sum of each one's peak)`);
+  await context.close();
+  rmSync(profile, { recursive: true, force: true });
+}
+
 try {
   if (photos) await benchPhotos(photos);
-  for (const [name, query, extra] of photos ? [] : [
+  if (estimate) await benchEstimate(estimate);
+  for (const [name, query, extra] of photos || estimate ? [] : [
     ['cpu', '?backend=cpu', []],
     ['webgpu (software adapter)', '?backend=webgpu', ['--enable-unsafe-webgpu']],
     ['auto (WebGPU flag on)', '?backend=auto', ['--enable-unsafe-webgpu']],
