@@ -5,7 +5,7 @@ pub mod camera;
 pub mod closest_point;
 pub mod triangulate;
 
-pub use align::rigid_fit;
+pub use align::{rigid_fit, similarity_fit};
 pub use camera::{Camera, CameraError, Intrinsics, Projection, Ray};
 pub use triangulate::{
     HeatmapView, RobustPoint, TriangulationConfig, TriangulationError, intersect_rays,

@@ -9,11 +9,13 @@
 //! - **keypoint error** after scaling by the shoe's length: points triangulated from their true
 //!   pixels in the estimated cameras, the reconstruction scaled so the triangulated toe and heel
 //!   lie the true length apart and moved onto the truth by the rigid motion that best fits the
-//!   camera centres, then compared with the true points, in metres.
+//!   camera centres, then compared with the true points, in metres;
+//! - **camera-centre error** after the similarity that best aligns the estimated centres with
+//!   the true ones (for photo sets whose truth is itself known only up to scale).
 
 use nalgebra::{Point3, UnitQuaternion, Vector3};
 
-use crate::geometry::{Camera, TriangulationConfig, intersect_rays, rigid_fit};
+use crate::geometry::{Camera, TriangulationConfig, intersect_rays, rigid_fit, similarity_fit};
 
 /// Errors of one estimate against the truth.
 #[derive(Debug, Clone, PartialEq)]
@@ -130,6 +132,25 @@ pub fn keypoint_errors_m(
     )
 }
 
+/// The distance of each registered photo's estimated camera centre from its true one after the
+/// similarity that best maps the estimated centres onto the true ones ([`similarity_fit`]), in
+/// the truth's units: how far the estimate's shape is from the truth's, free of its frame and
+/// scale. `None` for fewer than three registered photos or centres on a line.
+pub fn centre_errors(estimated: &[Option<Camera>], truth: &[Camera]) -> Option<Vec<f64>> {
+    let (from, to): (Vec<Point3<f64>>, Vec<Point3<f64>>) = estimated
+        .iter()
+        .zip(truth)
+        .filter_map(|(e, t)| e.as_ref().map(|e| (e.center(), t.center())))
+        .unzip();
+    let (s, r, t) = similarity_fit(&from, &to)?;
+    Some(
+        from.iter()
+            .zip(&to)
+            .map(|(f, truth)| (Point3::from(s * (r * f.coords) + t) - truth).norm())
+            .collect(),
+    )
+}
+
 /// The median of `values` (`None` if empty).
 pub fn median(values: &[f64]) -> Option<f64> {
     let mut v: Vec<f64> = values.iter().copied().filter(|x| x.is_finite()).collect();
@@ -203,6 +224,17 @@ mod tests {
         let k = keypoint_errors_m(&points, &toe, &heel, &estimate, &truth).unwrap();
         assert_eq!(k.len(), 2);
         assert!(k.iter().all(|&d| d < 1e-9), "{k:?}");
+        let c = centre_errors(&estimate, &truth).unwrap();
+        assert_eq!(c.len(), 6);
+        assert!(c.iter().all(|&d| d < 1e-9), "{c:?}");
+        // One centre moved 5 cm off the ring: the others stay near, it shows most of it.
+        let mut off = estimate.clone();
+        let camera = off[4].as_mut().unwrap();
+        camera.world_from_camera.translation.vector += Vector3::new(0.0, 0.0, 0.05 * 0.37);
+        let c = centre_errors(&off, &truth).unwrap();
+        let worst = (0..6).max_by(|&a, &b| c[a].total_cmp(&c[b])).unwrap();
+        assert_eq!(worst, 4);
+        assert!((0.02..0.05).contains(&c[4]), "{c:?}");
     }
 
     #[test]

@@ -12,16 +12,16 @@ use serde::Serialize;
 use futures_lite::future::block_on;
 use nalgebra::{Point2, Point3};
 
-use tack::calibration::{Calibration, NamedCamera, to_tack_json};
+use tack::calibration::{Calibration, NamedCamera, load_calibration, to_tack_json};
 use tack::data::photo_set::{PhotoSetConfig, photo_set};
 use tack::detect::{
     Annotation, CameraDetection, Detection, Detector, PlanarRgb, Triangulation,
     triangulate_detections, triangulate_observations,
 };
-use tack::geometry::TriangulationConfig;
+use tack::geometry::{Camera, TriangulationConfig};
 use tack::io::atomic::write_atomically;
 
-use tack::sfm::accuracy::{keypoint_errors_m, median, pose_errors};
+use tack::sfm::accuracy::{centre_errors, keypoint_errors_m, median, pose_errors};
 use tack::sfm::exif::focal_length;
 use tack::sfm::photos::{
     FeatureConfig, PhotoFeatures, estimate_cameras, name_photos, photo_features,
@@ -309,7 +309,7 @@ fn locate_point(
     detector: &mut Option<Detector>,
 ) -> Result<(Triangulation, &'static str)> {
     let config = TriangulationConfig::default();
-    let clicked: Vec<(&tack::geometry::Camera, Point2<f64>)> = clicks
+    let clicked: Vec<(&Camera, Point2<f64>)> = clicks
         .iter()
         .filter_map(|click| {
             let index = placed
@@ -561,6 +561,92 @@ pub fn run_eval(args: &EvalCamerasArgs) -> Result<()> {
     Ok(())
 }
 
+/// Options of `tack compare-cameras`.
+#[derive(Args)]
+pub struct CompareCamerasArgs {
+    /// The estimated cameras (e.g. `tack cameras --out`), any calibration format tack reads.
+    estimate: PathBuf,
+    /// The published cameras of the same photos (tack JSON, COLMAP, transforms.json), matched
+    /// to the estimate's by image name or stem.
+    truth: PathBuf,
+}
+
+#[derive(Serialize)]
+struct Comparison {
+    /// Estimated cameras that the truth has, of those estimated.
+    matched: usize,
+    estimated: usize,
+    truth: usize,
+    rotation_deg: Spread,
+    direction_deg: Spread,
+    /// Camera-centre error after the best similarity, as a percentage of the true cameras'
+    /// median distance from their centroid (the truth's own units are often arbitrary).
+    centre_percent: Option<Spread>,
+}
+
+#[derive(Serialize)]
+struct Spread {
+    median: Option<f64>,
+    max: Option<f64>,
+}
+
+impl Spread {
+    fn of(values: &[f64]) -> Self {
+        Self {
+            median: median(values),
+            max: values.iter().copied().reduce(f64::max),
+        }
+    }
+}
+
+/// Runs `tack compare-cameras`.
+pub fn run_compare(args: &CompareCamerasArgs) -> Result<()> {
+    let estimate = load_calibration(&args.estimate)?;
+    let truth = load_calibration(&args.truth)?;
+    let (estimated, true_cameras): (Vec<Option<Camera>>, Vec<Camera>) = estimate
+        .cameras
+        .iter()
+        .filter_map(|e| {
+            let t = truth.for_image(&e.name)?;
+            Some((Some(e.camera.clone()), truth.cameras[t].camera.clone()))
+        })
+        .unzip();
+    if estimated.len() < 2 {
+        bail!(
+            "{} of the estimate's {} cameras are named like one of the truth's {}: name them alike",
+            estimated.len(),
+            estimate.cameras.len(),
+            truth.cameras.len()
+        );
+    }
+    let errors = pose_errors(&estimated, &true_cameras);
+    let centres: Vec<_> = true_cameras.iter().map(Camera::center).collect();
+    let centroid = centres
+        .iter()
+        .map(|c| c.coords)
+        .sum::<nalgebra::Vector3<f64>>()
+        / centres.len() as f64;
+    let radius = median(
+        &centres
+            .iter()
+            .map(|c| (c.coords - centroid).norm())
+            .collect::<Vec<_>>(),
+    );
+    let centre_percent = centre_errors(&estimated, &true_cameras)
+        .zip(radius.filter(|r| *r > 0.0))
+        .map(|(e, r)| Spread::of(&e.iter().map(|d| 100.0 * d / r).collect::<Vec<_>>()));
+    let out = Comparison {
+        matched: estimated.len(),
+        estimated: estimate.cameras.len(),
+        truth: truth.cameras.len(),
+        rotation_deg: Spread::of(&errors.rotation_deg),
+        direction_deg: Spread::of(&errors.direction_deg),
+        centre_percent,
+    };
+    println!("{}", serde_json::to_string(&out)?);
+    Ok(())
+}
+
 /// How [`save_set`] writes photos.
 #[derive(Clone, Copy)]
 pub enum PhotoFormat {
@@ -617,9 +703,8 @@ pub fn save_set(
         .with_context(|| format!("{}: cannot write", path.display()))?;
     // Where the shoe's toe and heel tips are, in the world and in each photo (the points a
     // person clicks for `tack cameras --toe --heel`).
-    let pixel = |camera: &tack::geometry::Camera, p: &Point3<f64>| {
-        camera.project(p).map(|p| [p.pixel.x, p.pixel.y])
-    };
+    let pixel =
+        |camera: &Camera, p: &Point3<f64>| camera.project(p).map(|p| [p.pixel.x, p.pixel.y]);
     let shoe = serde_json::json!({
         "toe": [set.toe.x, set.toe.y, set.toe.z],
         "heel": [set.heel.x, set.heel.y, set.heel.z],

@@ -46,6 +46,10 @@ enum Command {
     /// Measure `tack cameras` on rendered photo sets with known cameras: rotation,
     /// camera-direction and keypoint errors, and how often it refuses.
     EvalCameras(Box<cameras::EvalCamerasArgs>),
+    /// Compare estimated cameras with a published calibration of the same photos (any format
+    /// tack reads): pairwise rotation and direction errors, and camera-centre errors after the
+    /// best similarity.
+    CompareCameras(cameras::CompareCamerasArgs),
     /// Render one mesh (OBJ, glTF/GLB, PLY, or a folder holding one) from a random view.
     Render(render::RenderArgs),
     /// Train a model (start a run in a folder, or resume it), checkpointing as it goes.
@@ -79,6 +83,7 @@ fn main() -> ExitCode {
         Command::Detect(args) => detect::run(&args),
         Command::Cameras(args) => cameras::run(&args),
         Command::EvalCameras(args) => cameras::run_eval(&args),
+        Command::CompareCameras(args) => cameras::run_compare(&args),
         Command::Render(args) => render::run(&args),
         Command::Train(args) => train::run(&args),
         Command::Eval(args) => eval::run(&args),
