@@ -787,17 +787,17 @@ fn cameras_from_photos_match_the_rendered_truth_and_bad_sets_are_refused() {
         .collect();
     let truth: Vec<Camera> = truth.cameras.into_iter().map(|c| c.camera).collect();
     // PNGs carry no focal length: the default field of view, refined. Measured: median
-    // 1.0°, worst pair 2.1°.
+    // 0.35°, worst pair 0.59°.
     let errors = tack::sfm::accuracy::pose_errors(&estimated, &truth);
     let median = tack::sfm::accuracy::median(&errors.rotation_deg).unwrap();
     assert!(
-        median < 1.5 && errors.rotation_deg.iter().all(|&e| e < 3.0),
+        median < 1.0 && errors.rotation_deg.iter().all(|&e| e < 1.5),
         "{:?}",
         errors.rotation_deg
     );
     // Metric: the toe and heel clicked in two photos each, at their true pixels (shoe.json),
     // scale the world to the shoe's true length. What is left is the estimate's own shape
-    // error (its focal lengths are guessed): measured, camera distances 9 % long (median).
+    // error (its focal length is guessed): measured, camera distances 2.4 % long (median).
     let shoe: Value =
         serde_json::from_str(&std::fs::read_to_string(set.join("shoe.json")).unwrap()).unwrap();
     let click = |view: &str, point: &str| {
@@ -834,7 +834,7 @@ fn cameras_from_photos_match_the_rendered_truth_and_bad_sets_are_refused() {
         }
     }
     let ratio = tack::sfm::accuracy::median(&ratios).unwrap();
-    assert!((0.85..1.15).contains(&ratio), "{ratios:?}");
+    assert!((0.94..1.06).contains(&ratio), "{ratios:?}");
     let (ok, err) = tack(&[
         &os("cameras"),
         photos[0].as_os_str(),
@@ -850,6 +850,50 @@ fn cameras_from_photos_match_the_rendered_truth_and_bad_sets_are_refused() {
     ]);
     assert!(!ok && err.contains("neither a length"), "{err}");
     assert!(!dir.path().join("furlongs.json").exists());
+
+    // A phone photo held sideways: its pixels stored turned a quarter anticlockwise, and its
+    // EXIF orientation (6: turn 90° clockwise to show) puts it upright again. It is read
+    // upright, so it gets a 640×480 camera in the same place.
+    let upright = image::open(&photos[1]).unwrap().to_rgb8();
+    let mut jpeg = Vec::new();
+    image::imageops::rotate270(&upright)
+        .write_to(
+            &mut std::io::Cursor::new(&mut jpeg),
+            image::ImageFormat::Jpeg,
+        )
+        .unwrap();
+    // TIFF (little-endian, IFD at 8) with one entry, Orientation (0x0112) SHORT = 6, in an
+    // APP1 segment after the start marker.
+    let tiff = b"II*\0\x08\0\0\0\x01\0\x12\x01\x03\0\x01\0\0\0\x06\0\0\0\0\0\0\0";
+    let app1 = [b"Exif\0\0".as_slice(), tiff].concat();
+    let length = u16::try_from(app1.len() + 2).unwrap().to_be_bytes();
+    let turned = dir.path().join("turned.jpg");
+    std::fs::write(
+        &turned,
+        [&jpeg[..2], &[0xff, 0xe1], &length, &app1, &jpeg[2..]].concat(),
+    )
+    .unwrap();
+    let turned_out = dir.path().join("turned.json");
+    let (ok, _, err) = outcome(
+        Command::new(env!("CARGO_BIN_EXE_tack"))
+            .arg("cameras")
+            .args([&photos[0], &turned, &photos[2], &photos[3]])
+            .arg("--out")
+            .arg(&turned_out),
+    );
+    assert!(ok, "{err}");
+    let turned_cameras = tack::calibration::load_calibration(&turned_out).unwrap();
+    let camera = turned_cameras
+        .get("turned.jpg")
+        .expect("the turned photo is placed");
+    assert_eq!((camera.width, camera.height), (640, 480));
+    let with_turned: Vec<Option<Camera>> = ["view0.png", "turned.jpg", "view2.png", "view3.png"]
+        .iter()
+        .map(|n| turned_cameras.get(n).cloned())
+        .collect();
+    let errors = tack::sfm::accuracy::pose_errors(&with_turned, &truth);
+    let median = tack::sfm::accuracy::median(&errors.rotation_deg).unwrap();
+    assert!(median < 3.0, "{:?}", errors.rotation_deg);
 
     // The same photo twice has no parallax; a photo of another set shares nothing.
     let other = dir.path().join("other");

@@ -4,14 +4,14 @@
 //! Synthesis", 2000, §6.1).
 //!
 //! Two views only fix a reconstruction up to a similarity; the first camera stays where it is
-//! (its pose and focal length are not parameters) and the damping keeps the scale from
+//! (its pose is not a parameter; its focal length is) and the damping keeps the scale from
 //! drifting. The rest of the gauge, the scale, is set afterwards from a known length.
 //! A photo set has a dozen cameras and some thousands of points, so the reduced camera system
-//! (7 parameters a camera) is small and dense, and each point's 3×3 block is inverted on its own.
+//! (6 pose parameters a camera, one focal length a group of cameras) is small and dense, and each point's 3×3 block is inverted on its own.
 
 use nalgebra::{
-    DMatrix, DVector, Isometry3, Matrix3, Point2, Point3, SMatrix, Translation3, UnitQuaternion,
-    Vector2, Vector3,
+    DMatrix, DVector, Isometry3, Matrix3, Point2, Point3, RowVector3, SMatrix, Translation3,
+    UnitQuaternion, Vector2, Vector3,
 };
 
 /// One camera as the adjustment sees it: a pose, one focal length for both axes, and a fixed
@@ -71,8 +71,6 @@ pub struct BundleConfig {
     pub huber_px: f64,
     /// At most this many Levenberg–Marquardt iterations.
     pub iterations: usize,
-    /// Whether focal lengths are refined (a guessed field of view) or held (EXIF or a file).
-    pub refine_focal: bool,
 }
 
 impl Default for BundleConfig {
@@ -80,7 +78,6 @@ impl Default for BundleConfig {
         Self {
             huber_px: 2.0,
             iterations: 50,
-            refine_focal: true,
         }
     }
 }
@@ -99,6 +96,14 @@ pub struct BundleReport {
 /// Why an adjustment cannot run.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum BundleError {
+    /// `focal_groups` does not give one entry per camera.
+    #[error("{groups} focal-length groups for {cameras} cameras")]
+    FocalGroups {
+        /// Entries given.
+        groups: usize,
+        /// Cameras given.
+        cameras: usize,
+    },
     /// An observation names a camera or point that is not there.
     #[error("observation {index} names camera {camera} of {cameras} or point {point} of {points}")]
     BadIndex {
@@ -115,8 +120,9 @@ pub enum BundleError {
     },
 }
 
-/// Parameters of a camera other than the first: rotation, translation, focal length.
-const CAMERA_PARAMS: usize = 7;
+/// Pose parameters of a camera other than the first: rotation and translation (its focal
+/// length is its group's).
+const POSE_PARAMS: usize = 6;
 
 /// Huber's loss of a residual of length `r` at `k`.
 pub(super) fn huber_cost(r: f64, k: f64) -> f64 {
@@ -183,7 +189,7 @@ fn rms(
 fn jacobians(
     camera: &BundleCamera,
     point: &Point3<f64>,
-) -> (SMatrix<f64, 2, CAMERA_PARAMS>, SMatrix<f64, 2, 3>) {
+) -> (SMatrix<f64, 2, 7>, SMatrix<f64, 2, 3>) {
     let c = camera.camera_from_world * point;
     let f = camera.focal;
     let d_proj = SMatrix::<f64, 2, 3>::new(
@@ -194,7 +200,7 @@ fn jacobians(
         f / c.z,
         -f * c.y / (c.z * c.z),
     );
-    let mut d_camera = SMatrix::<f64, 2, CAMERA_PARAMS>::zeros();
+    let mut d_camera = SMatrix::<f64, 2, 7>::zeros();
     d_camera
         .fixed_view_mut::<2, 3>(0, 0)
         .copy_from(&(d_proj * -c.coords.cross_matrix()));
@@ -209,9 +215,14 @@ fn jacobians(
     (d_camera, d_proj * rotation)
 }
 
-/// Refines `cameras` (all but the first) and `points` in place on `observations`.
+/// Refines `cameras` (all but the first one's pose) and `points` in place on `observations`.
+/// `focal_groups[i]` is camera `i`'s focal-length group, or `None` where its focal length is
+/// held (EXIF or a file gave it): the cameras of a group share one focal length, refined, as
+/// photos from one phone do; each group starts from its cameras' median. The first camera's
+/// focal length is free like any other (only its pose fixes the frame).
 pub fn adjust(
     cameras: &mut [BundleCamera],
+    focal_groups: &[Option<usize>],
     points: &mut [Point3<f64>],
     observations: &[BundleObservation],
     config: &BundleConfig,
@@ -227,45 +238,77 @@ pub fn adjust(
             });
         }
     }
+    if focal_groups.len() != cameras.len() {
+        return Err(BundleError::FocalGroups {
+            groups: focal_groups.len(),
+            cameras: cameras.len(),
+        });
+    }
+    let groups = focal_groups
+        .iter()
+        .flatten()
+        .map(|g| g + 1)
+        .max()
+        .unwrap_or(0);
+    for g in 0..groups {
+        let mut focals: Vec<f64> = (0..cameras.len())
+            .filter(|&i| focal_groups[i] == Some(g))
+            .map(|i| cameras[i].focal)
+            .collect();
+        focals.sort_by(f64::total_cmp);
+        if let Some(&median) = focals.get(focals.len() / 2) {
+            for (camera, group) in cameras.iter_mut().zip(focal_groups) {
+                if *group == Some(g) {
+                    camera.focal = median;
+                }
+            }
+        }
+    }
     let k = config.huber_px;
     let initial_rms_px = rms(cameras, points, observations);
     let free = cameras.len().saturating_sub(1);
-    let n = free * CAMERA_PARAMS;
+    let first_focal = POSE_PARAMS * free;
+    let n = first_focal + groups;
+    // An observation's parameters: (index in the system, column of its camera Jacobian).
+    let parameters = |camera: usize| -> Vec<(usize, usize)> {
+        let pose = (camera > 0)
+            .then(|| (0..POSE_PARAMS).map(move |c| ((camera - 1) * POSE_PARAMS + c, c)));
+        let focal = focal_groups[camera].map(|g| (first_focal + g, POSE_PARAMS));
+        pose.into_iter().flatten().chain(focal).collect()
+    };
     let mut current = cost(cameras, points, observations, k);
     let mut lambda = 1e-3;
     let mut iterations = 0;
     for _ in 0..config.iterations {
-        // Normal equations: A (cameras), B (camera × point, per observation), C (points).
+        // Normal equations: A (cameras), B (camera × point, per observation: one row of three
+        // per parameter), C (points).
         let mut a = DMatrix::<f64>::zeros(n, n);
         let mut g_camera = DVector::<f64>::zeros(n);
         let mut c = vec![Matrix3::<f64>::zeros(); points.len()];
         let mut g_point = vec![Vector3::<f64>::zeros(); points.len()];
-        let mut b: Vec<Option<SMatrix<f64, CAMERA_PARAMS, 3>>> = vec![None; observations.len()];
+        let mut b: Vec<Vec<(usize, RowVector3<f64>)>> = vec![Vec::new(); observations.len()];
         for (index, o) in observations.iter().enumerate() {
             let camera = &cameras[o.camera];
             let Some(r) = residual(camera, &points[o.point], &o.pixel) else {
                 continue;
             };
             let weight = huber_weight(r.norm(), k);
-            let (mut jc, jp) = jacobians(camera, &points[o.point]);
-            if !config.refine_focal {
-                jc.column_mut(6).fill(0.0);
-            }
+            let (jc, jp) = jacobians(camera, &points[o.point]);
             c[o.point] += weight * jp.transpose() * jp;
             g_point[o.point] += weight * jp.transpose() * r;
-            if o.camera > 0 {
-                let at = (o.camera - 1) * CAMERA_PARAMS;
-                let mut block = a.view_mut((at, at), (CAMERA_PARAMS, CAMERA_PARAMS));
-                block += weight * jc.transpose() * jc;
-                let mut g = g_camera.rows_mut(at, CAMERA_PARAMS);
-                g += weight * jc.transpose() * r;
-                b[index] = Some(weight * jc.transpose() * jp);
+            let params = parameters(o.camera);
+            for &(i, ci) in &params {
+                for &(j, cj) in &params {
+                    a[(i, j)] += weight * jc.column(ci).dot(&jc.column(cj));
+                }
+                g_camera[i] += weight * jc.column(ci).dot(&r);
+                b[index].push((i, weight * jc.column(ci).transpose() * jp));
             }
         }
         // Observations of each point, for its Schur complement terms.
         let mut by_point: Vec<Vec<usize>> = vec![Vec::new(); points.len()];
         for (index, o) in observations.iter().enumerate() {
-            if b[index].is_some() {
+            if !b[index].is_empty() {
                 by_point[o.point].push(index);
             }
         }
@@ -283,16 +326,16 @@ pub fn adjust(
             let mut rhs = -g_camera.clone();
             for (p, indices) in by_point.iter().enumerate() {
                 let Some(ci) = c_inv[p] else { continue };
+                let solved = ci * g_point[p];
                 for &i in indices {
-                    let bi = b[i].expect("by_point lists observations with a camera block");
-                    let at_i = (observations[i].camera - 1) * CAMERA_PARAMS;
-                    let mut r = rhs.rows_mut(at_i, CAMERA_PARAMS);
-                    r += bi * ci * g_point[p];
-                    for &j in indices {
-                        let bj = b[j].expect("by_point lists observations with a camera block");
-                        let at_j = (observations[j].camera - 1) * CAMERA_PARAMS;
-                        let mut block = s.view_mut((at_i, at_j), (CAMERA_PARAMS, CAMERA_PARAMS));
-                        block -= bi * ci * bj.transpose();
+                    for &(row, bi) in &b[i] {
+                        rhs[row] += bi.dot(&solved.transpose());
+                        let bci = bi * ci;
+                        for &j in indices {
+                            for &(col, bj) in &b[j] {
+                                s[(row, col)] -= bci.dot(&bj);
+                            }
+                        }
                     }
                 }
             }
@@ -303,21 +346,22 @@ pub fn adjust(
             // Back-substitution: C δp = −g_p − Bᵀ δc.
             let mut delta_point: Vec<Vector3<f64>> = g_point.iter().map(|g| -g).collect();
             for (i, o) in observations.iter().enumerate() {
-                if let Some(bi) = b[i] {
-                    let at = (o.camera - 1) * CAMERA_PARAMS;
-                    delta_point[o.point] -= bi.transpose() * delta_camera.rows(at, CAMERA_PARAMS);
+                for &(row, bi) in &b[i] {
+                    delta_point[o.point] -= bi.transpose() * delta_camera[row];
                 }
             }
             let mut next_cameras = cameras.to_vec();
-            for (index, camera) in next_cameras.iter_mut().enumerate().skip(1) {
-                let d = delta_camera.rows((index - 1) * CAMERA_PARAMS, CAMERA_PARAMS);
-                let step = Isometry3::from_parts(
-                    Translation3::new(d[3], d[4], d[5]),
-                    UnitQuaternion::from_scaled_axis(Vector3::new(d[0], d[1], d[2])),
-                );
-                camera.camera_from_world = step * camera.camera_from_world;
-                if config.refine_focal {
-                    camera.focal = (camera.focal + d[6]).max(1e-6);
+            for (index, camera) in next_cameras.iter_mut().enumerate() {
+                if index > 0 {
+                    let d = delta_camera.rows((index - 1) * POSE_PARAMS, POSE_PARAMS);
+                    let step = Isometry3::from_parts(
+                        Translation3::new(d[3], d[4], d[5]),
+                        UnitQuaternion::from_scaled_axis(Vector3::new(d[0], d[1], d[2])),
+                    );
+                    camera.camera_from_world = step * camera.camera_from_world;
+                }
+                if let Some(g) = focal_groups[index] {
+                    camera.focal = (camera.focal + delta_camera[first_focal + g]).max(1e-6);
                 }
             }
             let next_points: Vec<Point3<f64>> = points
@@ -445,8 +489,10 @@ mod tests {
                 )
             })
             .collect();
+        let groups: Vec<Option<usize>> = (0..cameras.len()).map(Some).collect();
         let report = adjust(
             &mut cameras,
+            &groups,
             &mut points,
             &observations,
             &BundleConfig::default(),
@@ -478,6 +524,38 @@ mod tests {
     }
 
     #[test]
+    fn one_shared_focal_length_is_found_from_a_wrong_guess_the_first_camera_included() {
+        // Every camera starts from a 10 % short focal length, the first one too; one group.
+        let (truth_cameras, truth_points, observations) = rig();
+        let mut cameras = truth_cameras.clone();
+        for camera in &mut cameras {
+            camera.focal = 540.0;
+        }
+        let mut points = truth_points.clone();
+        let report = adjust(
+            &mut cameras,
+            &[Some(0); 6],
+            &mut points,
+            &observations,
+            &BundleConfig::default(),
+        )
+        .unwrap();
+        assert!(report.final_rms_px < 1e-6, "{report:?}");
+        for camera in &cameras {
+            assert!((camera.focal - 600.0).abs() < 1e-4, "{}", camera.focal);
+        }
+        let e = adjust(
+            &mut cameras,
+            &[None; 5],
+            &mut points,
+            &observations,
+            &BundleConfig::default(),
+        )
+        .unwrap_err();
+        assert_eq!(e.to_string(), "5 focal-length groups for 6 cameras");
+    }
+
+    #[test]
     fn wrong_observations_pull_less_than_their_square() {
         // A tenth of the observations 40 px off: the Huber loss keeps the good ones near zero.
         let (truth_cameras, truth_points, mut observations) = rig();
@@ -488,12 +566,10 @@ mod tests {
         let mut points = truth_points.clone();
         adjust(
             &mut cameras,
+            &[None; 6],
             &mut points,
             &observations,
-            &BundleConfig {
-                refine_focal: false,
-                ..BundleConfig::default()
-            },
+            &BundleConfig::default(),
         )
         .unwrap();
         let good: Vec<f64> = observations
@@ -520,6 +596,7 @@ mod tests {
         assert!(matches!(
             adjust(
                 &mut cameras,
+                &[None; 6],
                 &mut points,
                 &observations,
                 &BundleConfig::default()

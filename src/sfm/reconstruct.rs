@@ -314,7 +314,7 @@ impl Builder<'_> {
 
     /// Bundle adjustment of every registered camera and triangulated point; points left far
     /// from any of their observations are dropped afterwards.
-    fn adjust(&mut self, refine_focal: bool) -> f64 {
+    fn adjust(&mut self) -> f64 {
         let registered: Vec<usize> = (0..self.photos.len())
             .filter(|&i| self.cameras[i].is_some())
             .collect();
@@ -343,10 +343,26 @@ impl Builder<'_> {
             .collect();
         let config = BundleConfig {
             huber_px: self.config.threshold_px,
-            refine_focal,
             ..BundleConfig::default()
         };
-        let Ok(report) = bundle::adjust(&mut cameras, &mut points, &observations, &config) else {
+        // Photos without a focal length of their own and of one size share one, refined:
+        // photos of one object are mostly from one camera. A file's focal length is held.
+        let mut sizes: Vec<(u32, u32)> = Vec::new();
+        let groups: Vec<Option<usize>> = registered
+            .iter()
+            .map(|&i| {
+                let photo = &self.photos[i];
+                photo.focal_px.is_none().then(|| {
+                    let size = (photo.width, photo.height);
+                    sizes.iter().position(|s| *s == size).unwrap_or_else(|| {
+                        sizes.push(size);
+                        sizes.len() - 1
+                    })
+                })
+            })
+            .collect();
+        let Ok(report) = bundle::adjust(&mut cameras, &groups, &mut points, &observations, &config)
+        else {
             unreachable!("observations are built from the registered cameras and known points")
         };
         for (&photo, camera) in registered.iter().zip(&cameras) {
@@ -735,8 +751,7 @@ pub fn reconstruct(
     ));
     builder.cameras[start.b] = Some(starting_camera(&photos[start.b], config, start.b_from_a));
     builder.triangulate();
-    let refine_focal = photos.iter().any(|p| p.focal_px.is_none());
-    let mut rms_px = builder.adjust(refine_focal);
+    let mut rms_px = builder.adjust();
     let started = builder.points.iter().flatten().count();
     if started < config.min_inliers {
         return Err(ReconstructError::NothingShared {
@@ -750,7 +765,7 @@ pub fn reconstruct(
     }
     while builder.register_next() {
         builder.triangulate();
-        rms_px = builder.adjust(refine_focal);
+        rms_px = builder.adjust();
         builder.triangulate();
     }
     let cameras = photos

@@ -372,7 +372,7 @@ pub fn cameras_from_photos_scale_and_export() {
     let record: tack::calibration::CalibrationRecord =
         serde_wasm_bindgen::from_value(calibration.clone()).unwrap();
     let found = tack::calibration::Calibration::from_record("estimate", record).unwrap();
-    // Measured natively on this set at 320×240: 3 of 4 placed, median rotation 1.6°.
+    // Measured natively on this set at 320×240: 3 of 4 placed, median rotation 1.25°.
     assert!(
         found.cameras.len() >= 3,
         "{:?}",
