@@ -93,14 +93,28 @@ async function bigPhotos(n, sources = null) {
   return files;
 }
 
-async function benchPhotos(n) {
-  const files = await bigPhotos(n);
+/** A fresh Chromium on the page with the CPU backend, the model loaded: {context, page, profile}. */
+async function cpuPage() {
   const profile = mkdtempSync(join(tmpdir(), 'tack-bench-'));
   const context = await chromium.launchPersistentContext(profile, { executablePath: '/usr/bin/chromium', headless: true, args: FLAGS });
   const page = await context.newPage();
   page.setDefaultTimeout(600_000);
   await page.goto(`http://127.0.0.1:${port}/www/?backend=cpu`);
   await page.waitForSelector('body[data-ready="true"]', { timeout: 120_000 });
+  return { context, page, profile };
+}
+
+/** Peak resident memory: of the page's renderer process, and summed over all of Chromium's. */
+function peakMemory(profile) {
+  const procs = chromiumProcesses(profile);
+  const renderer = Math.max(...procs.filter((p) => p.cmd.includes('--type=renderer ')).map((p) => p.peakKb));
+  const total = procs.reduce((sum, p) => sum + p.peakKb, 0);
+  return `peak memory: renderer ${(renderer / 1024).toFixed(0)} MB, all Chromium processes ${(total / 1024).toFixed(0)} MB (sum of each one's peak)`;
+}
+
+async function benchPhotos(n) {
+  const files = await bigPhotos(n);
+  const { context, page, profile } = await cpuPage();
   const t0 = performance.now();
   await page.setInputFiles('#files', files);
   await page.waitForFunction((k) => window.tackState.images.length === k && window.tackState.busy === 0, n);
@@ -110,13 +124,9 @@ async function benchPhotos(n) {
   await canvas.click({ position: { x: 100, y: 100 } });
   await page.waitForFunction((k) => window.tackState.keypoints[0]?.detections.length === k && window.tackState.busy === 0, n);
   const detected = performance.now() - t1;
-  const procs = chromiumProcesses(profile);
-  const renderer = Math.max(...procs.filter((p) => p.cmd.includes('--type=renderer ')).map((p) => p.peakKb));
-  const total = procs.reduce((sum, p) => sum + p.peakKb, 0);
   const sizeMb = files.reduce((sum, f) => sum + f.buffer.length, 0) / 1e6;
   console.log(`${n} photo(s) of 4000×3000 (${sizeMb.toFixed(1)} MB of JPEG): added and decoded in ${(added / 1000).toFixed(1)} s; `
-    + `one click to ${n} detections in ${(detected / 1000).toFixed(1)} s (${(detected / n / 1000).toFixed(2)} s per photo); `
-    + `peak memory: renderer ${(renderer / 1024).toFixed(0)} MB, all Chromium processes ${(total / 1024).toFixed(0)} MB (sum of each one's peak)`);
+    + `one click to ${n} detections in ${(detected / 1000).toFixed(1)} s (${(detected / n / 1000).toFixed(2)} s per photo); ${peakMemory(profile)}`);
   await context.close();
   rmSync(profile, { recursive: true, force: true });
 }
@@ -126,12 +136,7 @@ async function benchEstimate(dir) {
   const sources = readdirSync(dir).filter((f) => /\.(png|jpe?g)$/i.test(f)).sort().map((f) => join(dir, f));
   if (sources.length < 2) throw new Error(`${dir} holds ${sources.length} photos; give 2 or more`);
   const files = await bigPhotos(sources.length, sources);
-  const profile = mkdtempSync(join(tmpdir(), 'tack-bench-'));
-  const context = await chromium.launchPersistentContext(profile, { executablePath: '/usr/bin/chromium', headless: true, args: FLAGS });
-  const page = await context.newPage();
-  page.setDefaultTimeout(600_000);
-  await page.goto(`http://127.0.0.1:${port}/www/?backend=cpu`);
-  await page.waitForSelector('body[data-ready="true"]', { timeout: 120_000 });
+  const { context, page, profile } = await cpuPage();
   await page.setInputFiles('#files', files);
   await page.waitForFunction((k) => window.tackState.images.length === k && window.tackState.busy === 0, files.length);
   const t0 = performance.now();
@@ -142,12 +147,8 @@ async function benchEstimate(dir) {
     placed: window.tackState.estimated?.placed.length ?? 0,
     error: document.querySelector('[data-testid="error"]')?.textContent ?? null,
   }));
-  const procs = chromiumProcesses(profile);
-  const renderer = Math.max(...procs.filter((p) => p.cmd.includes('--type=renderer ')).map((p) => p.peakKb));
-  const total = procs.reduce((sum, p) => sum + p.peakKb, 0);
   console.log(`${files.length} photos of 4000×3000: "Estimate cameras" to drawn frusta in ${seconds.toFixed(1)} s, `
-    + `${result.placed} of ${files.length} placed${result.error ? ` (${result.error})` : ''}; `
-    + `peak memory: renderer ${(renderer / 1024).toFixed(0)} MB, all Chromium processes ${(total / 1024).toFixed(0)} MB (sum of each one's peak)`);
+    + `${result.placed} of ${files.length} placed${result.error ? ` (${result.error})` : ''}; ${peakMemory(profile)}`);
   await context.close();
   rmSync(profile, { recursive: true, force: true });
 }
