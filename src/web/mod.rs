@@ -227,15 +227,14 @@ impl Model {
             .detect(&embedding.to_vec(), &image)
             .await
             .map_err(error)?;
-        let record = d.record();
+        let mut record = d.record();
+        // The heatmap goes across as one typed array (what the page draws from and posts
+        // around), not through serde: element by element, a 320×240 map is 76 800 calls into
+        // the module, seconds in a build whose every export first runs its constructors.
+        let heatmap = Float32Array::from(std::mem::take(&mut record.heatmap).as_slice());
         let out = to_js(&record)?;
-        // A typed array rather than a plain one: what the page draws from and posts around.
-        js_sys::Reflect::set(
-            &out,
-            &"heatmap".into(),
-            &Float32Array::from(record.heatmap.as_slice()),
-        )
-        .map_err(|_| error("cannot build the result"))?;
+        js_sys::Reflect::set(&out, &"heatmap".into(), &heatmap)
+            .map_err(|_| error("cannot build the result"))?;
         Ok(out)
     }
 }
@@ -247,6 +246,46 @@ struct AnnotationJs {
     image: JsValue,
     x: f64,
     y: f64,
+}
+
+/// A [`DetectionRecord`] as JS gives it back: the heatmap stays a JS value until it is copied
+/// out whole ([`DetectionJs::into_record`]), for the reason [`Model::detect`] gives.
+#[derive(Deserialize)]
+#[serde(rename_all = "camelCase")]
+struct DetectionJs {
+    x: f64,
+    y: f64,
+    #[serde(default)]
+    score: f64,
+    #[serde(with = "serde_wasm_bindgen::preserve")]
+    heatmap: JsValue,
+    width: usize,
+    height: usize,
+    image_width: usize,
+    image_height: usize,
+}
+
+impl DetectionJs {
+    /// The record, its heatmap (a typed array or an array of numbers) copied in one call;
+    /// `i` names the detection in the error.
+    fn into_record(self, i: usize) -> Result<DetectionRecord, JsError> {
+        if !(js_sys::ArrayBuffer::is_view(&self.heatmap) || js_sys::Array::is_array(&self.heatmap))
+        {
+            return Err(error(format!(
+                "detection {i}: heatmap must be a Float32Array or an array of numbers"
+            )));
+        }
+        Ok(DetectionRecord {
+            x: self.x,
+            y: self.y,
+            score: self.score,
+            heatmap: Float32Array::new(&self.heatmap).to_vec(),
+            width: self.width,
+            height: self.height,
+            image_width: self.image_width,
+            image_height: self.image_height,
+        })
+    }
 }
 
 /// Parses a calibration. `format`: `"auto"` (told apart by content), `"tack"` (our JSON),
@@ -303,10 +342,15 @@ pub fn match_cameras_js(images: JsValue, cameras: JsValue) -> Result<JsValue, Js
 /// had no detection or sees the point from behind.
 #[wasm_bindgen]
 pub fn triangulate(detections: JsValue, cameras: JsValue) -> Result<JsValue, JsError> {
-    let detections: Vec<Option<DetectionRecord>> = from_js(
+    let detections: Vec<Option<DetectionJs>> = from_js(
         detections,
         "detections (an array of Model.detect results or null)",
     )?;
+    let detections = detections
+        .into_iter()
+        .enumerate()
+        .map(|(i, d)| d.map(|d| d.into_record(i)).transpose())
+        .collect::<Result<Vec<_>, _>>()?;
     let calibration = calibration_from_js(cameras)?;
     let cameras: Vec<&Camera> = calibration.cameras.iter().map(|c| &c.camera).collect();
     if detections.len() != cameras.len() {

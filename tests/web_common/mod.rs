@@ -156,6 +156,10 @@ pub fn triangulates_the_sample_keypoint() {
         let dx = if i == 2 { 30.0 } else { 0.0 };
         detections.push(&gaussian_detection(v.point.x + dx, v.point.y));
     }
+    // A heatmap may also come back as a plain array of numbers (e.g. after JSON).
+    let first = detections.get(0);
+    let plain = Array::from(&field(&first, "heatmap"));
+    set(first.unchecked_ref(), "heatmap", plain.into());
     let t = triangulate(detections.into(), cameras)
         .map_err(JsValue::from)
         .unwrap();
@@ -293,6 +297,18 @@ pub async fn bad_input_is_an_error_and_the_module_lives_on() {
         .err()
         .unwrap();
     assert!(message(e).contains("at least 2"));
+    let no_map = gaussian_detection(10.0, 10.0);
+    set(no_map.unchecked_ref(), "heatmap", 1200.into());
+    let e = triangulate(
+        Array::of4(&no_map, &JsValue::NULL, &JsValue::NULL, &JsValue::NULL).into(),
+        sample_cameras(&task),
+    )
+    .err()
+    .unwrap();
+    assert!(
+        message(e).contains("detection 0: heatmap must be"),
+        "heatmap"
+    );
     // Still alive: a good call works after all of that.
     let v0 = &task.views[0];
     let list = Array::of1(&annotation(image_data(&task, 0), v0.point.x, v0.point.y));
