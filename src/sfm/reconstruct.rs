@@ -7,7 +7,7 @@
 //! starts the reconstruction ([`super::two_view`]); what they share is triangulated; then the
 //! photo that sees the most triangulated points is registered by [`super::pnp`], its new tracks
 //! triangulated, and everything refined by [`super::bundle`], until no photo can be added.
-//! The result is in the first photo's frame at an arbitrary scale ([`Reconstruction::scaled`]
+//! The result is in the first photo's frame at an arbitrary scale ([`crate::calibration::Calibration::scaled`]
 //! makes it metric from one known length). A photo that cannot be registered is named, not
 //! guessed.
 
@@ -18,6 +18,7 @@ use super::homography;
 use super::pnp::{self, Observation};
 use super::ransac::{RansacConfig, RansacError};
 use super::two_view::{self, Correspondence, Epipolar};
+use crate::calibration::{Calibration, NamedCamera};
 use crate::geometry::{Camera, CameraError, Intrinsics, TriangulationConfig, intersect_rays};
 
 /// One photo: its size, its keypoints in pixels, and its focal length where the file says it.
@@ -90,8 +91,6 @@ pub struct Reconstruction {
     pub initial_pair: (usize, usize),
     /// RMS reprojection error after the last bundle adjustment, pixels.
     pub rms_px: f64,
-    /// Whether the scale is metric ([`Self::scaled`]) or arbitrary.
-    pub metric: bool,
 }
 
 /// A triangulated point and the (photo, keypoint) pairs that see it.
@@ -794,47 +793,40 @@ pub fn reconstruct(
         points,
         initial_pair: (start.a, start.b),
         rms_px,
-        metric: false,
     })
 }
 
 impl Reconstruction {
-    /// The reconstruction scaled so that `a` and `b` (points in its frame, say the shoe's toe
-    /// and heel) lie `metres` apart; `None` if they coincide.
-    pub fn scaled(&self, a: &Point3<f64>, b: &Point3<f64>, metres: f64) -> Option<Self> {
-        let length = (b - a).norm();
-        if length <= 0.0 || !metres.is_finite() || metres <= 0.0 {
-            return None;
+    /// The placed photos' cameras named by `names` (the photos' names, in the order the photos
+    /// were given), and which photos were placed and which not: what every front end reports.
+    pub fn calibration(&self, names: &[String]) -> PlacedPhotos {
+        let mut placed = PlacedPhotos::default();
+        for (name, camera) in names.iter().zip(&self.cameras) {
+            match camera {
+                Some(camera) => {
+                    placed.calibration.cameras.push(NamedCamera {
+                        name: name.clone(),
+                        camera: camera.clone(),
+                    });
+                    placed.placed.push(name.clone());
+                }
+                None => placed.unplaced.push(name.clone()),
+            }
         }
-        let s = metres / length;
-        let cameras = self
-            .cameras
-            .iter()
-            .map(|c| {
-                c.as_ref().map(|c| {
-                    let mut pose = c.world_from_camera;
-                    pose.translation.vector *= s;
-                    Camera {
-                        world_from_camera: pose,
-                        ..c.clone()
-                    }
-                })
-            })
-            .collect();
-        Some(Self {
-            cameras,
-            points: self
-                .points
-                .iter()
-                .map(|p| ScenePoint {
-                    position: Point3::from(p.position.coords * s),
-                    track: p.track.clone(),
-                })
-                .collect(),
-            metric: true,
-            ..self.clone()
-        })
+        placed
     }
+}
+
+/// A [`Reconstruction`]'s cameras by photo name ([`Reconstruction::calibration`]).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct PlacedPhotos {
+    /// One camera per placed photo, named as the photo, in the photos' order; at an arbitrary
+    /// scale until [`Calibration::scaled`].
+    pub calibration: Calibration,
+    /// The photos with a camera.
+    pub placed: Vec<String>,
+    /// The photos that could not be placed.
+    pub unplaced: Vec<String>,
 }
 
 #[cfg(test)]
@@ -918,16 +910,19 @@ mod tests {
         assert!(found.cameras.iter().all(Option::is_some));
         // Scaled by the true distance between two triangulated points (as by a shoe's length),
         // then aligned on the first camera: rotations, centres and focal lengths are the truth's.
+        assert!(found.rms_px < 1.0, "{}", found.rms_px);
         let truth_of = |p: &ScenePoint| points[p.track[0].1];
         let (p, q) = (&found.points[0], &found.points[1]);
-        let metric = found
-            .scaled(&p.position, &q.position, (truth_of(p) - truth_of(q)).norm())
-            .unwrap();
-        assert!(metric.metric && found.rms_px < 1.0, "{}", found.rms_px);
+        let s = (truth_of(p) - truth_of(q)).norm() / (p.position - q.position).norm();
+        let names: Vec<String> = (0..6).map(|i| format!("photo{i}.jpg")).collect();
+        let named = found.calibration(&names);
+        assert_eq!(named.placed, names);
+        assert!(named.unplaced.is_empty());
+        let metric = named.calibration.scaled(s).unwrap();
         let (a, _) = found.initial_pair;
-        let found_first = metric.cameras[a].as_ref().unwrap().world_from_camera;
+        let found_first = metric.cameras[a].camera.world_from_camera;
         let true_first = truth[a].world_from_camera;
-        for (found, truth) in metric.cameras.iter().flatten().zip(&truth) {
+        for (found, truth) in metric.cameras.iter().map(|c| &c.camera).zip(&truth) {
             let f = found_first.inverse() * found.world_from_camera;
             let t = true_first.inverse() * truth.world_from_camera;
             let rotation = f.rotation.angle_to(&t.rotation).to_degrees();

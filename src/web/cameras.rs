@@ -11,9 +11,7 @@ use serde::{Deserialize, Serialize};
 use wasm_bindgen::prelude::*;
 
 use super::{calibration_from_js, error, from_js, image_from_js, to_js};
-use crate::calibration::{
-    Calibration, CalibrationRecord, NamedCamera, to_colmap_text, to_tack_json,
-};
+use crate::calibration::{CalibrationRecord, to_colmap_text, to_tack_json};
 use crate::sfm::exif::focal_length;
 use crate::sfm::photos::{
     FeatureConfig, PhotoFeatures, estimate_cameras, name_photos, photo_features,
@@ -209,24 +207,11 @@ impl CameraEstimator {
         let features: Vec<PhotoFeatures> = self.photos.iter().map(|(_, f)| f.clone()).collect();
         let reconstruction = estimate_cameras(&features, &self.features.matching, &config)
             .map_err(|e| error(name_photos(&e, &names)))?;
-        let mut calibration = Calibration::default();
-        let (mut placed, mut unplaced) = (Vec::new(), Vec::new());
-        for (name, camera) in names.into_iter().zip(&reconstruction.cameras) {
-            match camera {
-                Some(camera) => {
-                    calibration.cameras.push(NamedCamera {
-                        name: name.clone(),
-                        camera: camera.clone(),
-                    });
-                    placed.push(name);
-                }
-                None => unplaced.push(name),
-            }
-        }
+        let named = reconstruction.calibration(&names);
         to_js(&Estimate {
-            calibration: calibration.to_record(),
-            placed,
-            unplaced,
+            calibration: named.calibration.to_record(),
+            placed: named.placed,
+            unplaced: named.unplaced,
             units: "arbitrary",
             rms_px: reconstruction.rms_px,
             points: reconstruction.points.len(),

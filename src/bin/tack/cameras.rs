@@ -26,7 +26,7 @@ use tack::sfm::exif::focal_length;
 use tack::sfm::photos::{
     FeatureConfig, PhotoFeatures, estimate_cameras, name_photos, photo_features,
 };
-use tack::sfm::reconstruct::ReconstructConfig;
+use tack::sfm::reconstruct::{PlacedPhotos, ReconstructConfig};
 use tack::sfm::shoe_size::ShoeLength;
 use tack::sfm::xfeat::{MatchConfig, WEIGHTS, XFeat};
 
@@ -198,23 +198,11 @@ pub fn run(args: &CamerasArgs) -> Result<()> {
     bar.finish_and_clear();
     let reconstruction = estimate_cameras(&photos, &features_config.matching, &config)
         .map_err(|e| anyhow::anyhow!(name_photos(&e, &names)))?;
-    let mut calibration = Calibration {
-        cameras: Vec::new(),
-        warnings: Vec::new(),
-    };
-    let (mut registered, mut unregistered) = (Vec::new(), Vec::new());
-    for (name, camera) in names.iter().zip(&reconstruction.cameras) {
-        match camera {
-            Some(camera) => {
-                calibration.cameras.push(NamedCamera {
-                    name: name.clone(),
-                    camera: camera.clone(),
-                });
-                registered.push(name.clone());
-            }
-            None => unregistered.push(name.clone()),
-        }
-    }
+    let PlacedPhotos {
+        mut calibration,
+        placed: registered,
+        unplaced: unregistered,
+    } = reconstruction.calibration(&names);
     let scale = match shoe_length {
         Some(length) => {
             let placed: Vec<&Path> = args
