@@ -621,7 +621,7 @@ fn experiment_annotations_runs_end_to_end() {
     let dir = tempfile::tempdir().unwrap();
     let os = |s: &str| std::ffi::OsString::from(s);
     let out = dir.path().join("annotations");
-    let weights = Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/tack.tack");
+    let weights = Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/shared-step3000.tack");
     let (ok, err) = tack(&[
         &os("experiment"),
         &os("annotations"),

@@ -122,17 +122,20 @@ async function guarded(what, f) {
 }
 
 async function loadModel() {
-  const requested = new URLSearchParams(location.search).get('backend') ?? $('backend').value;
+  const params = new URLSearchParams(location.search);
+  const requested = params.get('backend') ?? $('backend').value;
+  // ?weights=URL (relative to the page) loads another .tack file than the shipped one.
+  const weights = params.get('weights') ? new URL(params.get('weights'), location.href).href : undefined;
   $('backend').value = requested;
   state.ready = false;
   $('load-progress').hidden = false;
   const t0 = performance.now();
   await guarded('loading the model', async () => {
-    const { backend, gpu, info } = await call('load', { backend: requested });
+    const { backend, gpu, info } = await call('load', { backend: requested, weights });
     state.backend = backend;
     state.ready = true;
     $('load-progress').hidden = true;
-    $('load-text').textContent = `Model ready (${info.inputWidth}×${info.inputHeight}, K = ${info.embeddingSize}) in ${((performance.now() - t0) / 1000).toFixed(1)} s`;
+    $('load-text').textContent = `Model ready (${info.inputWidth}×${info.inputHeight}, K = ${info.embeddingSize}${weights ? `, ${weights.split('/').pop()}` : ''}) in ${((performance.now() - t0) / 1000).toFixed(1)} s`;
     $('backend-used').textContent = backend !== 'webgpu' ? 'CPU (WebAssembly)'
       : gpu?.fallback ? 'WebGPU (software adapter: slower than the CPU)' : `WebGPU${gpu?.description ? ` (${gpu.description})` : ''}`;
     document.body.dataset.ready = 'true';

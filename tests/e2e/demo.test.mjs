@@ -47,10 +47,14 @@ async function launch(flags) {
 
 // The sample detections of each run, by backend, for the cross-backend check.
 const found = {};
+const SMALL = '../weights/shared-step3000.tack';
 
 for (const mode of [
   { name: 'cpu', query: '?backend=cpu', flags: [], label: /CPU \(WebAssembly\)/ },
-  { name: 'webgpu', query: '?backend=webgpu', flags: ['--enable-unsafe-webgpu'], label: /WebGPU/ },
+  // On the software adapter the shipped trunk network takes minutes to compile its kernels and
+  // seconds a view (scripts/bench-web.mjs), so the WebGPU run uses the small shared-trunk
+  // weights, and checks its detections against the CPU build's with the same weights.
+  { name: 'webgpu', query: `?backend=webgpu&weights=${SMALL}`, flags: ['--enable-unsafe-webgpu'], label: /WebGPU/ },
 ]) {
   describe(`demo page (${mode.name})`, () => {
     let server, url, context, page, profile;
@@ -88,12 +92,26 @@ for (const mode of [
 
     const idle = () => page.waitForFunction(() => window.tackState.busy === 0);
 
-    /** Clicks pixel (x, y) of the image in card `i`. */
-    async function clickImage(i, x, y) {
-      const canvas = page.locator('[data-testid="image-card"] canvas').nth(i);
+    /** Clicks pixel (x, y) of the image in card `i` (of `on`, the suite's page unless given). */
+    async function clickImage(i, x, y, on = page) {
+      const canvas = on.locator('[data-testid="image-card"] canvas').nth(i);
       const box = await canvas.boundingBox();
-      const { w, h } = await page.evaluate((k) => ({ w: window.tackState.images[k].data.width, h: window.tackState.images[k].data.height }), i);
+      const { w, h } = await on.evaluate((k) => ({ w: window.tackState.images[k].data.width, h: window.tackState.images[k].data.height }), i);
       await canvas.click({ position: { x: ((x + 0.5) / w) * box.width, y: ((y + 0.5) / h) * box.height } });
+    }
+
+    /** The sample scene 0 keypoint clicked in view 0 of `on`: its detections and 3D point. */
+    async function detectSample(on) {
+      await on.click('[data-testid="sample-scene0"]');
+      await on.waitForFunction(() => window.tackState.images.length === 4);
+      const truth = JSON.parse(readFileSync(join(samples, 'scene0/truth.json'), 'utf8'));
+      await clickImage(0, ...truth.pixels[0], on);
+      await on.waitForFunction(() => window.tackState.keypoints[0]?.detections.length === 4 && window.tackState.keypoints[0].triangulation);
+      await on.waitForFunction(() => window.tackState.busy === 0);
+      return on.evaluate(() => {
+        const k = window.tackState.keypoints[0];
+        return { detections: k.detections.map((d) => [d.x, d.y, d.score]), point: k.triangulation.point, used: k.triangulation.camerasUsed };
+      });
     }
 
     test('loads with a progress bar and names its backend', async () => {
@@ -105,17 +123,9 @@ for (const mode of [
     });
 
     test('a sample scene: click the keypoint, detections in every view, a 3D point', async () => {
-      await page.click('[data-testid="sample-scene0"]');
-      await page.waitForFunction(() => window.tackState.images.length === 4);
       const truth = JSON.parse(readFileSync(join(samples, 'scene0/truth.json'), 'utf8'));
-      await clickImage(0, ...truth.pixels[0]);
-      await page.waitForFunction(() => window.tackState.keypoints[0]?.detections.length === 4 && window.tackState.keypoints[0].triangulation);
-      await idle();
+      const k = await detectSample(page);
       await page.screenshot({ path: join(results, `${mode.name}-sample.png`), fullPage: true });
-      const k = await page.evaluate(() => {
-        const k = window.tackState.keypoints[0];
-        return { detections: k.detections.map((d) => [d.x, d.y, d.score]), point: k.triangulation.point, used: k.triangulation.camerasUsed };
-      });
       assert.equal(k.detections.length, 4);
       for (const [x, y, score] of k.detections) {
         assert.ok(Number.isFinite(x) && Number.isFinite(y) && score >= 0 && score <= 1);
@@ -129,9 +139,14 @@ for (const mode of [
 
     if (mode.name !== 'cpu') {
       test('detections agree with the CPU backend', async () => {
-        assert.ok(found.cpu, 'the CPU run came first');
+        const cpu = await context.newPage();
+        await cpu.goto(`${url}?backend=cpu&weights=${SMALL}`);
+        await cpu.waitForSelector('body[data-ready="true"]');
+        assert.match(await cpu.textContent('#load-text'), /shared-step3000\.tack/);
+        const reference = await detectSample(cpu);
+        await cpu.close();
         const here = found[mode.name].detections;
-        found.cpu.detections.forEach(([x, y, score], i) => {
+        reference.detections.forEach(([x, y, score], i) => {
           const apart = Math.hypot(here[i][0] - x, here[i][1] - y);
           assert.ok(apart < 0.05, `view ${i}: ${apart.toFixed(3)} px from the CPU detection`);
           assert.ok(Math.abs(here[i][2] - score) < 1e-3, `view ${i}: score ${here[i][2]} vs ${score}`);
