@@ -17,6 +17,10 @@ use crate::data::task::{Task, TaskError, TaskSampler, View};
 use crate::detect::{Annotation, DetectError, Detection, Detector, PlanarRgb};
 use crate::figure::{PREDICTION, PREDICTION_MARK, TARGET_MARK, blend_heatmap, draw_cross};
 
+pub mod found;
+
+use found::{FoundCurve, found_curve};
+
 /// Seed of the first evaluation task: far from the training seeds (which start at 0), so
 /// `--split train` measures held-out views and points of the training shoes.
 pub const EVAL_SEED: u64 = 1 << 40;
@@ -99,6 +103,8 @@ pub struct Report {
     /// Fraction of the novel views' detections that the mirrored search gave
     /// ([`Detector::with_mirror`]; 0 without it).
     pub mirror_wins: f64,
+    /// The novel views' scores as a test of whether the point is visible in them.
+    pub found: FoundCurve,
 }
 
 /// A task's views as the detector takes them.
@@ -172,6 +178,7 @@ pub fn evaluate(
     let mut other = Vec::new();
     let mut mirrored = 0usize;
     let mut unmirrored = Vec::new();
+    let mut scores = Vec::new();
     let mut previous: Option<Vec<f32>> = None;
     // Render in parallel chunks while the model runs on one task at a time.
     const CHUNK: usize = 16;
@@ -191,6 +198,7 @@ pub fn evaluate(
                     adapt.push(dist);
                     mirrored += usize::from(d.mirrored);
                     unmirrored.push((d.unmirrored - view.point).norm());
+                    scores.push((d.score, view.visible));
                     if view.visible {
                         visible.push(dist)
                     } else {
@@ -226,6 +234,7 @@ pub fn evaluate(
         frame: (sampler.config().width, sampler.config().height),
         adapt_unmirrored: ErrorStats::of(unmirrored),
         mirror_wins,
+        found: found_curve(&scores),
     })
 }
 

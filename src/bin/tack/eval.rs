@@ -7,7 +7,7 @@ use clap::Args;
 
 use tack::data::source::DataSource;
 use tack::detect::Detector;
-use tack::eval::{ErrorStats, detection_grid, evaluate};
+use tack::eval::{ErrorStats, detection_grid, evaluate, found};
 use tack::model::weights::{self, WeightsMeta};
 use tack::model::{TackConfig, Trunk, feature_match, objectron};
 
@@ -152,6 +152,18 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         row("  point occluded", &report.adapt_occluded);
         row("autoencoder", &report.autoenc);
         row("another task's embedding", &report.other_embedding);
+        let found = &report.found;
+        print!(
+            "score as \"point visible\" ({} visible, {} hidden novel views): ROC AUC {:.3}; ",
+            found.visible, found.hidden, found.auc
+        );
+        match found.threshold {
+            Some(o) => println!(
+                "score ≥ {:.3} gives precision {:.3} at recall {:.3}",
+                o.threshold, o.precision, o.recall
+            ),
+            None => println!("no threshold reaches precision {}", found::MIN_PRECISION),
+        }
         if mirrored {
             row("  without the mirror search", &report.adapt_unmirrored);
             println!(

@@ -1,0 +1,168 @@
+//! Whether a detection's score says "the point is in sight": the precision and recall of
+//! `score ≥ t` as a test of visibility, over the novel views of an evaluation, where the
+//! renderer knows whether the point is visible or hidden (behind the shoe, or an occluder).
+//! A threshold with high precision lets a front end say "not found" instead of drawing a point
+//! the user would take for the answer (issue 28).
+
+use serde::Serialize;
+
+/// The precision a "found" must have (the issue's bar); [`FoundCurve::threshold`] is the
+/// lowest threshold that reaches it.
+pub const MIN_PRECISION: f64 = 0.9;
+
+/// One threshold's outcome.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct Operating {
+    /// Views whose score is at least this are "found".
+    pub threshold: f64,
+    /// Of the views called found, the fraction where the point is visible (1 when none is).
+    pub precision: f64,
+    /// Of the views where the point is visible, the fraction called found.
+    pub recall: f64,
+}
+
+/// Score against visibility over a set of views.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FoundCurve {
+    /// Views where the point is visible.
+    pub visible: usize,
+    /// Views where it is hidden.
+    pub hidden: usize,
+    /// Area under the ROC curve: the chance that a random visible view scores above a random
+    /// hidden one (ties count half); 0.5 is a score that knows nothing of visibility.
+    pub auc: f64,
+    /// The highest-recall threshold whose precision is at least [`MIN_PRECISION`], if any.
+    pub threshold: Option<Operating>,
+    /// Every distinct score as a threshold, ascending.
+    pub curve: Vec<Operating>,
+}
+
+/// The curve of `views` (score, visible), e.g. one per novel view of an evaluation.
+pub fn found_curve(views: &[(f64, bool)]) -> FoundCurve {
+    let visible = views.iter().filter(|v| v.1).count();
+    let hidden = views.len() - visible;
+    let mut sorted: Vec<(f64, bool)> = views.iter().copied().filter(|v| v.0.is_finite()).collect();
+    sorted.sort_by(|a, b| b.0.total_cmp(&a.0));
+    // Walk down from the highest score: each distinct score admits every view at or above it.
+    let mut curve = Vec::new();
+    let (mut tp, mut fp) = (0usize, 0usize);
+    let mut i = 0;
+    while i < sorted.len() {
+        let t = sorted[i].0;
+        while i < sorted.len() && sorted[i].0 == t {
+            if sorted[i].1 {
+                tp += 1;
+            } else {
+                fp += 1;
+            }
+            i += 1;
+        }
+        curve.push(Operating {
+            threshold: t,
+            precision: tp as f64 / (tp + fp) as f64,
+            recall: if visible == 0 {
+                0.0
+            } else {
+                tp as f64 / visible as f64
+            },
+        });
+    }
+    curve.reverse();
+    let threshold = curve
+        .iter()
+        .filter(|o| o.precision >= MIN_PRECISION)
+        .max_by(|a, b| a.recall.total_cmp(&b.recall))
+        .copied();
+    FoundCurve {
+        visible,
+        hidden,
+        auc: auc(&sorted),
+        threshold,
+        curve,
+    }
+}
+
+/// Mann–Whitney's statistic of `sorted` (descending score): the fraction of (visible, hidden)
+/// pairs where the visible view scores higher, ties counting half.
+fn auc(sorted: &[(f64, bool)]) -> f64 {
+    let visible = sorted.iter().filter(|s| s.1).count();
+    let hidden = sorted.len() - visible;
+    if visible == 0 || hidden == 0 {
+        return 0.5;
+    }
+    let (mut pairs, mut hidden_so_far) = (0.0, 0usize);
+    let mut i = 0;
+    while i < sorted.len() {
+        let t = sorted[i].0;
+        let (mut v, mut h) = (0usize, 0usize);
+        while i < sorted.len() && sorted[i].0 == t {
+            if sorted[i].1 {
+                v += 1;
+            } else {
+                h += 1;
+            }
+            i += 1;
+        }
+        hidden_so_far += h;
+        // This group's visible views beat every hidden view below it and tie with its own.
+        pairs += v as f64 * (hidden - hidden_so_far) as f64 + 0.5 * (v * h) as f64;
+    }
+    pairs / (visible * hidden) as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_score_that_separates_visibility_finds_every_visible_view() {
+        // Visible views score 0.6–0.9, hidden ones 0.1–0.4.
+        let views = [
+            (0.9, true),
+            (0.1, false),
+            (0.6, true),
+            (0.4, false),
+            (0.7, true),
+        ];
+        let c = found_curve(&views);
+        assert_eq!((c.visible, c.hidden), (3, 2));
+        assert_eq!(c.auc, 1.0);
+        let t = c.threshold.unwrap();
+        assert_eq!((t.threshold, t.precision, t.recall), (0.6, 1.0, 1.0));
+        // Thresholds ascend; the lowest admits everything: precision 3/5, recall 1.
+        assert_eq!(c.curve.len(), 5);
+        assert_eq!(c.curve[0].threshold, 0.1);
+        assert_eq!((c.curve[0].precision, c.curve[0].recall), (0.6, 1.0));
+    }
+
+    #[test]
+    fn hand_counted_curve_with_ties() {
+        // Scores: 0.8 v, 0.5 v, 0.5 h, 0.2 h, 0.2 v.
+        let views = [
+            (0.5, true),
+            (0.2, false),
+            (0.8, true),
+            (0.5, false),
+            (0.2, true),
+        ];
+        let c = found_curve(&views);
+        // Pairs (visible, hidden): 3 × 2 = 6. 0.8 beats both (2); 0.5 v ties 0.5 h (½) and
+        // beats 0.2 h (1); 0.2 v ties 0.2 h (½): 4 of 6.
+        assert!((c.auc - 4.0 / 6.0).abs() < 1e-12, "{}", c.auc);
+        let at = |t: f64| c.curve.iter().find(|o| o.threshold == t).copied().unwrap();
+        assert_eq!((at(0.8).precision, at(0.8).recall), (1.0, 1.0 / 3.0));
+        assert_eq!((at(0.5).precision, at(0.5).recall), (2.0 / 3.0, 2.0 / 3.0));
+        assert_eq!((at(0.2).precision, at(0.2).recall), (0.6, 1.0));
+        // Only 0.8 reaches a precision of 0.9.
+        assert_eq!(c.threshold.unwrap().threshold, 0.8);
+    }
+
+    #[test]
+    fn a_score_blind_to_visibility_has_half_an_auc_and_no_threshold() {
+        let views: Vec<(f64, bool)> = (0..100).map(|i| (0.5, i % 2 == 0)).collect();
+        let c = found_curve(&views);
+        assert_eq!(c.auc, 0.5);
+        assert!(c.threshold.is_none());
+        assert!(found_curve(&[]).threshold.is_none());
+    }
+}
