@@ -78,6 +78,10 @@ export interface LoadOptions {
 export type Build = 'cpu' | 'webgpu';
 
 export declare const DEFAULT_WEIGHTS_URL: URL;
+/** The package's version: the key of the browser cache that holds the wasm and the weights. */
+export declare const VERSION: string;
+/** Where a download came from: an earlier visit's browser cache, the network, Node's disk, or bytes passed in. */
+export type Source = 'cache' | 'network' | 'disk' | 'given';
 /** Whether a build's module can be fetched from beside the package (false when it is not built). */
 export declare function built(build?: Build): Promise<boolean>;
 /** Starts a build once; resolves to its wasm-bindgen exports. */
@@ -88,6 +92,8 @@ export declare class Tack {
   readonly backend: 'webgpu' | 'cpu';
   /** On WebGPU, the adapter (`fallback`: a software one, slower than the CPU build); else null. */
   readonly gpu: { description: string; fallback: boolean } | null;
+  /** Where the module and the weights came from. */
+  readonly source: { wasm: Source; weights: Source };
   info(): ModelInfo;
   embed(annotations: Annotation[]): Promise<Float32Array>;
   detect(embedding: Float32Array, image: ImageInput): Promise<Detection>;

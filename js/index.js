@@ -17,6 +17,36 @@ const builds = {
   },
 };
 const started = {};
+// Where each started build's wasm came from: "cache", "network" or "disk" (Node).
+const startedFrom = {};
+
+/** The package's version (package.json's; a test checks they agree): the cache's key. */
+export const VERSION = '0.1.0';
+const CACHE = `tack-${VERSION}`;
+
+/**
+ * `url` from the browser's Cache API when an earlier visit stored it under this version, else
+ * fetched (and stored when it came back whole): `{response, source}`, source "cache" or
+ * "network". Where there is no Cache API (Node, an insecure origin) or it fails, a plain
+ * fetch. A new version starts a new cache and drops the old ones, so a second visit downloads
+ * nothing and an upgrade downloads everything once.
+ */
+async function cachedFetch(url) {
+  const key = String(url);
+  const store = globalThis.caches && /^https?:/.test(key)
+    ? await globalThis.caches.open(CACHE).catch(() => null)
+    : null;
+  const hit = await store?.match(key).catch(() => undefined);
+  if (hit) return { response: hit, source: 'cache' };
+  const response = await fetch(url);
+  if (store && response.ok) {
+    await store.put(key, response.clone()).catch(() => {});
+    for (const name of await globalThis.caches.keys().catch(() => [])) {
+      if (name.startsWith('tack-') && name !== CACHE) await globalThis.caches.delete(name).catch(() => {});
+    }
+  }
+  return { response, source: 'network' };
+}
 
 /**
  * Whether `url` names a local file: Node's fetch has no `file:` URLs, so there the package reads
@@ -43,7 +73,19 @@ export function start(build = 'cpu', wasmUrl) {
     if (build === 'webgpu') patchWebGpu();
     const module = await b.glue();
     const wasm = wasmUrl ?? b.wasm();
-    await module.default({ module_or_path: isFile(wasm) ? await readFile(wasm) : wasm });
+    let source = 'disk';
+    let moduleOrPath = wasm;
+    if (isFile(wasm)) {
+      moduleOrPath = await readFile(wasm);
+    } else if (wasm instanceof URL || typeof wasm === 'string') {
+      const fetched = await cachedFetch(wasm);
+      if (!fetched.response.ok) throw new Error(`cannot fetch ${wasm}: HTTP ${fetched.response.status}`);
+      ({ response: moduleOrPath, source } = fetched);
+    } else {
+      source = 'given';
+    }
+    await module.default({ module_or_path: moduleOrPath });
+    startedFrom[build] = source;
     return module;
   })().catch((e) => {
     delete started[build]; // a failed start (say, a missing pkg-webgpu/) may be retried
@@ -167,15 +209,26 @@ let loading = Promise.resolve();
 /** The weights shipped with the package. */
 export const DEFAULT_WEIGHTS_URL = new URL('../weights/tack.tack', import.meta.url);
 
-/** Fetches `url` as bytes, reporting `onProgress({loaded, total})` (total 0 when unknown). */
-async function fetchBytes(url, onProgress) {
-  if (isFile(url)) {
-    const bytes = await readFile(url);
+/**
+ * The bytes of weights given as bytes or a URL (through the cache, [`cachedFetch`]), reporting
+ * `onProgress({loaded, total})` (total 0 when unknown): `{bytes, source}`, source "cache",
+ * "network", "disk" (Node) or "given".
+ */
+async function weightBytes(weights, onProgress) {
+  if (weights instanceof Uint8Array) return { bytes: weights, source: 'given' };
+  if (weights instanceof ArrayBuffer) return { bytes: new Uint8Array(weights), source: 'given' };
+  if (isFile(weights)) {
+    const bytes = await readFile(weights);
     onProgress?.({ loaded: bytes.length, total: bytes.length });
-    return bytes;
+    return { bytes, source: 'disk' };
   }
-  const response = await fetch(url);
-  if (!response.ok) throw new Error(`cannot fetch the weights from ${url}: HTTP ${response.status}`);
+  const { response, source } = await cachedFetch(weights);
+  if (!response.ok) throw new Error(`cannot fetch the weights from ${weights}: HTTP ${response.status}`);
+  return { bytes: await readBody(response, onProgress), source };
+}
+
+/** A response's body as bytes, reporting progress as it arrives. */
+async function readBody(response, onProgress) {
   const total = Number(response.headers.get('content-length')) || 0;
   if (!response.body) {
     const bytes = new Uint8Array(await response.arrayBuffer());
@@ -211,22 +264,27 @@ export class Tack {
    * package's own wasm and weights are read from disk.
    */
   static async load({ weights = DEFAULT_WEIGHTS_URL, backend = 'auto', onProgress, wasmUrl } = {}) {
-    const bytes = weights instanceof Uint8Array ? weights
-      : weights instanceof ArrayBuffer ? new Uint8Array(weights)
-      : await fetchBytes(weights, onProgress);
+    const { bytes, source } = await weightBytes(weights, onProgress);
     const load = loading.then(async () => {
       const { module, backend: asked, gpu } = await choose(backend, wasmUrl);
       const model = await module.Model.load(bytes, asked);
-      return new Tack(model, model.backend === 'webgpu' ? gpu : null);
+      const build = model.backend === 'webgpu' ? 'webgpu' : 'cpu';
+      return new Tack(model, model.backend === 'webgpu' ? gpu : null, { wasm: startedFrom[build] ?? 'given', weights: source });
     });
     loading = load.catch(() => {});
     return load;
   }
 
-  constructor(model, gpu = null) {
+  constructor(model, gpu = null, source = null) {
     this.model = model;
     /** On WebGPU, the adapter: `{description, fallback, usable}` (fallback: a software one); else null. */
     this.gpu = gpu;
+    /**
+     * Where the module and the weights came from: `{wasm, weights}`, each "cache" (the
+     * browser's Cache API, stored by an earlier visit of this version), "network", "disk"
+     * (Node) or "given" (bytes passed in).
+     */
+    this.source = source;
   }
 
   /** "webgpu" or "cpu": the backend that runs this model. */
@@ -294,9 +352,7 @@ export class CameraEstimator {
    * `onProgress({loaded, total})` follows the download; `wasmUrl` as for `Tack.load`.
    */
   static async load({ weights = DEFAULT_FEATURES_URL, onProgress, wasmUrl } = {}) {
-    const bytes = weights instanceof Uint8Array ? weights
-      : weights instanceof ArrayBuffer ? new Uint8Array(weights)
-      : await fetchBytes(weights, onProgress);
+    const { bytes } = await weightBytes(weights, onProgress);
     const module = wasmUrl ? await start('cpu', wasmUrl) : await anyStarted();
     return new CameraEstimator(module.CameraEstimator.load(bytes));
   }

@@ -121,6 +121,12 @@ async function guarded(what, f) {
   }
 }
 
+/** "module and weights from the browser cache", "… downloaded", or each said apart. */
+function loadedFrom({ wasm, weights }) {
+  const say = (s) => (s === 'cache' ? 'from the browser cache' : s === 'network' ? 'downloaded' : `from ${s}`);
+  return wasm === weights ? `module and weights ${say(wasm)}` : `module ${say(wasm)}, weights ${say(weights)}`;
+}
+
 async function loadModel() {
   const params = new URLSearchParams(location.search);
   const requested = params.get('backend') ?? $('backend').value;
@@ -131,11 +137,11 @@ async function loadModel() {
   $('load-progress').hidden = false;
   const t0 = performance.now();
   await guarded('loading the model', async () => {
-    const { backend, gpu, info } = await call('load', { backend: requested, weights });
+    const { backend, gpu, info, source } = await call('load', { backend: requested, weights });
     state.backend = backend;
     state.ready = true;
     $('load-progress').hidden = true;
-    $('load-text').textContent = `Model ready (${info.inputWidth}×${info.inputHeight}, K = ${info.embeddingSize}${weights ? `, ${weights.split('/').pop()}` : ''}) in ${((performance.now() - t0) / 1000).toFixed(1)} s`;
+    $('load-text').textContent = `Model ready (${info.inputWidth}×${info.inputHeight}, K = ${info.embeddingSize}${weights ? `, ${weights.split('/').pop()}` : ''}) in ${((performance.now() - t0) / 1000).toFixed(1)} s; ${loadedFrom(source)}`;
     $('backend-used').textContent = backend !== 'webgpu' ? 'CPU (WebAssembly)'
       : gpu?.fallback ? 'WebGPU (software adapter: slower than the CPU)' : `WebGPU${gpu?.description ? ` (${gpu.description})` : ''}`;
     document.body.dataset.ready = 'true';

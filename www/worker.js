@@ -43,7 +43,7 @@ const handlers = {
       weights: weights ?? undefined,
       onProgress: ({ loaded, total }) => postMessage({ type: 'progress', loaded, total }),
     });
-    return { backend: model.backend, gpu: model.gpu, info: model.info() };
+    return { backend: model.backend, gpu: model.gpu, info: model.info(), source: model.source };
   },
   addImage({ imageId, image }) {
     images.set(imageId, image);

@@ -59,6 +59,9 @@ for (const mode of [
   describe(`demo page (${mode.name})`, () => {
     let server, url, context, page, profile;
     const errors = [];
+    // Checks of what both builds share (the cache, the camera estimate, which runs on the CPU
+    // in either build) run once, in the CPU suite.
+    const CPU_ONLY = mode.name === 'cpu' ? {} : { skip: 'checked in the CPU suite' };
 
     before(async () => {
       ({ server, url } = await startServer());
@@ -120,6 +123,22 @@ for (const mode of [
       const status = await page.textContent('#load-text');
       assert.match(status, /Model ready/);
       await page.screenshot({ path: join(results, `${mode.name}-loaded.png`) });
+      // A fresh profile: the first visit downloads both.
+      assert.match(status, /module and weights downloaded/);
+    });
+
+    test('a second visit takes the module and the weights from the browser cache', CPU_ONLY, async () => {
+      const again = await context.newPage();
+      const requested = [];
+      again.on('request', (r) => requested.push(`${r.method()} ${new URL(r.url()).pathname}`));
+      await again.goto(url + mode.query);
+      await again.waitForSelector('body[data-ready="true"]');
+      assert.match(await again.textContent('#load-text'), /module and weights from the browser cache/);
+      // (The page still asks, by HEAD, whether the WebGPU build is there to offer it.)
+      const heavy = requested.filter((r) => r.startsWith('GET ') && (r.endsWith('.wasm') || r.endsWith('.tack')));
+      assert.deepEqual(heavy, [], `fetched again: ${heavy}`);
+      assert.ok(requested.some((r) => r.startsWith('GET /www/')), `the network log saw the page load: ${requested}`);
+      await again.close();
     });
 
     test('a sample scene: click the keypoint, detections in every view, a 3D point', async () => {
@@ -217,7 +236,6 @@ for (const mode of [
     });
 
     // The estimator runs on the CPU in both builds: once is enough.
-    const CPU_ONLY = mode.name === 'cpu' ? {} : { skip: 'cameras are estimated on the CPU in either build' };
 
     test('photos without calibration: estimate the cameras, set the scale, export them', CPU_ONLY, async () => {
       const photos = join(samples, 'photos0');
@@ -291,6 +309,16 @@ for (const mode of [
       await idle();
       assert.equal(await page.evaluate(() => window.tackState.cameras), null);
       rmSync(dir, { recursive: true, force: true });
+
+      // Two photos of different shoes share nothing: refused, naming both.
+      await page.click('#reset');
+      await page.setInputFiles('#files', [join(photos, 'view0.jpg'), join(samples, 'scene1/view2.png')]);
+      await page.waitForFunction(() => window.tackState.images.length === 2);
+      await page.click('[data-testid="estimate"]');
+      await page.waitForSelector('[data-testid="error"]:has-text("share enough matches")');
+      await idle();
+      assert.match(await page.textContent('[data-testid="error"]:has-text("share enough matches")'), /view0\.jpg.*view2\.png/);
+      assert.equal(await page.evaluate(() => window.tackState.cameras), null);
     });
   });
 }

@@ -5,7 +5,7 @@
 import { test } from 'node:test';
 import assert from 'node:assert/strict';
 import { execFileSync } from 'node:child_process';
-import { mkdtempSync, readdirSync, rmSync, writeFileSync } from 'node:fs';
+import { mkdtempSync, readFileSync, readdirSync, rmSync, writeFileSync } from 'node:fs';
 import { tmpdir } from 'node:os';
 import { join } from 'node:path';
 
@@ -81,4 +81,9 @@ test('the packed package runs embed, detect, triangulate and camera estimation i
   } finally {
     rmSync(dir, { recursive: true, force: true });
   }
+});
+
+test("the browser cache's key is the package's version", async () => {
+  const { VERSION } = await import('../../js/index.js');
+  assert.equal(VERSION, JSON.parse(readFileSync(join(root, 'package.json'), 'utf8')).version);
 });
