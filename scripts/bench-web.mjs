@@ -2,6 +2,8 @@
 // Times the page in headless Chromium: embedding and per-view detection on sample scene 0
 // (160×120 views), repeated, per backend; and the download size of each build's wasm + weights.
 //   scripts/build-wasm && node scripts/bench-web.mjs [repeats]
+// BACKENDS=cpu (a comma list of cpu, webgpu, auto) times only those: the shipped trunk network
+// takes minutes per annotation on the software WebGPU adapter.
 // With --photos N instead (CPU backend): N uploaded 4000×3000 JPEGs (sample scene 0's views
 // upscaled, made by a separate browser first), one click, detections in all N; prints the time
 // from adding the files to their decoding, from the click to the last detection, and the peak
@@ -156,11 +158,12 @@ async function benchEstimate(dir) {
 try {
   if (photos) await benchPhotos(photos);
   if (estimate) await benchEstimate(estimate);
+  const wanted = (process.env.BACKENDS ?? 'cpu,webgpu,auto').split(',');
   for (const [name, query, extra] of photos || estimate ? [] : [
     ['cpu', '?backend=cpu', []],
     ['webgpu (software adapter)', '?backend=webgpu', ['--enable-unsafe-webgpu']],
     ['auto (WebGPU flag on)', '?backend=auto', ['--enable-unsafe-webgpu']],
-  ]) {
+  ].filter(([, query]) => wanted.includes(query.slice('?backend='.length)))) {
     const profile = mkdtempSync(join(tmpdir(), 'tack-bench-'));
     const context = await chromium.launchPersistentContext(profile, { executablePath: '/usr/bin/chromium', headless: true, args: [...FLAGS, ...extra] });
     const page = await context.newPage();
