@@ -319,6 +319,38 @@ for (const mode of [
       await idle();
       assert.match(await page.textContent('[data-testid="error"]:has-text("share enough matches")'), /view0\.jpg.*view2\.png/);
       assert.equal(await page.evaluate(() => window.tackState.cameras), null);
+
+      // A phone photo held sideways: its pixels stored a quarter turn anticlockwise, and EXIF
+      // orientation 6 (turn 90° clockwise to show) puts it upright again. It is shown upright
+      // and placed with an upright 640×480 camera (tests/cli.rs checks the same natively).
+      await page.click('#reset');
+      const stored = Buffer.from(await page.evaluate(async () => {
+        const bitmap = await createImageBitmap(await (await fetch('samples/photos0/view1.jpg')).blob());
+        const canvas = new OffscreenCanvas(bitmap.height, bitmap.width);
+        const g = canvas.getContext('2d');
+        g.translate(0, bitmap.width);
+        g.rotate(-Math.PI / 2);
+        g.drawImage(bitmap, 0, 0);
+        return Array.from(new Uint8Array(await (await canvas.convertToBlob({ type: 'image/jpeg', quality: 0.95 })).arrayBuffer()));
+      }));
+      // TIFF (little-endian, IFD at 8) with one entry, Orientation (0x0112) SHORT = 6, in an
+      // APP1 segment after the start marker.
+      const exif = Buffer.concat([Buffer.from('Exif\0\0', 'latin1'),
+        Buffer.from('II*\0\x08\0\0\0\x01\0\x12\x01\x03\0\x01\0\0\0\x06\0\0\0\0\0\0\0', 'latin1')]);
+      const length = Buffer.alloc(2);
+      length.writeUInt16BE(exif.length + 2);
+      const turned = Buffer.concat([stored.subarray(0, 2), Buffer.from([0xff, 0xe1]), length, exif, stored.subarray(2)]);
+      const file = (name) => ({ name, mimeType: 'image/jpeg', buffer: readFileSync(join(photos, name)) });
+      await page.setInputFiles('#files', [file('view0.jpg'), { name: 'turned.jpg', mimeType: 'image/jpeg', buffer: turned },
+        file('view2.jpg'), file('view3.jpg')]);
+      await page.waitForFunction(() => window.tackState.images.length === 4);
+      assert.deepEqual(await page.evaluate(() => [window.tackState.images[1].data.width, window.tackState.images[1].data.height]), [640, 480]);
+      await page.click('[data-testid="estimate"]');
+      await page.waitForFunction(() => window.tackState.estimated);
+      await idle();
+      const placed = await page.evaluate(() => window.tackState.cameras.cameras.find((c) => c.name === 'turned.jpg'));
+      assert.ok(placed, 'the turned photo is placed');
+      assert.deepEqual([placed.width, placed.height], [640, 480]);
     });
   });
 }
