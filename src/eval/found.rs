@@ -41,32 +41,25 @@ pub struct FoundCurve {
 pub fn found_curve(views: &[(f64, bool)]) -> FoundCurve {
     let visible = views.iter().filter(|v| v.1).count();
     let hidden = views.len() - visible;
-    let mut sorted: Vec<(f64, bool)> = views.iter().copied().filter(|v| v.0.is_finite()).collect();
-    sorted.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let groups = score_groups(views);
     // Walk down from the highest score: each distinct score admits every view at or above it.
-    let mut curve = Vec::new();
     let (mut tp, mut fp) = (0usize, 0usize);
-    let mut i = 0;
-    while i < sorted.len() {
-        let t = sorted[i].0;
-        while i < sorted.len() && sorted[i].0 == t {
-            if sorted[i].1 {
-                tp += 1;
-            } else {
-                fp += 1;
+    let mut curve: Vec<Operating> = groups
+        .iter()
+        .map(|&(threshold, v, h)| {
+            tp += v;
+            fp += h;
+            Operating {
+                threshold,
+                precision: tp as f64 / (tp + fp) as f64,
+                recall: if visible == 0 {
+                    0.0
+                } else {
+                    tp as f64 / visible as f64
+                },
             }
-            i += 1;
-        }
-        curve.push(Operating {
-            threshold: t,
-            precision: tp as f64 / (tp + fp) as f64,
-            recall: if visible == 0 {
-                0.0
-            } else {
-                tp as f64 / visible as f64
-            },
-        });
-    }
+        })
+        .collect();
     curve.reverse();
     let threshold = curve
         .iter()
@@ -76,33 +69,42 @@ pub fn found_curve(views: &[(f64, bool)]) -> FoundCurve {
     FoundCurve {
         visible,
         hidden,
-        auc: auc(&sorted),
+        auc: auc(&groups),
         threshold,
         curve,
     }
 }
 
-/// Mann–Whitney's statistic of `sorted` (descending score): the fraction of (visible, hidden)
+/// The distinct finite scores of `views`, highest first, each with how many visible and hidden
+/// views have it.
+fn score_groups(views: &[(f64, bool)]) -> Vec<(f64, usize, usize)> {
+    let mut sorted: Vec<(f64, bool)> = views.iter().copied().filter(|v| v.0.is_finite()).collect();
+    sorted.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let mut groups: Vec<(f64, usize, usize)> = Vec::new();
+    for (score, visible) in sorted {
+        if groups.last().is_none_or(|g| g.0 != score) {
+            groups.push((score, 0, 0));
+        }
+        let g = groups.last_mut().expect("just pushed");
+        if visible {
+            g.1 += 1;
+        } else {
+            g.2 += 1;
+        }
+    }
+    groups
+}
+
+/// Mann–Whitney's statistic over `groups` ([`score_groups`]): the fraction of (visible, hidden)
 /// pairs where the visible view scores higher, ties counting half.
-fn auc(sorted: &[(f64, bool)]) -> f64 {
-    let visible = sorted.iter().filter(|s| s.1).count();
-    let hidden = sorted.len() - visible;
+fn auc(groups: &[(f64, usize, usize)]) -> f64 {
+    let visible: usize = groups.iter().map(|g| g.1).sum();
+    let hidden: usize = groups.iter().map(|g| g.2).sum();
     if visible == 0 || hidden == 0 {
         return 0.5;
     }
     let (mut pairs, mut hidden_so_far) = (0.0, 0usize);
-    let mut i = 0;
-    while i < sorted.len() {
-        let t = sorted[i].0;
-        let (mut v, mut h) = (0usize, 0usize);
-        while i < sorted.len() && sorted[i].0 == t {
-            if sorted[i].1 {
-                v += 1;
-            } else {
-                h += 1;
-            }
-            i += 1;
-        }
+    for &(_, v, h) in groups {
         hidden_so_far += h;
         // This group's visible views beat every hidden view below it and tie with its own.
         pairs += v as f64 * (hidden - hidden_so_far) as f64 + 0.5 * (v * h) as f64;
