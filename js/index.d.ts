@@ -21,6 +21,14 @@ export interface Detection {
   height: number;
   imageWidth: number;
   imageHeight: number;
+  /** Probability that the point is in sight here (weights with a visibility head). */
+  visibility?: number;
+  /**
+   * `false` is "not found": the visibility is below the threshold chosen for the weights, so
+   * show no point (`x, y` and `score` are the detector's guess all the same). Absent when the
+   * weights cannot tell.
+   */
+  found?: boolean;
 }
 
 /** A calibrated pinhole camera (OpenCV axes; world_from_camera row-major 4×4). */

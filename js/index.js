@@ -302,7 +302,8 @@ export class Tack {
 
   /**
    * Finds the embedded keypoint in `image`: `{x, y, score, heatmap, width, height, imageWidth,
-   * imageHeight}`; `x, y` in the image's pixels, `heatmap` (peak 1, width × height) covering it.
+   * imageHeight, visibility?, found?}`; `x, y` in the image's pixels, `heatmap` (peak 1, width ×
+   * height) covering it; `found: false` is "not found" (show no point there).
    */
   detect(embedding, image) { return this.model.detect(embedding, image); }
 

@@ -126,6 +126,87 @@ fn train_resume_and_eval() {
     assert!(!ok && err.contains("not a tack weights file"), "{err}");
 }
 
+#[test]
+fn a_visibility_head_trains_and_eval_writes_its_found_threshold() {
+    // A tiny pretrained-trunk run with a visibility head; `tack eval --set-found-threshold`
+    // then writes into the weights exactly the threshold its report chose, or, when none
+    // reaches the precision, says so and leaves the file as it was.
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let (ok, _, err) = tack(&os(&[
+        "train",
+        "--out",
+        run.to_str().unwrap(),
+        "--trunk",
+        "objectron",
+        "--width",
+        "64",
+        "--height",
+        "48",
+        "--base-channels",
+        "8",
+        "--batch",
+        "2",
+        "--steps",
+        "2",
+        "--split",
+        "eval",
+        "--visibility",
+    ]));
+    assert!(ok, "{err}");
+    let weights = run.join("latest.tack");
+    let before = std::fs::read(&weights).unwrap();
+    let figure = dir.path().join("eval.png");
+    let eval = |extra: &[&str]| {
+        let mut a = os(&[
+            "eval",
+            "--weights",
+            weights.to_str().unwrap(),
+            "--tasks",
+            "12",
+            "--json",
+            "--figure",
+            figure.to_str().unwrap(),
+        ]);
+        a.extend(os(extra));
+        tack(&a)
+    };
+    let (ok, out, err) = eval(&["--set-found-threshold"]);
+    let report: Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(report["found_from"], "visibility");
+    let (config, meta) =
+        tack::model::weights::read_header(&std::fs::read(&weights).unwrap()).unwrap();
+    assert!(config.visibility);
+    match report["found"]["threshold"]["threshold"].as_f64() {
+        Some(t) => {
+            assert!(ok, "{err}");
+            assert_eq!(meta.found_threshold, Some(t));
+        }
+        None => {
+            assert!(!ok && err.contains("no visibility threshold"), "{err}");
+            assert_eq!(std::fs::read(&weights).unwrap(), before);
+        }
+    }
+
+    // Weights without a head have no visibility to threshold.
+    let plain = dir.path().join("plain");
+    let (ok, _, err) = tack(&tiny_run(&plain, 1, 1));
+    assert!(ok, "{err}");
+    let plain = plain.join("latest.tack");
+    let (ok, _, err) = tack(&os(&[
+        "eval",
+        "--weights",
+        plain.to_str().unwrap(),
+        "--tasks",
+        "1",
+        "--set-found-threshold",
+    ]));
+    assert!(
+        !ok && err.contains("needs weights with a visibility head"),
+        "{err}"
+    );
+}
+
 /// `tack train` options of a tiny run in `out`: `steps` steps, a checkpoint every `every`.
 fn tiny_run(out: &std::path::Path, steps: u64, every: u64) -> Vec<OsString> {
     let (steps, every) = (steps.to_string(), every.to_string());

@@ -480,10 +480,14 @@ function drawCard(card, index) {
   const lines = [];
   state.keypoints.forEach((k, ki) => {
     const d = k.detections[index];
-    if (d) {
+    if (d && d.found === false) {
+      // Below the weights' visibility threshold: no point is drawn for the user to trust.
+      lines.push(`<span style="color:${k.colour}">●</span> <span data-testid="not-found">not found</span> (visibility ${d.visibility.toFixed(2)}, score ${d.score.toFixed(2)})`);
+    } else if (d) {
       ctx.drawImage(overlayCanvas(d, k.colour), 0, 0, canvas.width, canvas.height);
       cross(ctx, px(d.x), px(d.y), 7, DETECTION);
-      lines.push(`<span style="color:${k.colour}">●</span> (${d.x.toFixed(1)}, ${d.y.toFixed(1)}) score ${d.score.toFixed(2)}`);
+      const seen = d.visibility === undefined ? '' : ` visibility ${d.visibility.toFixed(2)}`;
+      lines.push(`<span style="color:${k.colour}">●</span> (${d.x.toFixed(1)}, ${d.y.toFixed(1)}) score ${d.score.toFixed(2)}${seen}`);
     }
     const r = k.triangulation?.reprojected?.[img.camera];
     if (r) {
@@ -585,7 +589,9 @@ function exportJson() {
     keypoints: state.keypoints.map((k, i) => ({
       name: `keypoint ${i + 1}`,
       annotations: k.annotations.map((a) => ({ image: state.images[a.image].name, x: a.x, y: a.y })),
-      detections: k.detections.map((d, j) => ({ image: state.images[j].name, x: d.x, y: d.y, score: d.score })),
+      detections: k.detections.map((d, j) => ({
+        image: state.images[j].name, x: d.x, y: d.y, score: d.score, visibility: d.visibility, found: d.found,
+      })),
       point3d: k.triangulation?.point ?? null,
       camerasUsed: k.triangulation?.camerasUsed.map((c) => state.cameras.cameras[c].name) ?? [],
     })),

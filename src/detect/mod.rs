@@ -122,6 +122,13 @@ pub struct Detection {
     /// The point that searching the image only as it is would have given (the same as
     /// `point` without the mirror search): what the evaluation compares the search against.
     pub unmirrored: Point2<f64>,
+    /// The probability that the point is in sight here, from weights with a visibility head
+    /// ([`crate::model::visibility`]).
+    pub visibility: Option<f64>,
+    /// Whether the point counts as found: its visibility at or above the weights'
+    /// [`WeightsMeta::found_threshold`]. `None` when the weights cannot tell (no head, or no
+    /// threshold chosen for them), and the point is then shown as it is.
+    pub found: Option<bool>,
 }
 
 impl Detection {
@@ -141,6 +148,8 @@ impl Detection {
             height: self.heatmap.height(),
             image_width: self.letterbox.source.0,
             image_height: self.letterbox.source.1,
+            visibility: self.visibility,
+            found: self.found,
         }
     }
 }
@@ -168,6 +177,12 @@ pub struct DetectionRecord {
     pub image_width: usize,
     /// Height of the image it was found in.
     pub image_height: usize,
+    /// [`Detection::visibility`].
+    #[serde(default)]
+    pub visibility: Option<f64>,
+    /// [`Detection::found`]: `false` is "not found", to be said instead of drawing the point.
+    #[serde(default)]
+    pub found: Option<bool>,
 }
 
 impl DetectionRecord {
@@ -540,15 +555,25 @@ impl Detector {
             letterboxes.push(letterbox);
         }
         let c = Tensor::from_data(TensorData::new(embedding.to_vec(), [1, k]), &self.device);
-        let logits = self
-            .read(self.model.decode(c, Tensor::cat(inputs, 0)).heatmap)
-            .await?;
+        let out = self.model.decode(c, Tensor::cat(inputs, 0));
+        let logits = self.read(out.heatmap).await?;
+        let visibility = match out.visibility {
+            Some(v) => Some(self.read(v).await?),
+            None => None,
+        };
+        let threshold = self.meta.found_threshold;
         let sigma = target_sigma(&self.config);
         let mut found = Vec::with_capacity(images.len());
-        for (maps, letterbox) in logits.chunks_exact(w * h * searches.len()).zip(letterboxes) {
+        for (i, (maps, letterbox)) in logits
+            .chunks_exact(w * h * searches.len())
+            .zip(letterboxes)
+            .enumerate()
+        {
             let mut best: Option<Detection> = None;
             let mut best_unmirrored: Option<Detection> = None;
-            for (map, &(angle, mirrored)) in maps.chunks_exact(w * h).zip(&searches) {
+            for (j, (map, &(angle, mirrored))) in
+                maps.chunks_exact(w * h).zip(&searches).enumerate()
+            {
                 // Back into the image's frame; what the rotated input did not cover is as
                 // unlikely as the least likely pixel.
                 let low = map.iter().copied().fold(f32::INFINITY, f32::min);
@@ -558,6 +583,10 @@ impl Detector {
                 }
                 let mut candidate = detection(&upright, letterbox, sigma)?;
                 candidate.mirrored = mirrored;
+                candidate.visibility = visibility
+                    .as_ref()
+                    .map(|v| sigmoid(v[i * searches.len() + j]));
+                candidate.found = candidate.visibility.zip(threshold).map(|(v, t)| v >= t);
                 if !mirrored
                     && best_unmirrored
                         .as_ref()
@@ -628,7 +657,14 @@ fn detection(logits: &[f32], letterbox: Letterbox, sigma: f32) -> Result<Detecti
         letterbox,
         mirrored: false,
         unmirrored: point,
+        visibility: None,
+        found: None,
     })
+}
+
+/// `1 / (1 + e^{−x})`, in f64.
+fn sigmoid(logit: f32) -> f64 {
+    1.0 / (1.0 + (-f64::from(logit)).exp())
 }
 
 #[cfg(test)]
@@ -647,6 +683,61 @@ mod tests {
         let model = config.init(&dev).unwrap();
         let bytes = weights::to_bytes(&model, &config, &WeightsMeta::default()).unwrap();
         Detector::from_weights(&bytes, dev, "flex").unwrap()
+    }
+
+    #[test]
+    fn found_is_the_visibility_against_the_weights_threshold() {
+        // The same weights with a visibility head: no threshold says nothing, a threshold of 0
+        // finds every point, one above 1 none; the point and score do not depend on it.
+        let dev = Device::flex();
+        let config = TackConfig::new()
+            .with_trunk(crate::model::Trunk::Objectron)
+            .with_width(64)
+            .with_height(48)
+            .with_base_channels(8)
+            .with_mlp_hidden(16)
+            .with_visibility(true);
+        let model = config.init(&dev).unwrap();
+        let image = gradient(80, 60);
+        let detect = |threshold: Option<f64>| {
+            let meta = WeightsMeta {
+                found_threshold: threshold,
+                ..WeightsMeta::default()
+            };
+            let bytes = weights::to_bytes(&model, &config, &meta).unwrap();
+            let det = Detector::from_weights(&bytes, dev.clone(), "flex").unwrap();
+            let embedding = block(det.embed(&[Annotation {
+                image: &image,
+                x: 40.0,
+                y: 30.0,
+            }]))
+            .unwrap();
+            block(det.detect(&embedding, &image)).unwrap()
+        };
+        let (none, all, nothing) = (detect(None), detect(Some(0.0)), detect(Some(1.01)));
+        let p = none.visibility.unwrap();
+        assert!((0.0..=1.0).contains(&p), "{p}");
+        assert_eq!(
+            (none.found, all.found, nothing.found),
+            (None, Some(true), Some(false))
+        );
+        assert_eq!((all.point, all.score), (nothing.point, nothing.score));
+        assert_eq!(nothing.record().found, Some(false));
+        // Weights without a head cannot tell.
+        assert_eq!(detect_without_head(), (None, None));
+    }
+
+    fn detect_without_head() -> (Option<f64>, Option<bool>) {
+        let det = detector();
+        let image = gradient(80, 60);
+        let embedding = block(det.embed(&[Annotation {
+            image: &image,
+            x: 40.0,
+            y: 30.0,
+        }]))
+        .unwrap();
+        let d = block(det.detect(&embedding, &image)).unwrap();
+        (d.visibility, d.found)
     }
 
     #[test]

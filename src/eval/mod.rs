@@ -103,8 +103,11 @@ pub struct Report {
     /// Fraction of the novel views' detections that the mirrored search gave
     /// ([`Detector::with_mirror`]; 0 without it).
     pub mirror_wins: f64,
-    /// The novel views' scores as a test of whether the point is visible in them.
+    /// The novel views' visibility probabilities (weights with a visibility head) or else
+    /// their scores, as a test of whether the point is visible in them.
     pub found: FoundCurve,
+    /// Which of the two `found` tests: `"visibility"` or `"score"`.
+    pub found_from: &'static str,
 }
 
 /// A task's views as the detector takes them.
@@ -198,7 +201,7 @@ pub fn evaluate(
                     adapt.push(dist);
                     mirrored += usize::from(d.mirrored);
                     unmirrored.push((d.unmirrored - view.point).norm());
-                    scores.push((d.score, view.visible));
+                    scores.push((d.visibility.unwrap_or(d.score), view.visible));
                     if view.visible {
                         visible.push(dist)
                     } else {
@@ -235,6 +238,11 @@ pub fn evaluate(
         adapt_unmirrored: ErrorStats::of(unmirrored),
         mirror_wins,
         found: found_curve(&scores),
+        found_from: if detector.config().visibility {
+            "visibility"
+        } else {
+            "score"
+        },
     })
 }
 

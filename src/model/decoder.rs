@@ -178,6 +178,7 @@ pub(super) fn head_output(out: Tensor<4>, size: [usize; 2]) -> DecoderOutput {
             .narrow(1, 0, 1)
             .reshape([batch, 1, height, width]),
         segmentation: out.narrow(1, 1, 1).reshape([batch, 1, height, width]),
+        visibility: None,
     }
 }
 
@@ -188,6 +189,9 @@ pub struct DecoderOutput {
     pub heatmap: Tensor<4>,
     /// Object segmentation logits, `[batch, 1, H, W]`.
     pub segmentation: Tensor<4>,
+    /// Logits of "the point is in sight", `[batch, 1]`, from a decoder with a
+    /// [`super::visibility::VisibilityHead`].
+    pub visibility: Option<Tensor<2>>,
 }
 
 /// The conditioned residual U-Net.

@@ -146,6 +146,7 @@ impl DescriptorNet {
         DecoderOutput {
             heatmap: distance.div_scalar(-TEMPERATURE),
             segmentation: Tensor::zeros([batch, 1, height, width], &device),
+            visibility: None,
         }
     }
 }

@@ -13,6 +13,7 @@ pub mod feature_match;
 pub mod objectron;
 pub mod pretrained;
 pub mod shared;
+pub mod visibility;
 pub mod weights;
 pub mod widen;
 
@@ -93,6 +94,10 @@ pub struct TackConfig {
     /// Separate encoder and decoder (the paper) or a shared image trunk.
     #[config(default = "Trunk::Separate")]
     pub trunk: Trunk,
+    /// Whether the decoder also says if the point is in sight ([`visibility`]): the
+    /// pretrained trunk's head only.
+    #[config(default = false)]
+    pub visibility: bool,
 }
 
 impl TackConfig {
@@ -221,6 +226,12 @@ impl TackConfig {
             self.stem_stride,
             (1..=2).contains(&self.stem_stride),
             "1 or 2",
+        )?;
+        check(
+            "visibility",
+            usize::from(self.visibility),
+            !self.visibility || self.trunk == Trunk::Objectron,
+            "a visibility head needs the Objectron trunk",
         )?;
         if self.trunk == Trunk::ObjectronNearest {
             check(
@@ -351,6 +362,7 @@ impl TackConfig {
             self.conditioning,
         )
         .with_norm(self.norm)
+        .with_visibility(self.visibility)
     }
 
     /// A [`Trunk::Objectron`] or [`Trunk::ObjectronNearest`] model whose trunk holds the
@@ -425,6 +437,24 @@ impl Tack {
             .pretrained
             .map(|net| net.with_trained_trunk_blocks(blocks));
         self
+    }
+
+    /// The model with an untrained visibility head added to its pretrained-trunk decoder
+    /// ([`Pretrained::with_visibility_head`]), so `config` (the model's own with `visibility`
+    /// on) describes it; a model without that decoder is returned as it is.
+    pub fn with_visibility_head(mut self, config: &TackConfig, device: &Device) -> Self {
+        let head = config.pretrained_config();
+        self.pretrained = self
+            .pretrained
+            .map(|net| net.with_visibility_head(&head, device));
+        self
+    }
+
+    /// The visibility head, if the model has one (a training run steps it at its own rate).
+    pub fn visibility_head(&self) -> Option<&visibility::VisibilityHead> {
+        self.pretrained
+            .as_ref()
+            .and_then(Pretrained::visibility_head)
     }
 
     fn parts(&self) -> Parts<'_> {

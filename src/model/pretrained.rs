@@ -23,6 +23,7 @@ use super::blocks::{Norm, he_normal};
 use super::condition::{Conditioning, concat_embedding};
 use super::decoder::{BlockConfig, DecoderBlock, DecoderOutput, head_output};
 use super::objectron::{FEATURE_CHANNELS, ObjectronTrunk, TrunkFeatures};
+use super::visibility::VisibilityHead;
 use crate::heatmap::weighted_mean;
 
 /// Configuration of a [`Pretrained`] network.
@@ -39,6 +40,9 @@ pub struct PretrainedConfig {
     /// Normalisation in the head's blocks.
     #[config(default = "Norm::None")]
     pub norm: Norm,
+    /// Whether the decoder has a [`VisibilityHead`].
+    #[config(default = false)]
+    pub visibility: bool,
 }
 
 /// The pretrained trunk, the pooling encoder and the conditioned pyramid decoder.
@@ -54,6 +58,8 @@ pub struct Pretrained {
     /// One conditioned block per level, coarse to fine: strides 16, 8, 4.
     levels: Vec<DecoderBlock>,
     out: Conv2d,
+    /// Whether the point is in sight, from the finest level.
+    visibility: Option<VisibilityHead>,
     concat: bool,
 }
 
@@ -85,6 +91,9 @@ impl PretrainedConfig {
                 .map(|&c_in| block.init(c_in, c, 1, device))
                 .collect(),
             out: Conv2dConfig::new([c, 2], [1, 1]).init(device),
+            visibility: self
+                .visibility
+                .then(|| VisibilityHead::new(c, self.embedding_size, device)),
             concat,
         }
     }
@@ -107,6 +116,27 @@ impl Pretrained {
             trained_blocks: blocks,
             ..self
         }
+    }
+
+    /// The network with a new, untrained [`VisibilityHead`] (`config` is the one that built
+    /// it, with `visibility` on): a trained detector learns to say whether its point is in
+    /// sight without its heatmaps changing. A network that has one keeps it.
+    pub fn with_visibility_head(self, config: &PretrainedConfig, device: &Device) -> Self {
+        Self {
+            visibility: self.visibility.or_else(|| {
+                Some(VisibilityHead::new(
+                    config.channels,
+                    config.embedding_size,
+                    device,
+                ))
+            }),
+            ..self
+        }
+    }
+
+    /// The visibility head, if the network has one.
+    pub fn visibility_head(&self) -> Option<&VisibilityHead> {
+        self.visibility.as_ref()
     }
 
     /// The trunk's features; a gradient reaches only the trained blocks.
@@ -157,7 +187,8 @@ impl Pretrained {
     /// # Shapes
     /// - `embedding`: `[n, K]`; `features`: a batch of `n`
     /// - `size`: the input's `[H, W]`
-    /// - output: heatmap and segmentation logits, each `[n, 1, H, W]`
+    /// - output: heatmap and segmentation logits, each `[n, 1, H, W]`, and with a visibility
+    ///   head its logits, `[n, 1]`
     pub fn decode_features(
         &self,
         embedding: Tensor<2>,
@@ -173,6 +204,14 @@ impl Pretrained {
         let x = self.levels[0].forward(coarse, Some(&embedding));
         let x = self.levels[1].forward(s8.clone() + upsample_to(x, &s8), Some(&embedding));
         let x = self.levels[2].forward(s4.clone() + upsample_to(x, &s4), Some(&embedding));
-        head_output(self.out.forward(x), size)
+        let out = self.out.forward(x.clone());
+        let visibility = self
+            .visibility
+            .as_ref()
+            .map(|head| head.forward(x, out.clone().narrow(1, 0, 1), embedding));
+        DecoderOutput {
+            visibility,
+            ..head_output(out, size)
+        }
     }
 }

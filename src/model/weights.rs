@@ -37,6 +37,11 @@ pub struct WeightsMeta {
     /// Anything else worth knowing (data, run name).
     #[serde(default)]
     pub note: String,
+    /// The visibility probability at or above which a detection counts as found (issue 28),
+    /// chosen on evaluation tasks by `tack eval --set-found-threshold`: the lowest with a
+    /// precision of 0.9 ([`crate::eval::found`]). Only weights with a visibility head have one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub found_threshold: Option<f64>,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -120,6 +125,18 @@ impl ModuleMapper for Cast {
     }
 }
 
+/// The same weights with `meta` in place of their own: the parameters' bytes are copied
+/// as they are (a threshold chosen after training, [`WeightsMeta::found_threshold`]).
+pub fn with_meta(bytes: &[u8], meta: &WeightsMeta) -> Result<Vec<u8>, WeightsError> {
+    let (header, params) = split(bytes)?;
+    let header = serde_json::to_vec(&Header {
+        config: header.config,
+        meta: meta.clone(),
+    })
+    .map_err(|e| WeightsError::Header(e.to_string()))?;
+    Ok(FORMAT.write(&[&header, params]))
+}
+
 fn split(bytes: &[u8]) -> Result<(Header, &[u8]), WeightsError> {
     let sections = FORMAT.read(bytes, 2)?;
     let header: Header =
@@ -146,9 +163,18 @@ mod tests {
                 steps: 7,
                 tasks: 28,
                 note: "test".into(),
+                found_threshold: Some(0.25),
             };
             let bytes = to_bytes(&model, &config, &meta).unwrap();
             let (loaded, c2, m2) = from_bytes(&bytes, &dev).unwrap();
+            // A new meta changes the header and nothing else.
+            let renoted = WeightsMeta {
+                note: "renoted".into(),
+                ..meta.clone()
+            };
+            let again = with_meta(&bytes, &renoted).unwrap();
+            assert_eq!(read_header(&again).unwrap(), (config.clone(), renoted));
+            assert_eq!(split(&again).unwrap().1, split(&bytes).unwrap().1);
             assert_eq!(c2, config);
             assert_eq!(m2, meta);
             let images = Tensor::<4>::random([2, 3, 15, 20], Distribution::Uniform(0.0, 1.0), &dev);

@@ -133,7 +133,7 @@ pub fn save(
     let meta = WeightsMeta {
         steps: state.step,
         tasks: state.tasks,
-        note: String::new(),
+        ..WeightsMeta::default()
     };
     let model_bytes = weights::to_bytes(model, &state.config.model, &meta).map_err(|source| {
         CheckpointError::Weights {

@@ -158,6 +158,7 @@ pub fn losses(net: &DescriptorNet, batch: &Batch) -> Losses {
         adapt,
         autoenc,
         segmentation: Tensor::zeros([1], &batch.images.device()),
+        visibility: Tensor::zeros([1], &batch.images.device()),
         total,
     }
 }

@@ -27,6 +27,14 @@ pub struct LossWeights {
     pub autoenc: f32,
     /// Weight of the segmentation loss (paper: 0.1).
     pub segmentation: f32,
+    /// Weight of the visibility head's cross-entropy (not the paper's; a model without the
+    /// head has no such term). Its inputs are detached, so it trains the head alone.
+    #[serde(default = "unit_weight")]
+    pub visibility: f32,
+}
+
+fn unit_weight() -> f32 {
+    1.0
 }
 
 impl Default for LossWeights {
@@ -35,6 +43,7 @@ impl Default for LossWeights {
             adapt: 1.0,
             autoenc: 1.0,
             segmentation: 0.1,
+            visibility: 1.0,
         }
     }
 }
@@ -200,6 +209,8 @@ pub struct Losses {
     pub autoenc: Tensor<1>,
     /// Mean per-pixel segmentation cross-entropy over all decoded views.
     pub segmentation: Tensor<1>,
+    /// Mean cross-entropy of the visibility head over all decoded views (0 without one).
+    pub visibility: Tensor<1>,
     /// `adapt·w_a + autoenc·w_e + segmentation·w_s`; for the descriptor baseline the
     /// pixelwise contrastive loss, with `adapt` and `autoenc` measured beside it, not minimised.
     pub total: Tensor<1>,
@@ -229,13 +240,24 @@ pub fn losses(model: &Tack, batch: &Batch, weights: &LossWeights) -> Losses {
     let segmentation = binary_cross_entropy_with_logits(out.segmentation, batch.masks.clone())
         .mean()
         .reshape([1]);
+    let visibility = match out.visibility {
+        Some(logits) => {
+            let [rows, _] = logits.dims();
+            binary_cross_entropy_with_logits(logits, batch.visible.clone().reshape([rows, 1]))
+                .mean()
+                .reshape([1])
+        }
+        None => Tensor::zeros([1], &batch.images.device()),
+    };
     let total = adapt.clone().mul_scalar(weights.adapt)
         + autoenc.clone().mul_scalar(weights.autoenc)
-        + segmentation.clone().mul_scalar(weights.segmentation);
+        + segmentation.clone().mul_scalar(weights.segmentation)
+        + visibility.clone().mul_scalar(weights.visibility);
     Losses {
         adapt,
         autoenc,
         segmentation,
+        visibility,
         total,
     }
 }
@@ -673,5 +695,75 @@ mod gradient_tests {
             own < 3.0 && own < 0.5 * shifted,
             "own embedding {own:.2} px, another task's {shifted:.2} px"
         );
+    }
+
+    #[test]
+    fn the_visibility_head_learns_its_labels_and_leaves_the_heatmaps_alone() {
+        // Bright views labelled visible, dark ones hidden: a rule the head can learn from the
+        // trunk's features. Only the visibility term is minimised; its inputs are detached, so
+        // the heatmap of a fixed image must come out bit for bit the same afterwards.
+        use crate::model::{TackConfig, Trunk, objectron};
+        use burn::optim::{AdamConfig, GradientsParams};
+        let dev = Device::flex().autodiff();
+        let (w, h, tasks, views) = (64usize, 48usize, 2usize, 4usize);
+        let n = tasks * views;
+        let bright = |row: usize| row % 3 != 1;
+        let images: Vec<f32> = (0..n)
+            .flat_map(|row| {
+                let level = if bright(row) { 0.8 } else { 0.15 };
+                (0..3 * w * h).map(move |i| level + 0.1 * ((i * (row + 3)) as f32 * 0.01).sin())
+            })
+            .collect();
+        let labels: Vec<f32> = (0..n).map(|row| f32::from(u8::from(bright(row)))).collect();
+        let batch = Batch {
+            tasks,
+            conditioning: 3,
+            validation: 1,
+            images: Tensor::from_data(TensorData::new(images, [n, 3, h, w]), &dev),
+            targets: Tensor::ones([n, 1, h, w], &dev),
+            masks: Tensor::zeros([n, 1, h, w], &dev),
+            visible: Tensor::from_data(TensorData::new(labels, [tasks, views]), &dev),
+            correspondences: None,
+            distinct: None,
+        };
+        let config = TackConfig::new()
+            .with_trunk(Trunk::Objectron)
+            .with_width(w)
+            .with_height(h)
+            .with_base_channels(8)
+            .with_mlp_hidden(16)
+            .with_visibility(true);
+        let mut model = config.init_pretrained(objectron::PRETRAINED, &dev).unwrap();
+        let only_visibility = LossWeights {
+            adapt: 0.0,
+            autoenc: 0.0,
+            segmentation: 0.0,
+            visibility: 1.0,
+        };
+        let embedding = Tensor::<2>::ones([1, 4], &dev);
+        let heatmap = |m: &crate::model::Tack| {
+            m.decode(embedding.clone(), batch.images.clone().narrow(0, 0, 1))
+                .heatmap
+                .into_data()
+        };
+        let before = heatmap(&model);
+        let mut optim = AdamConfig::new().with_epsilon(1e-8).init();
+        let mut first = None;
+        let mut last = 0.0;
+        for _ in 0..60 {
+            let l = losses(&model, &batch, &only_visibility);
+            last = l
+                .visibility
+                .clone()
+                .into_data()
+                .try_to_vec::<f32>()
+                .unwrap()[0];
+            first.get_or_insert(last);
+            let grads = GradientsParams::from_grads(l.total.backward(), &model);
+            model = optim.step(1e-2, model, grads);
+        }
+        let first = first.unwrap();
+        assert!(last < 0.3 * first, "visibility loss {first:.3} → {last:.3}");
+        assert_eq!(heatmap(&model), before);
     }
 }

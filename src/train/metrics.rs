@@ -20,6 +20,9 @@ pub struct StepMetrics {
     pub autoenc: f32,
     /// Segmentation loss of the batch.
     pub segmentation: f32,
+    /// Visibility head's loss of the batch (0 without a head; absent in older logs).
+    #[serde(default)]
+    pub visibility: f32,
     /// The weighted total that was minimised.
     pub total: f32,
     /// Tasks per second over this step (data wait included).
@@ -61,6 +64,7 @@ mod tests {
             adapt: 1.0,
             autoenc: 2.0,
             segmentation: 0.5,
+            visibility: 0.0,
             total: 3.05,
             tasks_per_s: 4.0,
             elapsed_s: step as f64,

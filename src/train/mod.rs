@@ -82,6 +82,15 @@ pub struct TrainConfig {
     /// [`crate::model::objectron::BLOCKS`]).
     #[serde(default)]
     pub trained_trunk_blocks: usize,
+    /// The visibility head's learning rate as a multiple of the run's: a head added untrained
+    /// to trained weights needs steps the size of a new network's while the rest fine-tunes
+    /// (30: 3e-5 → 9e-4, Adam's usual rate for a small MLP).
+    #[serde(default = "default_visibility_lr_factor")]
+    pub visibility_lr_factor: f64,
+}
+
+fn default_visibility_lr_factor() -> f64 {
+    30.0
 }
 
 fn default_batch() -> usize {
@@ -135,6 +144,7 @@ impl TrainConfig {
             task_pool: None,
             init_from: None,
             trained_trunk_blocks: 0,
+            visibility_lr_factor: default_visibility_lr_factor(),
         }
     }
 
@@ -176,11 +186,18 @@ impl TrainConfig {
                 self.trained_trunk_blocks
             ));
         }
+        let f = self.visibility_lr_factor;
+        if !(f.is_finite() && f > 0.0 && self.lr_start.max(self.lr_end) * f < 1.0) {
+            return bad(format!(
+                "visibility_lr_factor must be positive with the head's learning rates below 1, \
+                 not {f}"
+            ));
+        }
         if self.data.conditioning_views == 0 {
             return bad("data.conditioning_views must be positive".into());
         }
         let w = self.loss;
-        if [w.adapt, w.autoenc, w.segmentation]
+        if [w.adapt, w.autoenc, w.segmentation, w.visibility]
             .iter()
             .any(|x| !x.is_finite() || *x < 0.0)
             || w.adapt + w.autoenc == 0.0

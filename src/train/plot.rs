@@ -151,6 +151,7 @@ mod tests {
                 adapt: 5.0 / (1.0 + s as f32),
                 autoenc: 8.0 / (1.0 + s as f32),
                 segmentation: 0.6,
+                visibility: 0.0,
                 total: 0.0,
                 tasks_per_s: 3.0,
                 elapsed_s: s as f64,

@@ -222,12 +222,26 @@ pub fn train(
                 &device,
             );
             let l = step_losses(&model, &batch, &config.loss);
-            let [adapt, autoenc, segmentation, total] =
-                [&l.adapt, &l.autoenc, &l.segmentation, &l.total].map(scalar);
+            let [adapt, autoenc, segmentation, visibility, total] = [
+                &l.adapt,
+                &l.autoenc,
+                &l.segmentation,
+                &l.visibility,
+                &l.total,
+            ]
+            .map(scalar);
             if !total.is_finite() {
                 return Err(TrainError::Diverged { step, total });
             }
-            let grads = GradientsParams::from_grads(l.total.backward(), &model);
+            let mut grads = l.total.backward();
+            // The visibility head first, at its own rate; what is left is the rest's.
+            let head = model
+                .visibility_head()
+                .map(|head| GradientsParams::from_module(&mut grads, head));
+            if let Some(head) = head {
+                model = optim.step(lr * config.visibility_lr_factor, model, head);
+            }
+            let grads = GradientsParams::from_grads(grads, &model);
             model = optim.step(lr, model, grads);
             state.step += 1;
             state.tasks += tasks.len() as u64;
@@ -238,6 +252,7 @@ pub fn train(
                 adapt,
                 autoenc,
                 segmentation,
+                visibility,
                 total,
                 tasks_per_s: tasks.len() as f64 / t0.elapsed().as_secs_f64(),
                 elapsed_s: state.elapsed_s,
@@ -335,6 +350,10 @@ fn initial_weights(
     if same_layers(&config, expected) {
         return Ok(model);
     }
+    if expected.visibility && same_layers(&config.clone().with_visibility(true), expected) {
+        // A trained detector learning to say whether its point is in sight.
+        return Ok(model.with_visibility_head(expected, device));
+    }
     widen(&model, &config, expected, device).map_err(|e| {
         refuse(format!(
             "the weights are for another architecture ({config:?}), the run's model is \
@@ -374,6 +393,7 @@ fn save_all(
         steps: state.step,
         tasks: state.tasks,
         note: format!("run {}", run.display()),
+        ..WeightsMeta::default()
     };
     let bytes = weights::to_bytes(&model.valid(), &state.config.model, &meta).map_err(|e| {
         TrainError::Output {
@@ -740,6 +760,46 @@ mod tests {
                 .unwrap()
         };
         assert_ne!(head(&trained), head(&imported));
+    }
+
+    #[test]
+    fn a_visibility_head_joins_trained_weights_and_changes_none_of_their_heatmaps() {
+        // Weights trained without a head start a --visibility run: the head is new, the
+        // decoder's heatmaps on a fixed image are the trained weights' own.
+        let (_, trained, image) = objectron_run(0);
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("trained.tack");
+        let config = TackConfig::new()
+            .with_trunk(Trunk::Objectron)
+            .with_width(64)
+            .with_height(48)
+            .with_base_channels(8)
+            .with_stages(2)
+            .with_max_channels(16)
+            .with_mlp_hidden(16);
+        std::fs::write(
+            &path,
+            weights::to_bytes(&trained, &config, &WeightsMeta::default()).unwrap(),
+        )
+        .unwrap();
+        let dev = Device::flex();
+        let with_head =
+            initial_weights(&path, &config.clone().with_visibility(true), &dev).unwrap();
+        let embedding = Tensor::<2>::ones([1, 4], &dev);
+        let old = trained.decode(embedding.clone(), image.clone());
+        let new = with_head.decode(embedding, image);
+        assert_eq!(new.heatmap.into_data(), old.heatmap.into_data());
+        assert!(old.visibility.is_none());
+        assert_eq!(new.visibility.unwrap().dims(), [1, 1]);
+        // The other way round is another architecture.
+        let head_path = dir.path().join("head.tack");
+        let head_config = config.clone().with_visibility(true);
+        std::fs::write(
+            &head_path,
+            weights::to_bytes(&with_head, &head_config, &WeightsMeta::default()).unwrap(),
+        )
+        .unwrap();
+        assert!(initial_weights(&head_path, &config, &dev).is_err());
     }
 
     #[test]

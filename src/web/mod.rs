@@ -214,8 +214,10 @@ impl Model {
     }
 
     /// Finds the embedded keypoint in `image`: `{x, y, score, heatmap, width, height,
-    /// imageWidth, imageHeight}` with `x, y` in the image's pixels and `heatmap` (a
-    /// `Float32Array`, peak 1, `width × height`, row-major) covering the whole image.
+    /// imageWidth, imageHeight, visibility?, found?}` with `x, y` in the image's pixels and
+    /// `heatmap` (a `Float32Array`, peak 1, `width × height`, row-major) covering the whole
+    /// image. `found: false` is "not found" (weights with a visibility head and a threshold);
+    /// `x, y` and `score` are still given.
     pub async fn detect(
         &self,
         embedding: Float32Array,
@@ -263,6 +265,10 @@ struct DetectionJs {
     height: usize,
     image_width: usize,
     image_height: usize,
+    #[serde(default)]
+    visibility: Option<f64>,
+    #[serde(default)]
+    found: Option<bool>,
 }
 
 impl DetectionJs {
@@ -284,6 +290,8 @@ impl DetectionJs {
             height: self.height,
             image_width: self.image_width,
             image_height: self.image_height,
+            visibility: self.visibility,
+            found: self.found,
         })
     }
 }

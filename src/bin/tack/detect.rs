@@ -100,6 +100,13 @@ struct DetectionOut {
     y: f64,
     /// Heatmap mass within 2σ of the point: near 1 sharp, low unsure.
     score: f64,
+    /// Probability that the point is in sight (weights with a visibility head).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    visibility: Option<f64>,
+    /// `false`: "not found" (the visibility is below the weights' threshold); `x, y` are the
+    /// detector's guess all the same. Absent when the weights cannot tell.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    found: Option<bool>,
     width: usize,
     height: usize,
     /// The matched camera's name, with `--cameras`.
@@ -246,6 +253,8 @@ pub fn run(args: &DetectArgs) -> Result<()> {
                 x: d.point.x,
                 y: d.point.y,
                 score: d.score,
+                visibility: d.visibility,
+                found: d.found,
                 width: sizes[i].0,
                 height: sizes[i].1,
                 camera: cameras
@@ -374,12 +383,15 @@ fn write_overlays(
         if let Some([x, y]) = triangulation.and_then(|t| t.reprojected[i]) {
             draw_cross(&mut img, x, y, REPROJECTION_MARK);
         }
-        draw_cross(
-            &mut img,
-            detection.point.x,
-            detection.point.y,
-            PREDICTION_MARK,
-        );
+        // A point not found is not drawn, so nobody takes it for the answer.
+        if detection.found != Some(false) {
+            draw_cross(
+                &mut img,
+                detection.point.x,
+                detection.point.y,
+                PREDICTION_MARK,
+            );
+        }
         let stem = args.images[i]
             .file_stem()
             .map_or_else(|| format!("image{i}"), |s| s.to_string_lossy().into_owned());

@@ -42,6 +42,11 @@ pub struct EvalArgs {
     /// Tasks shown in the figure.
     #[arg(long, default_value_t = 8)]
     figure_tasks: usize,
+    /// Write the threshold this evaluation chose for "found" (the lowest visibility with a
+    /// precision of 0.9) into the weights file, which every front end then uses to say "not
+    /// found" (needs weights with a visibility head: `tack train --visibility`).
+    #[arg(long, requires = "weights")]
+    set_found_threshold: bool,
     /// Compute backend.
     #[arg(long, value_enum, default_value_t = BackendArg::Flex)]
     backend: BackendArg,
@@ -81,7 +86,13 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         }
         (None, None) => bail!("give --weights or --nearest-neighbour"),
     };
+    if args.set_found_threshold && !config.visibility {
+        bail!(
+            "--set-found-threshold needs weights with a visibility head (tack train --visibility)"
+        );
+    }
     let steps = meta.steps;
+    let kept_meta = meta.clone();
     let detector = args.search.apply(Detector::new(
         model,
         config,
@@ -154,13 +165,13 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         row("another task's embedding", &report.other_embedding);
         let found = &report.found;
         print!(
-            "score as \"point visible\" ({} visible, {} hidden novel views): ROC AUC {:.3}; ",
-            found.visible, found.hidden, found.auc
+            "{} as \"point visible\" ({} visible, {} hidden novel views): ROC AUC {:.3}; ",
+            report.found_from, found.visible, found.hidden, found.auc
         );
         match found.threshold {
             Some(o) => println!(
-                "score ≥ {:.3} gives precision {:.3} at recall {:.3}",
-                o.threshold, o.precision, o.recall
+                "{} ≥ {:.3} gives precision {:.3} at recall {:.3}",
+                report.found_from, o.threshold, o.precision, o.recall
             ),
             None => println!("no threshold reaches precision {}", found::MIN_PRECISION),
         }
@@ -173,5 +184,31 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         }
     }
     eprintln!("tack: wrote {}", figure.display());
+    if args.set_found_threshold {
+        let path = args.weights.as_ref().expect("clap requires --weights");
+        let Some(chosen) = report.found.threshold else {
+            bail!(
+                "no visibility threshold reaches precision {} on these tasks; {} is unchanged",
+                found::MIN_PRECISION,
+                path.display()
+            );
+        };
+        let bytes =
+            std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
+        let meta = WeightsMeta {
+            found_threshold: Some(chosen.threshold),
+            ..kept_meta
+        };
+        let bytes = weights::with_meta(&bytes, &meta)?;
+        tack::io::atomic::write_atomically(path, &bytes)
+            .with_context(|| format!("{}: cannot write", path.display()))?;
+        eprintln!(
+            "tack: {}: \"found\" at visibility ≥ {:.3} (precision {:.3}, recall {:.3} here)",
+            path.display(),
+            chosen.threshold,
+            chosen.precision,
+            chosen.recall
+        );
+    }
     Ok(())
 }

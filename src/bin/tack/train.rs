@@ -121,6 +121,12 @@ pub struct TrainArgs {
     /// the trunk frozen; at most 11).
     #[arg(long, value_name = "N")]
     train_trunk_blocks: Option<usize>,
+    /// Give the decoder a visibility head (--trunk objectron), which learns whether the point
+    /// is in sight from the renderer's truth; started from weights without one, it is added
+    /// untrained and the detector's heatmaps stay as they were (the head's inputs are
+    /// detached).
+    #[arg(long)]
+    visibility: bool,
     /// Loss terms (default adapt+autoenc, the paper's).
     #[arg(long, value_enum)]
     losses: Option<Losses>,
@@ -161,6 +167,7 @@ impl TrainArgs {
             || self.losses.is_some()
             || self.init.is_some()
             || self.train_trunk_blocks.is_some()
+            || self.visibility
             || self.data_given()
     }
 
@@ -206,6 +213,7 @@ impl TrainArgs {
         m.trunk = self.trunk.unwrap_or(m.trunk);
         m.conditioning = self.conditioning.unwrap_or(m.conditioning);
         m.embedding_size = self.embedding_size.unwrap_or(m.embedding_size);
+        m.visibility |= self.visibility;
         c.steps = self.steps.unwrap_or(c.steps);
         c.batch_tasks = self.batch.unwrap_or(c.batch_tasks);
         c.lr_start = self.lr_start.unwrap_or(c.lr_start);
@@ -295,8 +303,8 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             }
             bar.set_position(m.step + 1);
             bar.set_message(format!(
-                "adapt {:.3} autoenc {:.3} seg {:.3} lr {:.1e} {:.2} tasks/s",
-                m.adapt, m.autoenc, m.segmentation, m.lr, m.tasks_per_s
+                "adapt {:.3} autoenc {:.3} seg {:.3} vis {:.3} lr {:.1e} {:.2} tasks/s",
+                m.adapt, m.autoenc, m.segmentation, m.visibility, m.lr, m.tasks_per_s
             ));
         },
     )?;

@@ -1,0 +1,95 @@
+//! Whether the detected point is in sight (issue 28's "not found"): a small head on the
+//! decoder's finest features that says if the embedded point is unoccluded in the view.
+//!
+//! The heatmap's own sharpness cannot say so. TACK finds hidden points too (the paper detects
+//! occluded ones on purpose), so a sharp heatmap on the far side of the shoe is a right answer,
+//! and the score of [`crate::detect::Detection::score`] ranks visible above hidden views no
+//! better than chance (ROC AUC 0.49–0.59, `scripts/eval-suite`). What the decoder sees at the
+//! detected place does know: the near side of the shoe covering the point looks like another
+//! part than the one embedded. The head pools the conditioned features under the predicted
+//! heatmap and over the whole image, appends the embedding, and maps them through an MLP to one
+//! logit, trained by binary cross-entropy on the renderer's visibility
+//! ([`crate::data::task::View::visible`]).
+//!
+//! Its inputs are detached: the visibility loss trains the head only, so adding it to a trained
+//! detector leaves the detector's heatmaps exactly as they were.
+
+use burn::module::Module;
+use burn::nn::{Linear, LinearConfig};
+use burn::tensor::activation::{relu, softmax};
+use burn::tensor::{Device, Tensor};
+
+use super::blocks::he_normal;
+use crate::heatmap::weighted_mean;
+
+/// Hidden width of the head's MLP.
+const HIDDEN: usize = 32;
+
+/// The visibility head of a [`super::pretrained::Pretrained`] decoder.
+#[derive(Module, Debug)]
+pub struct VisibilityHead {
+    hidden: Linear,
+    out: Linear,
+}
+
+impl VisibilityHead {
+    /// A head for `channels`-channel features and a `embedding_size`-long embedding.
+    pub fn new(channels: usize, embedding_size: usize, device: &Device) -> Self {
+        Self {
+            hidden: LinearConfig::new(2 * channels + embedding_size, HIDDEN)
+                .with_initializer(he_normal())
+                .init(device),
+            out: LinearConfig::new(HIDDEN, 1).init(device),
+        }
+    }
+
+    /// The logit of "the point is visible" for each image.
+    ///
+    /// # Shapes
+    /// - `features`: `[n, C, h, w]`, the decoder's finest level
+    /// - `heatmap_logits`: `[n, 1, h, w]`, the heatmap at that level
+    /// - `embedding`: `[n, K]`
+    /// - output: `[n, 1]`
+    pub fn forward(
+        &self,
+        features: Tensor<4>,
+        heatmap_logits: Tensor<4>,
+        embedding: Tensor<2>,
+    ) -> Tensor<2> {
+        let [n, c, h, w] = features.dims();
+        let features = features.detach();
+        let belief = softmax(heatmap_logits.detach().reshape([n, h * w]), 1).reshape([n, 1, h, w]);
+        let at_point = weighted_mean(features.clone(), belief);
+        let overall = features.mean_dims(&[2, 3]).reshape([n, c]);
+        let input = Tensor::cat(vec![at_point, overall, embedding.detach()], 1);
+        self.out.forward(relu(self.hidden.forward(input)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::TensorData;
+
+    #[test]
+    fn one_logit_per_image_and_no_gradient_into_its_inputs() {
+        let dev = Device::flex().autodiff();
+        let head = VisibilityHead::new(3, 2, &dev);
+        let features = Tensor::<4>::from_data(
+            TensorData::new(
+                (0..2 * 3 * 4 * 5).map(|v| v as f32 / 40.0).collect(),
+                [2, 3, 4, 5],
+            ),
+            &dev,
+        )
+        .require_grad();
+        let logits = Tensor::<4>::zeros([2, 1, 4, 5], &dev).require_grad();
+        let embedding = Tensor::<2>::ones([2, 2], &dev).require_grad();
+        let out = head.forward(features.clone(), logits.clone(), embedding.clone());
+        assert_eq!(out.dims(), [2, 1]);
+        let grads = out.sum().backward();
+        assert!(features.grad(&grads).is_none());
+        assert!(logits.grad(&grads).is_none());
+        assert!(embedding.grad(&grads).is_none());
+    }
+}
