@@ -31,6 +31,28 @@ export interface Detection {
   found?: boolean;
 }
 
+/** One tracked keypoint in one video frame. */
+export interface TrackPoint {
+  /** The frame's time, seconds. */
+  t: number;
+  /** Smoothed position (One-Euro filter), pixels of the frame. */
+  x: number;
+  y: number;
+  /** The detection before smoothing. */
+  rawX: number;
+  rawY: number;
+  score: number;
+  visibility?: number;
+  /** `false`: not in sight (draw no point); the next frame is then searched whole. */
+  found: boolean;
+  /** Whether the whole frame was searched (else a window around the last points). */
+  wholeFrame: boolean;
+  /** Probabilities scaled to peak 1, `width × height`, covering the whole frame. */
+  heatmap: Float32Array;
+  width: number;
+  height: number;
+}
+
 /** A calibrated pinhole camera (OpenCV axes; world_from_camera row-major 4×4). */
 export interface CameraEntry {
   name: string;
@@ -105,6 +127,10 @@ export declare class Tack {
   info(): ModelInfo;
   embed(annotations: Annotation[]): Promise<Float32Array>;
   detect(embedding: Float32Array, image: ImageInput): Promise<Detection>;
+  /** Starts following keypoints (one embedding each) through video frames. */
+  startTracking(embeddings: Float32Array[]): void;
+  /** The tracked keypoints in the next frame; one frame at a time. */
+  trackFrame(image: ImageData | { width: number; height: number; data: Uint8ClampedArray | Uint8Array }, timeMs: number): Promise<TrackPoint[]>;
   free(): void;
 }
 

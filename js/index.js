@@ -307,6 +307,20 @@ export class Tack {
    */
   detect(embedding, image) { return this.model.detect(embedding, image); }
 
+  /**
+   * Starts following keypoints through video frames: `embeddings`, one Float32Array (from
+   * `embed`) per keypoint. Replaces earlier tracking.
+   */
+  startTracking(embeddings) { this.model.startTracking(embeddings); }
+
+  /**
+   * Finds the tracked keypoints in the next video frame (an ImageData or `{width, height,
+   * data}` RGBA), seen at `timeMs`: one `{t, x, y, rawX, rawY, score, visibility, found,
+   * wholeFrame, heatmap, width, height}` per keypoint, `x, y` smoothed (One-Euro). One frame at
+   * a time: a frame sent while another is tracked is refused, so drop it instead.
+   */
+  trackFrame(image, timeMs) { return this.model.trackFrame(image, timeMs); }
+
   /** Frees the model's memory. */
   free() { this.model.free(); }
 }

@@ -65,6 +65,15 @@ const handlers = {
     const detection = await needModel().detect(embedding, image(imageId));
     return { detection, ms: performance.now() - t0 };
   },
+  startTracking({ embeddings }) {
+    needModel().startTracking(embeddings);
+    return null;
+  },
+  async trackFrame({ frame, t }) {
+    const t0 = performance.now();
+    const points = await needModel().trackFrame(frame, t);
+    return { points, ms: performance.now() - t0 };
+  },
   async estimateCameras({ photos }) {
     const t0 = performance.now();
     estimator ??= await CameraEstimator.load({

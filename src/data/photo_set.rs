@@ -111,22 +111,7 @@ pub fn photo_set(index: u64, config: &PhotoSetConfig) -> Result<PhotoSet, PhotoS
         p.cast()
     };
     let room = room(&mut rng);
-    let light = Light {
-        direction: Vector3::new(
-            rng.random_range(-1.0..1.0),
-            rng.random_range(-1.0..1.0),
-            1.5,
-        ),
-        ambient: rng.random_range(0.35..0.5),
-        diffuse: rng.random_range(0.5..0.7),
-        fill_direction: Vector3::new(
-            rng.random_range(-1.0..1.0),
-            rng.random_range(-1.0..1.0),
-            1.0,
-        ),
-        fill: 0.2,
-        colour: [1.0; 3],
-    };
+    let light = room_light(&mut rng);
     let fov = rng
         .random_range(config.fov_deg.0..=config.fov_deg.1)
         .to_radians();
@@ -224,8 +209,28 @@ const ROOM_HALF_SIDE: f32 = 1.5;
 /// Height of the walls, metres.
 const WALL_HEIGHT: f32 = 1.5;
 
-/// The floor and the four walls, as two textured meshes.
-fn room(rng: &mut Xoshiro256PlusPlus) -> [Mesh; 2] {
+/// The room's light: a key from above at a random side, and a weaker fill.
+pub(super) fn room_light(rng: &mut Xoshiro256PlusPlus) -> Light {
+    Light {
+        direction: Vector3::new(
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            1.5,
+        ),
+        ambient: rng.random_range(0.35..0.5),
+        diffuse: rng.random_range(0.5..0.7),
+        fill_direction: Vector3::new(
+            rng.random_range(-1.0..1.0),
+            rng.random_range(-1.0..1.0),
+            1.0,
+        ),
+        fill: 0.2,
+        colour: [1.0; 3],
+    }
+}
+
+/// The floor and the four walls, as two textured meshes, their patterns drawn from `rng`.
+pub(super) fn room(rng: &mut Xoshiro256PlusPlus) -> [Mesh; 2] {
     let s = ROOM_HALF_SIDE;
     // Just under the sole, so the two do not fight for the same depth.
     let z = -1e-3;
@@ -338,7 +343,7 @@ pub fn pattern(width: usize, height: usize, rng: &mut Xoshiro256PlusPlus) -> Tex
 
 /// One photo: rendered `supersample` times larger and box-averaged down. (With pixel centres
 /// at integers, the block of `s × s` fine pixels of photo pixel `(x, y)` is centred on it.)
-fn render(
+pub(super) fn render(
     camera: &Camera,
     supersample: u32,
     shoe: &Mesh,

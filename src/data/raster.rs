@@ -102,6 +102,14 @@ struct Vertex {
 }
 
 impl Frame {
+    /// The colours as an 8-bit image (what a PNG or JPEG of the frame holds).
+    pub fn picture(&self) -> image::RgbImage {
+        image::RgbImage::from_fn(self.width as u32, self.height as u32, |x, y| {
+            let px = self.rgb[y as usize * self.width + x as usize];
+            image::Rgb(px.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8))
+        })
+    }
+
     /// A frame filled with one background colour.
     pub fn new(width: usize, height: usize, background: [f32; 3]) -> Self {
         Self::over(width, height, vec![background; width * height])

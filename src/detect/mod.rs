@@ -18,6 +18,7 @@ pub mod crop;
 mod image;
 mod letterbox;
 pub mod rotation;
+pub mod track;
 mod triangulation;
 
 pub use cameras::{CameraMatch, ImageInfo, MatchError, match_cameras};
@@ -461,6 +462,112 @@ impl Detector {
                 }
             })
             .collect()
+    }
+
+    /// Finds each of `embeddings` in `image` with one pass of the image network (a video
+    /// frame's keypoints, [`track`]), looking only at `window` of the image when given. The
+    /// window is seen at the scale the whole image is: its model input is its share of the
+    /// frame's, sides rounded up to what the network takes, so a window a quarter of the frame
+    /// costs about a quarter of a whole pass and finds what the whole pass would near its
+    /// middle. Detections and heatmaps are in the whole image's pixels, in `embeddings`' order.
+    pub async fn detect_points(
+        &self,
+        embeddings: &[Vec<f32>],
+        image: &PlanarRgb,
+        window: Option<crop::Region>,
+    ) -> Result<Vec<Detection>, DetectError> {
+        for e in embeddings {
+            self.check_embedding(e)?;
+        }
+        if embeddings.is_empty() {
+            return Ok(Vec::new());
+        }
+        let whole = Letterbox::fit((image.width(), image.height()), self.input());
+        let cropped = window.map(|r| image.crop(&r));
+        let region = window.map(|r| crop::Region {
+            width: cropped.as_ref().map_or(r.width, PlanarRgb::width),
+            height: cropped.as_ref().map_or(r.height, PlanarRgb::height),
+            ..r
+        });
+        let seen = cropped.as_ref().unwrap_or(image);
+        let letterbox = match region {
+            None => whole,
+            Some(r) => {
+                let (sx, sy) = whole.scale();
+                let step = self.input_multiple();
+                let side = |length: usize, scale: f64, limit: usize| {
+                    ((length as f64 * scale).ceil() as usize)
+                        .div_ceil(step)
+                        .max(1)
+                        .saturating_mul(step)
+                        .min(limit)
+                };
+                let (w, h) = self.input();
+                Letterbox::fit(
+                    (r.width, r.height),
+                    (side(r.width, sx, w), side(r.height, sy, h)),
+                )
+            }
+        };
+        let (tw, th) = letterbox.target;
+        let k = self.config.embedding_size;
+        let rows = embeddings.len();
+        let c = Tensor::from_data(
+            TensorData::new(embeddings.concat(), [rows, k]),
+            &self.device,
+        );
+        let input = Tensor::from_data(
+            TensorData::new(letterbox.rgb(seen.planar()), [1, 3, th, tw]),
+            &self.device,
+        );
+        let out = self.model.decode(c, input);
+        let logits = self.read(out.heatmap).await?;
+        let visibility = match out.visibility {
+            Some(v) => Some(self.read(v).await?),
+            None => None,
+        };
+        let sigma = target_sigma(&self.config);
+        logits
+            .chunks_exact(tw * th)
+            .enumerate()
+            .map(|(i, map)| {
+                let mut d = detection(map, letterbox, sigma)?;
+                d.visibility = visibility.as_ref().map(|v| sigmoid(v[i]));
+                d.found = d
+                    .visibility
+                    .zip(self.meta.found_threshold)
+                    .map(|(v, t)| v >= t);
+                let Some(region) = region else {
+                    return Ok(d);
+                };
+                let heatmap =
+                    crop::paste(&d.heatmap, region, whole.scaled, whole.source).map_err(|e| {
+                        DetectError::Backend {
+                            backend: "model".into(),
+                            message: e.to_string(),
+                        }
+                    })?;
+                let point = region.to_image(d.point);
+                Ok(Detection {
+                    point,
+                    unmirrored: point,
+                    heatmap,
+                    letterbox: whole,
+                    ..d
+                })
+            })
+            .collect()
+    }
+
+    /// What the model input's sides must be a multiple of: the pretrained trunk's stride, or
+    /// the U-Net's total downsampling.
+    fn input_multiple(&self) -> usize {
+        match self.config.trunk {
+            crate::model::Trunk::Objectron | crate::model::Trunk::ObjectronNearest => {
+                crate::model::objectron::STRIDE
+            }
+            _ => self.config.stem_stride << self.config.stages,
+        }
     }
 
     /// The window around the shoe in each image ([`crop::shoe_region`]), from the

@@ -611,12 +611,23 @@ impl Tack {
     /// Detects the embedded point in each image.
     ///
     /// # Shapes
-    /// - `embedding`: `[n, K]`, or `[1, K]` to use one embedding for all images
+    /// - `embedding`: `[n, K]`, or `[1, K]` to use one embedding for all images, or `[m, K]`
+    ///   with one image to find m points in it (a pretrained trunk then sees the image once)
     /// - `images`: `[n, 3, H, W]`, RGB in `[0, 1]`
-    /// - output: heatmap and segmentation logits, `[n, 1, H, W]` each
+    /// - output: heatmap and segmentation logits, `[max(n, m), 1, H, W]` each
     pub fn decode(&self, embedding: Tensor<2>, images: Tensor<4>) -> DecoderOutput {
-        let [n, _, _, _] = images.dims();
+        let [n, c, h, w] = images.dims();
         let [rows, k] = embedding.dims();
+        if n == 1 && rows > 1 {
+            if let Parts::Pretrained(net) = self.parts() {
+                let features = net.features(images).map(|f| {
+                    let [_, fc, fh, fw] = f.dims();
+                    f.expand([rows, fc, fh, fw])
+                });
+                return net.decode_features(embedding, &features, [h, w]);
+            }
+            return self.decode(embedding, images.expand([rows, c, h, w]));
+        }
         let embedding = if rows == 1 && n > 1 {
             embedding.expand([n, k])
         } else {

@@ -15,6 +15,7 @@ use serde::{Deserialize, Serialize};
 use wasm_bindgen::prelude::*;
 
 use crate::calibration::{Calibration, CalibrationFormat, CalibrationRecord, CameraRecord};
+use crate::detect::track::{TrackConfig, Tracker};
 use crate::detect::{
     Annotation, CameraDetection, DetectionRecord, Detector, ImageInfo, PlanarRgb, match_cameras,
     triangulate_detections,
@@ -139,6 +140,9 @@ async fn webgpu() -> Result<burn::tensor::Device, String> {
 #[wasm_bindgen]
 pub struct Model {
     detector: Detector,
+    /// The keypoints followed through video frames ([`Model::start_tracking`]); taken out while
+    /// a frame is tracked, so a second frame sent meanwhile is refused, not run twice.
+    tracker: std::cell::RefCell<Option<Tracker>>,
 }
 
 #[derive(Serialize)]
@@ -162,7 +166,10 @@ impl Model {
         let (device, name) = device(&backend).await?;
         let detector = Detector::from_weights(&weights.to_vec(), device, name)
             .map_err(|e| error(format!("weights: {e}")))?;
-        Ok(Model { detector })
+        Ok(Model {
+            detector,
+            tracker: std::cell::RefCell::new(None),
+        })
     }
 
     /// The backend that runs this model: `"webgpu"` or `"cpu"`.
@@ -188,6 +195,65 @@ impl Model {
             note: &m.note,
         };
         to_js(&info)
+    }
+
+    /// Starts following keypoints through video frames: `embeddings`, an array with one
+    /// `Float32Array` (from [`Model::embed`]) per keypoint. Replaces earlier tracking.
+    #[wasm_bindgen(js_name = startTracking)]
+    pub fn start_tracking(&self, embeddings: js_sys::Array) -> Result<(), JsError> {
+        let embeddings: Vec<Vec<f32>> = embeddings
+            .iter()
+            .enumerate()
+            .map(|(i, e)| {
+                e.dyn_into::<Float32Array>()
+                    .map(|e| e.to_vec())
+                    .map_err(|_| error(format!("embedding {i} is not a Float32Array")))
+            })
+            .collect::<Result<_, _>>()?;
+        if embeddings.is_empty() {
+            return Err(error("give at least one embedding to track"));
+        }
+        let k = self.detector.config().embedding_size;
+        if let Some(i) = embeddings.iter().position(|e| e.len() != k) {
+            return Err(error(format!(
+                "embedding {i} has {} values; this model's have {k}",
+                embeddings[i].len()
+            )));
+        }
+        *self.tracker.borrow_mut() = Some(Tracker::new(embeddings, TrackConfig::default()));
+        Ok(())
+    }
+
+    /// Finds the tracked keypoints in the next video frame `image` (an `ImageData`-like),
+    /// seen at `timeMs`: one `{t, x, y, rawX, rawY, score, visibility, found, wholeFrame,
+    /// heatmap, width, height}` per keypoint, `x, y` smoothed, `found: false` for a point not
+    /// in sight (draw none). One frame at a time: drop frames that arrive meanwhile.
+    #[wasm_bindgen(js_name = trackFrame)]
+    pub async fn track_frame(&self, image: JsValue, time_ms: f64) -> Result<JsValue, JsError> {
+        let frame = image_from_js(image, "frame")?;
+        let mut tracker = self.tracker.borrow_mut().take().ok_or_else(|| {
+            error("no tracking started (startTracking), or a frame is being tracked already")
+        })?;
+        let result = tracker.frame(&self.detector, &frame, time_ms / 1e3).await;
+        *self.tracker.borrow_mut() = Some(tracker);
+        let tracked = result.map_err(error)?;
+        let out = js_sys::Array::new();
+        for (point, detection) in tracked {
+            let item = to_js(&point)?;
+            let set = |key: &str, value: JsValue| {
+                js_sys::Reflect::set(&item, &key.into(), &value)
+                    .map(|_| ())
+                    .map_err(|_| error("cannot build the result"))
+            };
+            set(
+                "heatmap",
+                Float32Array::from(detection.overlay().as_slice()).into(),
+            )?;
+            set("width", detection.heatmap.width().into())?;
+            set("height", detection.heatmap.height().into())?;
+            out.push(&item);
+        }
+        Ok(out.into())
     }
 
     /// The task embedding of one or more annotations `[{image, x, y}]` of the same keypoint

@@ -658,10 +658,7 @@ pub fn save_set(
         warnings: Vec::new(),
     };
     for (i, (frame, camera)) in set.photos.iter().zip(&set.cameras).enumerate() {
-        let image = image::RgbImage::from_fn(frame.width as u32, frame.height as u32, |x, y| {
-            let px = frame.rgb[y as usize * frame.width + x as usize];
-            image::Rgb(px.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8))
-        });
+        let image = frame.picture();
         let (name, bytes) = match format {
             PhotoFormat::Png => {
                 let mut bytes = Vec::new();

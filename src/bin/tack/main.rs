@@ -10,6 +10,7 @@ use clap::{Parser, Subcommand};
 
 mod backend;
 mod cameras;
+mod clip;
 mod data;
 mod detect;
 mod eval;
@@ -62,6 +63,9 @@ enum Command {
     /// Write the demo's sample scenes: calibrated views of held-out shoes (PNG), their cameras
     /// (tack JSON) and the keypoint's true 3D point and projections, with an index.json.
     Samples(samples::SamplesArgs),
+    /// Write a rendered video of a shoe turning and moving (.y4m, as Chromium's fake camera
+    /// plays it), its first frame (PNG) and the keypoint's true track: the webcam tests' clip.
+    Clip(clip::ClipArgs),
     /// Draw the learning-efficiency study's figure from its runs' evals.jsonl logs.
     StudyPlot(study::StudyPlotArgs),
     /// Rerun one of the paper's experiments into a folder: results.json, a PNG figure and the
@@ -88,6 +92,7 @@ fn main() -> ExitCode {
         Command::Train(args) => train::run(&args),
         Command::Eval(args) => eval::run(&args),
         Command::Samples(args) => samples::run(&args),
+        Command::Clip(args) => clip::run(&args),
         Command::StudyPlot(args) => study::run(&args),
         Command::Experiment { command } => experiment::run(&command),
         Command::Data { command } => data::run(&command),

@@ -1,0 +1,421 @@
+//! Following keypoints through the frames of a video (issue 28's webcam mode).
+//!
+//! Each frame, every keypoint's embedding is found with one pass of the image network
+//! ([`super::Detector::detect_points`]). Where every keypoint was found in the last frame, the
+//! pass looks only at a window around them ([`window`]): a point moves little between frames,
+//! and a window a quarter of the frame costs about a quarter of the work. Where one was lost —
+//! the first frame, a point the detector says is not in sight ([`super::Detection::found`]), or
+//! one that reached the window's edge — the next frame is searched whole. Positions are
+//! smoothed by a One-Euro filter per coordinate ([`OneEuro`]).
+
+use nalgebra::Point2;
+use serde::{Deserialize, Serialize};
+
+use super::crop::Region;
+use super::{DetectError, Detection, Detector, PlanarRgb};
+
+/// The One-Euro filter's parameters (Casiez, Roussel and Vogel, CHI 2012): a low-pass filter
+/// whose cutoff rises with the signal's speed, so a still point stops jittering and a moving one
+/// is not dragged behind.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct OneEuroConfig {
+    /// Cutoff at rest, Hz. 1.5: at 15–30 fps this removes a detector's frame-to-frame jitter
+    /// of a few pixels (the paper's 1 Hz default is tuned for a mouse, whose jitter is slower).
+    pub min_cutoff: f64,
+    /// Cutoff added per pixel per second of speed. 0.01: a point crossing a 640-pixel frame in
+    /// a second is filtered at about 8 Hz, little lag.
+    pub beta: f64,
+    /// Cutoff of the speed's own smoothing, Hz (the paper's 1).
+    pub d_cutoff: f64,
+}
+
+impl Default for OneEuroConfig {
+    fn default() -> Self {
+        Self {
+            min_cutoff: 1.5,
+            beta: 0.01,
+            d_cutoff: 1.0,
+        }
+    }
+}
+
+/// One coordinate's One-Euro filter.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct OneEuro {
+    config: OneEuroConfig,
+    /// The last (time s, filtered value, filtered speed).
+    last: Option<(f64, f64, f64)>,
+}
+
+/// The smoothing factor of a first-order low-pass at `cutoff` Hz for a step of `dt` seconds.
+fn alpha(cutoff: f64, dt: f64) -> f64 {
+    let tau = 1.0 / (2.0 * std::f64::consts::PI * cutoff);
+    1.0 / (1.0 + tau / dt)
+}
+
+impl OneEuro {
+    /// A filter that has seen nothing yet.
+    pub fn new(config: OneEuroConfig) -> Self {
+        Self { config, last: None }
+    }
+
+    /// The filtered value of `x` seen at time `t` (seconds). The first value passes through; a
+    /// time that does not advance leaves the estimate as it was.
+    pub fn filter(&mut self, t: f64, x: f64) -> f64 {
+        let Some((t0, x0, dx0)) = self.last else {
+            self.last = Some((t, x, 0.0));
+            return x;
+        };
+        let dt = t - t0;
+        // Also catches a NaN time.
+        if dt.is_nan() || dt <= 0.0 {
+            return x0;
+        }
+        let c = self.config;
+        let a_d = alpha(c.d_cutoff, dt);
+        let dx = a_d * (x - x0) / dt + (1.0 - a_d) * dx0;
+        let a = alpha(c.min_cutoff + c.beta * dx.abs(), dt);
+        let filtered = a * x + (1.0 - a) * x0;
+        self.last = Some((t, filtered, dx));
+        filtered
+    }
+
+    /// Forgets the past (a lost point starts afresh where it is found again).
+    pub fn reset(&mut self) {
+        self.last = None;
+    }
+}
+
+/// How the tracker looks for its points.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TrackConfig {
+    /// Margin around the last points on each side, as a fraction of the frame's longer side.
+    /// 0.15: at 10 fps a point may move 1.5 frame-widths per second and stay inside.
+    pub margin: f64,
+    /// Windows covering more than this fraction of the frame are not worth making: the whole
+    /// frame is searched instead.
+    pub max_area_fraction: f64,
+    /// Smoothing of each coordinate.
+    pub smoothing: OneEuroConfig,
+}
+
+impl Default for TrackConfig {
+    fn default() -> Self {
+        Self {
+            margin: 0.15,
+            max_area_fraction: 0.6,
+            smoothing: OneEuroConfig::default(),
+        }
+    }
+}
+
+/// The window around `points` (pixels of a `frame`-sized image): their bounding box grown by
+/// `margin` times the frame's longer side on each side, inside the frame. `None` (search the
+/// whole frame) when there are no points or the window would cover more than
+/// `max_area_fraction` of the frame.
+pub fn window(
+    points: &[Point2<f64>],
+    frame: (usize, usize),
+    margin: f64,
+    max_area_fraction: f64,
+) -> Option<Region> {
+    if points.is_empty() || frame.0 == 0 || frame.1 == 0 {
+        return None;
+    }
+    let (w, h) = (frame.0 as f64, frame.1 as f64);
+    let grow = margin * w.max(h);
+    let (mut x0, mut y0) = (f64::INFINITY, f64::INFINITY);
+    let (mut x1, mut y1) = (f64::NEG_INFINITY, f64::NEG_INFINITY);
+    for p in points {
+        x0 = x0.min(p.x);
+        y0 = y0.min(p.y);
+        x1 = x1.max(p.x);
+        y1 = y1.max(p.y);
+    }
+    let left = (x0 - grow).floor().clamp(0.0, w - 1.0);
+    let top = (y0 - grow).floor().clamp(0.0, h - 1.0);
+    let right = (x1 + grow).ceil().clamp(left + 1.0, w);
+    let bottom = (y1 + grow).ceil().clamp(top + 1.0, h);
+    let (width, height) = (right - left, bottom - top);
+    if width * height > max_area_fraction * w * h {
+        return None;
+    }
+    Some(Region {
+        x: left as usize,
+        y: top as usize,
+        width: width as usize,
+        height: height as usize,
+    })
+}
+
+/// One keypoint in one frame.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "camelCase")]
+pub struct TrackPoint {
+    /// The frame's time, seconds.
+    pub t: f64,
+    /// The smoothed position, pixels of the frame.
+    pub x: f64,
+    /// The smoothed position, pixels of the frame.
+    pub y: f64,
+    /// The detection before smoothing.
+    pub raw_x: f64,
+    /// The detection before smoothing.
+    pub raw_y: f64,
+    /// [`super::Detection::score`].
+    pub score: f64,
+    /// [`super::Detection::visibility`].
+    pub visibility: Option<f64>,
+    /// `false` where the detector says the point is not in sight ([`super::Detection::found`]);
+    /// then no point should be drawn, and the next frame is searched whole.
+    pub found: bool,
+    /// Whether this frame was searched whole (the first frame, or after a point was lost).
+    pub whole_frame: bool,
+}
+
+/// Keypoints followed from frame to frame.
+#[derive(Debug, Clone)]
+pub struct Tracker {
+    embeddings: Vec<Vec<f32>>,
+    config: TrackConfig,
+    /// Where each point was last found, `None` when it was lost.
+    last: Vec<Option<Point2<f64>>>,
+    filters: Vec<[OneEuro; 2]>,
+}
+
+impl Tracker {
+    /// A tracker of the points `embeddings` describe (one per keypoint, from
+    /// [`Detector::embed`]).
+    pub fn new(embeddings: Vec<Vec<f32>>, config: TrackConfig) -> Self {
+        let n = embeddings.len();
+        Self {
+            embeddings,
+            config,
+            last: vec![None; n],
+            filters: vec![[OneEuro::new(config.smoothing); 2]; n],
+        }
+    }
+
+    /// The keypoints followed.
+    pub fn len(&self) -> usize {
+        self.embeddings.len()
+    }
+
+    /// Whether no keypoint is followed.
+    pub fn is_empty(&self) -> bool {
+        self.embeddings.is_empty()
+    }
+
+    /// The window the next frame will be searched in (`None`: the whole frame).
+    pub fn next_window(&self, frame: (usize, usize)) -> Option<Region> {
+        let last: Option<Vec<Point2<f64>>> = self.last.iter().copied().collect();
+        window(
+            &last?,
+            frame,
+            self.config.margin,
+            self.config.max_area_fraction,
+        )
+    }
+
+    /// Finds every keypoint in `frame`, seen at time `t` (seconds; frames in order): the
+    /// track's points, and the detections they come from (with the heatmaps to draw).
+    pub async fn frame(
+        &mut self,
+        detector: &Detector,
+        frame: &PlanarRgb,
+        t: f64,
+    ) -> Result<Vec<(TrackPoint, Detection)>, DetectError> {
+        let size = (frame.width(), frame.height());
+        let region = self.next_window(size);
+        let detections = detector
+            .detect_points(&self.embeddings, frame, region)
+            .await?;
+        // A point within a tenth of the margin of a window's inner edge may have run out of it.
+        let edge = 0.1 * self.config.margin * size.0.max(size.1) as f64;
+        let at_edge = |p: Point2<f64>| {
+            region.is_some_and(|r| {
+                let q = r.to_window(p);
+                (q.x < edge && r.x > 0)
+                    || (q.y < edge && r.y > 0)
+                    || (q.x > r.width as f64 - edge && r.x + r.width < size.0)
+                    || (q.y > r.height as f64 - edge && r.y + r.height < size.1)
+            })
+        };
+        let points = detections
+            .into_iter()
+            .zip(self.last.iter_mut().zip(&mut self.filters))
+            .map(|(d, (last, [fx, fy]))| {
+                let found = d.found != Some(false);
+                let (x, y) = if found {
+                    (fx.filter(t, d.point.x), fy.filter(t, d.point.y))
+                } else {
+                    fx.reset();
+                    fy.reset();
+                    (d.point.x, d.point.y)
+                };
+                *last = (found && !at_edge(d.point)).then_some(Point2::new(x, y));
+                let point = TrackPoint {
+                    t,
+                    x,
+                    y,
+                    raw_x: d.point.x,
+                    raw_y: d.point.y,
+                    score: d.score,
+                    visibility: d.visibility,
+                    found,
+                    whole_frame: region.is_none(),
+                };
+                (point, d)
+            })
+            .collect();
+        Ok(points)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn one_euro_passes_the_first_value_and_holds_a_constant() {
+        let mut f = OneEuro::new(OneEuroConfig::default());
+        assert_eq!(f.filter(0.0, 5.0), 5.0);
+        for k in 1..10 {
+            assert!((f.filter(k as f64 / 30.0, 5.0) - 5.0).abs() < 1e-12);
+        }
+        // Time that does not advance changes nothing.
+        assert_eq!(f.filter(9.0 / 30.0, 100.0), 5.0);
+    }
+
+    #[test]
+    fn one_euro_at_rest_is_a_first_order_low_pass() {
+        // β = 0: a fixed cutoff fc, so each step is x̂ ← x̂ + α (x − x̂) with
+        // α = 1 / (1 + 1 / (2π fc dt)); at fc = 1 Hz and dt = 0.1 s, α = 0.385869….
+        let config = OneEuroConfig {
+            min_cutoff: 1.0,
+            beta: 0.0,
+            d_cutoff: 1.0,
+        };
+        let mut f = OneEuro::new(config);
+        f.filter(0.0, 0.0);
+        let a = 1.0 / (1.0 + 1.0 / (2.0 * std::f64::consts::PI * 0.1));
+        assert!((a - 0.385_869).abs() < 1e-6);
+        let mut expected = 0.0;
+        for k in 1..=5 {
+            expected += a * (1.0 - expected);
+            assert!((f.filter(k as f64 * 0.1, 1.0) - expected).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn one_euro_lags_less_the_faster_the_point_moves() {
+        // A point moving at 300 px/s: with β the filtered value trails it by less than without.
+        let lag = |beta: f64| {
+            let mut f = OneEuro::new(OneEuroConfig {
+                beta,
+                ..OneEuroConfig::default()
+            });
+            let mut out = 0.0;
+            for k in 0..30 {
+                let t = k as f64 / 30.0;
+                out = f.filter(t, 300.0 * t);
+            }
+            300.0 * 29.0 / 30.0 - out
+        };
+        let (slow, fast) = (lag(0.0), lag(0.01));
+        assert!(fast > 0.0 && fast < 0.5 * slow, "lag {fast} vs {slow}");
+    }
+
+    #[test]
+    fn the_window_grows_the_points_box_inside_the_frame() {
+        // 640×480, margin 0.15 of 640 = 96 px: points (200, 150) and (260, 210) give
+        // x 104–356, y 54–306.
+        let pts = [Point2::new(200.0, 150.0), Point2::new(260.0, 210.0)];
+        assert_eq!(
+            window(&pts, (640, 480), 0.15, 0.6),
+            Some(Region {
+                x: 104,
+                y: 54,
+                width: 252,
+                height: 252
+            })
+        );
+        // Near a corner the window is cut at the frame's edge.
+        let w = window(&[Point2::new(10.0, 470.0)], (640, 480), 0.15, 0.6).unwrap();
+        assert_eq!(
+            (w.x, w.y, w.x + w.width, w.y + w.height),
+            (0, 374, 106, 480)
+        );
+        // Points far apart make a window not worth making; no points, none at all.
+        let apart = [Point2::new(50.0, 50.0), Point2::new(600.0, 430.0)];
+        assert_eq!(window(&apart, (640, 480), 0.15, 0.6), None);
+        assert_eq!(window(&[], (640, 480), 0.15, 0.6), None);
+    }
+
+    fn block<T>(f: impl std::future::Future<Output = T>) -> T {
+        futures_lite::future::block_on(f)
+    }
+
+    #[test]
+    fn the_tracker_searches_the_whole_frame_first_then_a_window_in_one_pass() {
+        use crate::detect::image::tests::gradient;
+        use crate::detect::{Annotation, Detector};
+        use crate::model::weights::{self, WeightsMeta};
+        use burn::tensor::Device;
+        let dev = Device::flex();
+        let config = crate::model::TackConfig::new()
+            .with_trunk(crate::model::Trunk::Objectron)
+            .with_width(64)
+            .with_height(48)
+            .with_base_channels(8)
+            .with_mlp_hidden(16);
+        let model = config.init(&dev).unwrap();
+        let bytes = weights::to_bytes(&model, &config, &WeightsMeta::default()).unwrap();
+        let det = Detector::from_weights(&bytes, dev, "flex").unwrap();
+        let frame = gradient(320, 240);
+        let embed = |x, y| {
+            block(det.embed(&[Annotation {
+                image: &frame,
+                x,
+                y,
+            }]))
+            .unwrap()
+        };
+        let embeddings = vec![embed(100.0, 80.0), embed(200.0, 150.0)];
+        // Without a window, the points are those of detecting each embedding alone.
+        let together = block(det.detect_points(&embeddings, &frame, None)).unwrap();
+        for (e, d) in embeddings.iter().zip(&together) {
+            let alone = block(det.detect(e, &frame)).unwrap();
+            assert!(
+                (alone.point - d.point).norm() < 1e-3,
+                "{:?} {:?}",
+                alone.point,
+                d.point
+            );
+        }
+        let mut tracker = Tracker::new(embeddings.clone(), TrackConfig::default());
+        let first: Vec<TrackPoint> = block(tracker.frame(&det, &frame, 0.0))
+            .unwrap()
+            .into_iter()
+            .map(|(p, _)| p)
+            .collect();
+        assert_eq!(first.len(), 2);
+        assert!(first.iter().all(|p| p.whole_frame && p.found));
+        // Unsmoothed on the first frame.
+        assert!(first.iter().all(|p| (p.x, p.y) == (p.raw_x, p.raw_y)));
+        let region = tracker.next_window((320, 240));
+        let second = block(tracker.frame(&det, &frame, 1.0 / 30.0)).unwrap();
+        assert_eq!(second.iter().all(|(p, _)| !p.whole_frame), region.is_some());
+        for (p, d) in &second {
+            // The heatmap covers the whole frame, at the whole frame's model scale.
+            assert_eq!((d.heatmap.width(), d.heatmap.height()), (64, 48));
+            assert!((0.0..320.0).contains(&p.raw_x) && (0.0..240.0).contains(&p.raw_y));
+            if let Some(r) = region {
+                assert!(
+                    r.contains(Point2::new(p.raw_x, p.raw_y)),
+                    "{p:?} outside {r:?}"
+                );
+            }
+        }
+    }
+}
