@@ -27,6 +27,24 @@ const state = {
 };
 window.tackState = state;
 
+// Webcam mode: the keypoints followed through the live video, one frame in the worker at a time.
+const live = {
+  stream: null,
+  keypoints: [], // clicked on the video: {colour, embedding}
+  tracked: [], // colours of the keypoints being tracked: the photos' first, then the video's
+  tracking: false,
+  busy: false, // a frame is in the worker; new frames are dropped until it answers
+  paused: null, // the frozen frame (ImageData) while paused
+  t0: 0,
+  points: [], // the last frame's TrackPoints
+  rows: [], // the recorded track: {t, keypoint, x, y, score, found, visibility, rawX, rawY, wholeFrame}
+  frames: 0, // frames tracked
+  dropped: 0, // camera frames that arrived while the worker was busy
+  answered: [], // when each tracked frame's answer came (ms), for the fps
+  latencies: [], // frame-to-point latency of each tracked frame (ms)
+};
+state.live = live;
+
 const $ = (id) => document.getElementById(id);
 const view3d = new View3d($('view3d'));
 
@@ -398,6 +416,7 @@ async function refresh(k) {
     }
     await triangulateKeypoint(k);
     render();
+    if (live.stream) await restartTracking();
   });
 }
 
@@ -579,6 +598,171 @@ function renderCameraTools() {
   });
 }
 
+// ---- webcam ---------------------------------------------------------------------------------
+
+async function toggleWebcam() {
+  if (live.stream) return stopWebcam();
+  await guarded('webcam', async () => {
+    if (!navigator.mediaDevices?.getUserMedia) throw new Error('this browser gives no camera access (getUserMedia)');
+    live.stream = await navigator.mediaDevices.getUserMedia({ video: { width: 640, height: 480 }, audio: false });
+    const video = $('video');
+    video.srcObject = live.stream;
+    await video.play();
+    Object.assign(live, { t0: performance.now(), rows: [], frames: 0, dropped: 0, answered: [], latencies: [], points: [] });
+    $('live').hidden = false;
+    $('webcam').textContent = 'Stop webcam';
+    $('webcam-pause').hidden = $('export-track-json').hidden = $('export-track-csv').hidden = false;
+    await restartTracking();
+    nextVideoFrame(video);
+  });
+}
+
+function stopWebcam() {
+  for (const track of live.stream?.getTracks() ?? []) track.stop();
+  live.stream = null;
+  live.tracking = false;
+  live.paused = null;
+  $('video').srcObject = null;
+  $('live').hidden = true;
+  $('webcam').textContent = 'Start webcam';
+  $('webcam-pause').hidden = true;
+  $('webcam-pause').textContent = 'Pause';
+}
+
+/** Tracks every keypoint with an embedding: the photos' and the video's. */
+async function restartTracking() {
+  const photos = state.keypoints.filter((k) => k.embedding);
+  const all = [...photos, ...live.keypoints];
+  live.tracked = all.map((k) => k.colour);
+  live.points = [];
+  live.tracking = false;
+  if (!all.length || !state.ready) return renderLive();
+  await call('startTracking', { embeddings: all.map((k) => k.embedding) });
+  live.tracking = true;
+  renderLive();
+}
+
+/** Calls `f` on each new video frame (requestVideoFrameCallback where there is one). */
+function nextVideoFrame(video) {
+  if (!live.stream) return;
+  const go = (now, meta) => { onVideoFrame(video, meta); nextVideoFrame(video); };
+  if (video.requestVideoFrameCallback) video.requestVideoFrameCallback(go);
+  else requestAnimationFrame(go);
+}
+
+function grab(video) {
+  const { videoWidth: w, videoHeight: h } = video;
+  const ctx = new OffscreenCanvas(w, h).getContext('2d', { willReadFrequently: true });
+  ctx.drawImage(video, 0, 0);
+  return ctx.getImageData(0, 0, w, h);
+}
+
+function onVideoFrame(video, meta) {
+  if (!video.videoWidth) return;
+  if (!live.paused && live.tracking) {
+    if (live.busy) live.dropped++;
+    else trackFrame(grab(video), meta);
+  }
+  renderLive();
+}
+
+async function trackFrame(frame, meta) {
+  live.busy = true;
+  const sent = performance.now();
+  // The frame's own time where the browser gives it (the capture's media time), else when it
+  // was taken here.
+  const t = meta?.mediaTime !== undefined ? meta.mediaTime * 1e3 : sent - live.t0;
+  try {
+    const { points } = await call('trackFrame', { frame, t }, [frame.data.buffer]);
+    const now = performance.now();
+    live.latencies.push(now - sent);
+    live.answered.push(now);
+    live.frames++;
+    live.points = points;
+    points.forEach((p, keypoint) => live.rows.push({
+      t: p.t, keypoint, x: p.x, y: p.y, score: p.score, found: p.found, visibility: p.visibility ?? null,
+      rawX: p.rawX, rawY: p.rawY, wholeFrame: p.wholeFrame,
+    }));
+  } catch (e) {
+    live.tracking = false;
+    showError(`tracking: ${e.message}`);
+  } finally {
+    live.busy = false;
+  }
+}
+
+function togglePause() {
+  const video = $('video');
+  live.paused = live.paused ? null : grab(video);
+  $('webcam-pause').textContent = live.paused ? 'Resume' : 'Pause';
+  renderLive();
+}
+
+/** A click on the video: a new keypoint, annotated on this frame (the frozen one if paused). */
+async function annotateLive(e) {
+  const video = $('video');
+  if (!video.videoWidth || !state.ready) return;
+  const canvas = $('live-view');
+  const rect = canvas.getBoundingClientRect();
+  const frame = live.paused ?? grab(video);
+  const x = ((e.clientX - rect.left) / rect.width) * frame.width - 0.5;
+  const y = ((e.clientY - rect.top) / rect.height) * frame.height - 0.5;
+  await guarded('annotation', async () => {
+    const copy = new ImageData(new Uint8ClampedArray(frame.data), frame.width, frame.height);
+    const imageId = nextImageId++;
+    await call('addImage', { imageId, image: copy }, [copy.data.buffer]);
+    const { embedding } = await call('embed', { annotations: [{ imageId, x, y }] });
+    await call('keepImages', { ids: [...state.images.map((img) => img.id)] });
+    const colour = COLOURS[(state.keypoints.length + live.keypoints.length) % COLOURS.length];
+    live.keypoints.push({ colour, embedding });
+    await restartTracking();
+  });
+}
+
+function median(values) {
+  if (!values.length) return null;
+  const s = [...values].sort((a, b) => a - b);
+  return s[Math.floor(s.length / 2)];
+}
+
+function renderLive() {
+  const video = $('video');
+  const canvas = $('live-view');
+  if (!live.stream || !video.videoWidth) return;
+  canvas.width = video.videoWidth;
+  canvas.height = video.videoHeight;
+  const ctx = canvas.getContext('2d');
+  if (live.paused) ctx.putImageData(live.paused, 0, 0);
+  else ctx.drawImage(video, 0, 0);
+  const lost = [];
+  live.points.forEach((p, i) => {
+    const colour = live.tracked[i] ?? COLOURS[0];
+    if (!p.found) return lost.push(i + 1);
+    ctx.drawImage(overlayCanvas(p, colour), 0, 0, canvas.width, canvas.height);
+    cross(ctx, p.x + 0.5, p.y + 0.5, 8, colour);
+  });
+  const now = performance.now();
+  const fps = live.answered.filter((t) => now - t < 1000).length;
+  const latency = median(live.latencies.slice(-30));
+  $('live-stats').textContent = !live.tracking
+    ? (live.tracked.length ? 'starting…' : 'click a point on the video, or annotate photos first')
+    : `${fps} fps · latency ${latency === null ? '–' : latency.toFixed(0)} ms · ${live.frames} frames tracked, ${live.dropped} dropped` +
+      (lost.length ? ` · not found: keypoint ${lost.join(', ')}` : '');
+}
+
+function exportTrack(format) {
+  const name = `tack-track.${format}`;
+  if (format === 'json') {
+    download(name, JSON.stringify({ keypoints: live.tracked, rows: live.rows }, null, 2), 'application/json');
+  } else {
+    const lines = ['time_s,keypoint,x,y,score,found,visibility'];
+    for (const r of live.rows) {
+      lines.push([r.t, r.keypoint + 1, r.x.toFixed(2), r.y.toFixed(2), r.score.toFixed(4), r.found, r.visibility ?? ''].join(','));
+    }
+    download(name, `${lines.join('\n')}\n`, 'text/csv');
+  }
+}
+
 // ---- export ---------------------------------------------------------------------------------
 
 function exportJson() {
@@ -619,6 +803,11 @@ drop.addEventListener('drop', (e) => {
   addImages([...e.dataTransfer.files]);
 });
 $('new-keypoint').onclick = newKeypoint;
+$('webcam').onclick = toggleWebcam;
+$('webcam-pause').onclick = togglePause;
+$('live-view').addEventListener('click', annotateLive);
+$('export-track-json').onclick = () => exportTrack('json');
+$('export-track-csv').onclick = () => exportTrack('csv');
 $('reset').onclick = resetAll;
 $('export').onclick = exportJson;
 $('estimate').onclick = estimateCameras;

@@ -24,6 +24,9 @@ use super::condition::{Conditioning, concat_embedding};
 use super::decoder::{BlockConfig, DecoderBlock, DecoderOutput, head_output};
 use super::objectron::{FEATURE_CHANNELS, ObjectronTrunk, TrunkFeatures};
 use super::visibility::VisibilityHead;
+
+/// Channels of the trunk's stride-16 features, which the visibility head also pools.
+const TRUNK_CHANNELS: usize = FEATURE_CHANNELS[2];
 use crate::heatmap::weighted_mean;
 
 /// Configuration of a [`Pretrained`] network.
@@ -93,7 +96,7 @@ impl PretrainedConfig {
             out: Conv2dConfig::new([c, 2], [1, 1]).init(device),
             visibility: self
                 .visibility
-                .then(|| VisibilityHead::new(c, self.embedding_size, device)),
+                .then(|| VisibilityHead::new(c, TRUNK_CHANNELS, self.embedding_size, device)),
             concat,
         }
     }
@@ -126,6 +129,7 @@ impl Pretrained {
             visibility: self.visibility.or_else(|| {
                 Some(VisibilityHead::new(
                     config.channels,
+                    TRUNK_CHANNELS,
                     config.embedding_size,
                     device,
                 ))
@@ -205,10 +209,14 @@ impl Pretrained {
         let x = self.levels[1].forward(s8.clone() + upsample_to(x, &s8), Some(&embedding));
         let x = self.levels[2].forward(s4.clone() + upsample_to(x, &s4), Some(&embedding));
         let out = self.out.forward(x.clone());
-        let visibility = self
-            .visibility
-            .as_ref()
-            .map(|head| head.forward(x, out.clone().narrow(1, 0, 1), embedding));
+        let visibility = self.visibility.as_ref().map(|head| {
+            head.forward(
+                x,
+                out.clone().narrow(1, 0, 1),
+                features.stride16.clone(),
+                embedding,
+            )
+        });
         DecoderOutput {
             visibility,
             ..head_output(out, size)

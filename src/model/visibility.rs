@@ -4,12 +4,14 @@
 //! The heatmap's own sharpness cannot say so. TACK finds hidden points too (the paper detects
 //! occluded ones on purpose), so a sharp heatmap on the far side of the shoe is a right answer,
 //! and the score of [`crate::detect::Detection::score`] ranks visible above hidden views no
-//! better than chance (ROC AUC 0.49–0.59, `scripts/eval-suite`). What the decoder sees at the
-//! detected place does know: the near side of the shoe covering the point looks like another
-//! part than the one embedded. The head pools the conditioned features under the predicted
-//! heatmap and over the whole image, appends the embedding, and maps them through an MLP to one
-//! logit, trained by binary cross-entropy on the renderer's visibility
-//! ([`crate::data::task::View::visible`]).
+//! better than chance (ROC AUC 0.49–0.59, `scripts/eval-suite`). Whether a part is in sight
+//! depends on which part it is (the embedding) and from where the shoe is seen, and the
+//! pretrained trunk knows the latter: it was trained to regress the shoe's 3D box. The head
+//! pools the trunk's stride-16 features and the decoder's finest, conditioned features, each
+//! under the predicted heatmap and over the whole image, appends the embedding, and maps them
+//! through an MLP to one logit, trained by binary cross-entropy on the renderer's visibility
+//! ([`crate::data::task::View::visible`]). (On the decoder's features alone it learnt nothing
+//! in 400 steps: its loss stayed at the labels' entropy.)
 //!
 //! Its inputs are detached: the visibility loss trains the head only, so adding it to a trained
 //! detector leaves the detector's heatmaps exactly as they were.
@@ -23,7 +25,7 @@ use super::blocks::he_normal;
 use crate::heatmap::weighted_mean;
 
 /// Hidden width of the head's MLP.
-const HIDDEN: usize = 32;
+const HIDDEN: usize = 64;
 
 /// The visibility head of a [`super::pretrained::Pretrained`] decoder.
 #[derive(Module, Debug)]
@@ -33,10 +35,16 @@ pub struct VisibilityHead {
 }
 
 impl VisibilityHead {
-    /// A head for `channels`-channel features and a `embedding_size`-long embedding.
-    pub fn new(channels: usize, embedding_size: usize, device: &Device) -> Self {
+    /// A head for `channels`-channel decoder features, `trunk_channels`-channel trunk
+    /// features and a `embedding_size`-long embedding.
+    pub fn new(
+        channels: usize,
+        trunk_channels: usize,
+        embedding_size: usize,
+        device: &Device,
+    ) -> Self {
         Self {
-            hidden: LinearConfig::new(2 * channels + embedding_size, HIDDEN)
+            hidden: LinearConfig::new(2 * (channels + trunk_channels) + embedding_size, HIDDEN)
                 .with_initializer(he_normal())
                 .init(device),
             out: LinearConfig::new(HIDDEN, 1).init(device),
@@ -48,21 +56,31 @@ impl VisibilityHead {
     /// # Shapes
     /// - `features`: `[n, C, h, w]`, the decoder's finest level
     /// - `heatmap_logits`: `[n, 1, h, w]`, the heatmap at that level
+    /// - `trunk`: `[n, T, h', w']`, the trunk's features (stride 16)
     /// - `embedding`: `[n, K]`
     /// - output: `[n, 1]`
     pub fn forward(
         &self,
         features: Tensor<4>,
         heatmap_logits: Tensor<4>,
+        trunk: Tensor<4>,
         embedding: Tensor<2>,
     ) -> Tensor<2> {
-        let [n, c, h, w] = features.dims();
-        let features = features.detach();
+        let [n, _, h, w] = features.dims();
         let belief = softmax(heatmap_logits.detach().reshape([n, h * w]), 1).reshape([n, 1, h, w]);
-        let at_point = weighted_mean(features.clone(), belief);
-        let overall = features.mean_dims(&[2, 3]).reshape([n, c]);
-        let input = Tensor::cat(vec![at_point, overall, embedding.detach()], 1);
-        self.out.forward(relu(self.hidden.forward(input)))
+        let pooled = |f: Tensor<4>| {
+            let [n, c, _, _] = f.dims();
+            let f = f.detach();
+            [
+                weighted_mean(f.clone(), belief.clone()),
+                f.mean_dims(&[2, 3]).reshape([n, c]),
+            ]
+        };
+        let mut input: Vec<Tensor<2>> = pooled(features).into_iter().collect();
+        input.extend(pooled(trunk));
+        input.push(embedding.detach());
+        self.out
+            .forward(relu(self.hidden.forward(Tensor::cat(input, 1))))
     }
 }
 
@@ -74,7 +92,7 @@ mod tests {
     #[test]
     fn one_logit_per_image_and_no_gradient_into_its_inputs() {
         let dev = Device::flex().autodiff();
-        let head = VisibilityHead::new(3, 2, &dev);
+        let head = VisibilityHead::new(3, 5, 2, &dev);
         let features = Tensor::<4>::from_data(
             TensorData::new(
                 (0..2 * 3 * 4 * 5).map(|v| v as f32 / 40.0).collect(),
@@ -85,10 +103,17 @@ mod tests {
         .require_grad();
         let logits = Tensor::<4>::zeros([2, 1, 4, 5], &dev).require_grad();
         let embedding = Tensor::<2>::ones([2, 2], &dev).require_grad();
-        let out = head.forward(features.clone(), logits.clone(), embedding.clone());
+        let trunk = Tensor::<4>::ones([2, 5, 2, 3], &dev).require_grad();
+        let out = head.forward(
+            features.clone(),
+            logits.clone(),
+            trunk.clone(),
+            embedding.clone(),
+        );
         assert_eq!(out.dims(), [2, 1]);
         let grads = out.sum().backward();
         assert!(features.grad(&grads).is_none());
+        assert!(trunk.grad(&grads).is_none());
         assert!(logits.grad(&grads).is_none());
         assert!(embedding.grad(&grads).is_none());
     }

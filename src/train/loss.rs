@@ -249,10 +249,19 @@ pub fn losses(model: &Tack, batch: &Batch, weights: &LossWeights) -> Losses {
         }
         None => Tensor::zeros([1], &batch.images.device()),
     };
-    let total = adapt.clone().mul_scalar(weights.adapt)
-        + autoenc.clone().mul_scalar(weights.autoenc)
-        + segmentation.clone().mul_scalar(weights.segmentation)
-        + visibility.clone().mul_scalar(weights.visibility);
+    // Only the terms that are on: a term times zero would still send its gradient back
+    // through the whole network, and a visibility-only run would cost a full step.
+    let total = [
+        (&adapt, weights.adapt),
+        (&autoenc, weights.autoenc),
+        (&segmentation, weights.segmentation),
+        (&visibility, weights.visibility),
+    ]
+    .into_iter()
+    .filter(|(_, w)| *w > 0.0)
+    .map(|(term, w)| term.clone().mul_scalar(w))
+    .reduce(|a, b| a + b)
+    .unwrap_or_else(|| Tensor::zeros([1], &batch.images.device()));
     Losses {
         adapt,
         autoenc,

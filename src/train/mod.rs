@@ -200,12 +200,21 @@ impl TrainConfig {
         if [w.adapt, w.autoenc, w.segmentation, w.visibility]
             .iter()
             .any(|x| !x.is_finite() || *x < 0.0)
-            || w.adapt + w.autoenc == 0.0
+            || (w.adapt + w.autoenc == 0.0 && !(self.model.visibility && w.visibility > 0.0))
         {
-            return bad("loss weights must be non-negative with adapt or autoenc on".into());
+            return bad(
+                "loss weights must be non-negative with adapt or autoenc on (or, for a model \
+                 with a visibility head, visibility alone)"
+                    .into(),
+            );
         }
         if self.task_pool == Some(0) {
             return bad("task_pool must be positive".into());
+        }
+        if w.adapt + w.autoenc == 0.0 && self.trained_trunk_blocks > 0 {
+            return bad(
+                "a visibility-only run trains no trunk blocks: drop trained_trunk_blocks".into(),
+            );
         }
         if w.adapt > 0.0 && self.data.validation_views == 0 {
             return bad("the adapt loss needs data.validation_views > 0".into());

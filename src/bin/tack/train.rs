@@ -35,6 +35,9 @@ enum Losses {
     Adapt,
     /// L_auto-enc only.
     Autoenc,
+    /// Only the visibility head's cross-entropy (with --visibility): the head learns, the
+    /// detector stays exactly as it is, and a step costs about a forward pass.
+    Visibility,
 }
 
 /// Options of `tack train`. Unset options keep the value of `--config` (or its default).
@@ -230,6 +233,12 @@ impl TrainArgs {
                 Losses::Both => d,
                 Losses::Adapt => LossWeights { autoenc: 0.0, ..d },
                 Losses::Autoenc => LossWeights { adapt: 0.0, ..d },
+                Losses::Visibility => LossWeights {
+                    adapt: 0.0,
+                    autoenc: 0.0,
+                    segmentation: 0.0,
+                    ..d
+                },
             };
         }
         if self.data_given() || self.config.is_none() {
