@@ -21,14 +21,14 @@ export interface Detection {
   height: number;
   imageWidth: number;
   imageHeight: number;
-  /** Probability that the point is in sight here (weights with a visibility head). */
-  visibility?: number;
+  /** Probability that the point is in sight here (weights with a visibility head; else null). */
+  visibility?: number | null;
   /**
    * `false` is "not found": the visibility is below the threshold chosen for the weights, so
    * show no point (`x, y` and `score` are the detector's guess all the same). Absent when the
-   * weights cannot tell.
+   * weights cannot tell (null).
    */
-  found?: boolean;
+  found?: boolean | null;
 }
 
 /** One tracked keypoint in one video frame. */
@@ -42,7 +42,7 @@ export interface TrackPoint {
   rawX: number;
   rawY: number;
   score: number;
-  visibility?: number;
+  visibility: number | null;
   /** `false`: not in sight (draw no point); the next frame is then searched whole. */
   found: boolean;
   /** Whether the whole frame was searched (else a window around the last points). */

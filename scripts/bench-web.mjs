@@ -14,6 +14,11 @@
 // 4000×3000 JPEGs, uploaded, and "Estimate cameras" clicked; prints the time from the click to
 // the drawn frusta, how many photos were placed, and the peak memory as above.
 //   scripts/build-wasm && node scripts/bench-web.mjs --estimate /tmp/set/set4
+// With --track DIR (a clip from `tack clip --out DIR`, played by Chromium's fake camera): 1 and
+// then 3 keypoints clicked on its first frame, followed live for 15 s (CPU backend); prints the
+// tracked frames per second, the frame-to-point latency and the frames dropped (KEYPOINTS=3 for
+// only some of the counts).
+//   scripts/build-wasm cpu && tack clip --out /tmp/clip --size 640x480 --fps 30 && node scripts/bench-web.mjs --track /tmp/clip
 import { spawn } from 'node:child_process';
 import { mkdtempSync, readdirSync, readFileSync, rmSync, statSync } from 'node:fs';
 import { tmpdir } from 'node:os';
@@ -24,7 +29,8 @@ import { chromium } from 'playwright-core';
 const root = new URL('..', import.meta.url).pathname;
 const photos = process.argv[2] === '--photos' ? Number(process.argv[3] ?? 1) : 0;
 const estimate = process.argv[2] === '--estimate' ? process.argv[3] : null;
-const repeats = photos || estimate ? 0 : Number(process.argv[2] ?? 10);
+const track = process.argv[2] === '--track' ? process.argv[3] : null;
+const repeats = photos || estimate || track ? 0 : Number(process.argv[2] ?? 10);
 const FLAGS = ['--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run',
   '--disable-background-networking', '--disable-component-update', '--disable-sync'];
 const median = (xs) => [...xs].sort((a, b) => a - b)[Math.floor(xs.length / 2)];
@@ -32,7 +38,7 @@ const median = (xs) => [...xs].sort((a, b) => a - b)[Math.floor(xs.length / 2)];
 const size = (p) => statSync(join(root, p)).size;
 const gz = (p) => gzipSync(readFileSync(join(root, p))).length;
 const mb = (n) => (n / 1e6).toFixed(2);
-for (const build of photos || estimate ? [] : ['pkg', 'pkg-webgpu']) {
+for (const build of photos || estimate || track ? [] : ['pkg', 'pkg-webgpu']) {
   const wasm = `${build}/tack_bg.wasm`;
   console.log(`${build}: wasm ${mb(size(wasm))} MB (${mb(gz(wasm))} MB gzipped), glue ${mb(size(`${build}/tack.js`) + size('js/index.js'))} MB, weights ${mb(size('weights/tack.tack'))} MB; wasm + weights ${mb(size(wasm) + size('weights/tack.tack'))} MB`);
 }
@@ -96,9 +102,9 @@ async function bigPhotos(n, sources = null) {
 }
 
 /** A fresh Chromium on the page with the CPU backend, the model loaded: {context, page, profile}. */
-async function cpuPage() {
+async function cpuPage(flags = []) {
   const profile = mkdtempSync(join(tmpdir(), 'tack-bench-'));
-  const context = await chromium.launchPersistentContext(profile, { executablePath: '/usr/bin/chromium', headless: true, args: FLAGS });
+  const context = await chromium.launchPersistentContext(profile, { executablePath: '/usr/bin/chromium', headless: true, args: [...FLAGS, ...flags] });
   const page = await context.newPage();
   page.setDefaultTimeout(600_000);
   await page.goto(`http://127.0.0.1:${port}/www/?backend=cpu`);
@@ -155,11 +161,45 @@ async function benchEstimate(dir) {
   rmSync(profile, { recursive: true, force: true });
 }
 
+/** Live tracking of `keypoints` points of the clip in `dir` for 15 s. */
+async function benchTrack(dir, keypoints) {
+  const truth = JSON.parse(readFileSync(join(dir, 'truth.json'), 'utf8'));
+  const { context, page, profile } = await cpuPage(['--use-fake-device-for-media-stream', '--use-fake-ui-for-media-stream',
+    `--use-file-for-fake-video-capture=${join(dir, 'clip.y4m')}`]);
+  page.on('pageerror', (e) => console.log(`page error: ${e.stack}`));
+  page.on('crash', () => console.log('the page crashed'));
+  await page.setInputFiles('#files', join(dir, 'frame0.png'));
+  await page.waitForFunction(() => window.tackState.images.length === 1);
+  const canvas = page.locator('[data-testid="image-card"] canvas').first();
+  const box = await canvas.boundingBox();
+  const [x, y] = truth.track[0].pixel;
+  for (let k = 0; k < keypoints; k++) {
+    if (k > 0) await page.click('#new-keypoint');
+    // The toe, and points a tenth of the frame beside it.
+    const [px, py] = [x + (k % 2 ? 1 : -1) * Math.ceil(k / 2) * 0.1 * truth.width, y];
+    await canvas.click({ position: { x: ((px + 0.5) / truth.width) * box.width, y: ((py + 0.5) / truth.height) * box.height } });
+    await page.waitForFunction((n) => window.tackState.keypoints.length === n && window.tackState.keypoints[n - 1].detections.length === 1 && window.tackState.busy === 0, k + 1);
+  }
+  await page.click('[data-testid="webcam"]');
+  await page.waitForFunction(() => window.tackState.live.frames >= 3);
+  const start = await page.evaluate(() => ({ at: performance.now(), frames: window.tackState.live.frames, dropped: window.tackState.live.dropped, seen: window.tackState.live.latencies.length }));
+  await page.waitForTimeout(15_000);
+  const end = await page.evaluate(() => ({ at: performance.now(), frames: window.tackState.live.frames, dropped: window.tackState.live.dropped, latencies: window.tackState.live.latencies, windowed: window.tackState.live.rows.filter((r) => !r.wholeFrame).length, rows: window.tackState.live.rows.length }));
+  const seconds = (end.at - start.at) / 1000;
+  const latency = median(end.latencies.slice(start.seen));
+  console.log(`track ${keypoints} keypoint(s), ${truth.width}×${truth.height} at ${truth.fps} fps: ${((end.frames - start.frames) / seconds).toFixed(1)} frames tracked per second, `
+    + `median frame-to-point latency ${latency.toFixed(0)} ms, ${end.dropped - start.dropped} camera frames dropped in ${seconds.toFixed(1)} s; `
+    + `${end.windowed} of ${end.rows} points found in a window`);
+  await context.close();
+  rmSync(profile, { recursive: true, force: true });
+}
+
 try {
+  if (track) for (const k of (process.env.KEYPOINTS ?? '1,3').split(',').map(Number)) await benchTrack(track, k);
   if (photos) await benchPhotos(photos);
   if (estimate) await benchEstimate(estimate);
   const wanted = (process.env.BACKENDS ?? 'cpu,webgpu,auto').split(',');
-  for (const [name, query, extra] of photos || estimate ? [] : [
+  for (const [name, query, extra] of photos || estimate || track ? [] : [
     ['cpu', '?backend=cpu', []],
     ['webgpu (software adapter)', '?backend=webgpu', ['--enable-unsafe-webgpu']],
     ['auto (WebGPU flag on)', '?backend=auto', ['--enable-unsafe-webgpu']],

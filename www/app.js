@@ -505,7 +505,7 @@ function drawCard(card, index) {
     } else if (d) {
       ctx.drawImage(overlayCanvas(d, k.colour), 0, 0, canvas.width, canvas.height);
       cross(ctx, px(d.x), px(d.y), 7, DETECTION);
-      const seen = d.visibility === undefined ? '' : ` visibility ${d.visibility.toFixed(2)}`;
+      const seen = d.visibility == null ? '' : ` visibility ${d.visibility.toFixed(2)}`;
       lines.push(`<span style="color:${k.colour}">●</span> (${d.x.toFixed(1)}, ${d.y.toFixed(1)}) score ${d.score.toFixed(2)}${seen}`);
     }
     const r = k.triangulation?.reprojected?.[img.camera];

@@ -450,6 +450,15 @@ impl Tack {
         self
     }
 
+    /// The model with every parameter frozen but its visibility head's (a run that trains the
+    /// head alone); a model without a pretrained-trunk decoder is returned as it is.
+    pub fn with_only_the_visibility_head_trained(mut self) -> Self {
+        self.pretrained = self
+            .pretrained
+            .map(Pretrained::with_only_the_visibility_head_trained);
+        self
+    }
+
     /// The visibility head, if the model has one (a training run steps it at its own rate).
     pub fn visibility_head(&self) -> Option<&visibility::VisibilityHead> {
         self.pretrained

@@ -138,6 +138,17 @@ impl Pretrained {
         }
     }
 
+    /// The network with everything frozen but its visibility head.
+    pub fn with_only_the_visibility_head_trained(self) -> Self {
+        let frozen = self.no_grad();
+        Self {
+            visibility: frozen.visibility.map(|head| head.set_require_grad(true)),
+            trained_blocks: 0,
+            trunk: frozen.trunk.with_trainable_tail(0),
+            ..frozen
+        }
+    }
+
     /// The visibility head, if the network has one.
     pub fn visibility_head(&self) -> Option<&VisibilityHead> {
         self.visibility.as_ref()

@@ -37,6 +37,16 @@ fn unit_weight() -> f32 {
     1.0
 }
 
+impl LossWeights {
+    /// Whether only the visibility head learns (`tack train --losses visibility`).
+    pub fn visibility_only(&self) -> bool {
+        self.adapt == 0.0
+            && self.autoenc == 0.0
+            && self.segmentation == 0.0
+            && self.visibility > 0.0
+    }
+}
+
 impl Default for LossWeights {
     fn default() -> Self {
         Self {
@@ -774,5 +784,11 @@ mod gradient_tests {
         let first = first.unwrap();
         assert!(last < 0.3 * first, "visibility loss {first:.3} → {last:.3}");
         assert_eq!(heatmap(&model), before);
+        // Frozen but for the head, every loss term's gradient reaches only the head's four
+        // tensors (two weights, two biases): no part of the graph is left unfreed.
+        let frozen = model.with_only_the_visibility_head_trained();
+        let all = losses(&frozen, &batch, &LossWeights::default());
+        let grads = GradientsParams::from_grads(all.total.backward(), &frozen);
+        assert_eq!(grads.len(), 4);
     }
 }

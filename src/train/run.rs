@@ -198,6 +198,11 @@ pub fn train(
         }
     };
     let mut model = model.with_trained_trunk_blocks(config.trained_trunk_blocks);
+    if config.loss.visibility_only() {
+        // Nothing else may track gradients: a branch of the graph that the backward pass never
+        // reaches is never freed (24 GB after 84 steps, when the rest still required them).
+        model = model.with_only_the_visibility_head_trained();
+    }
     metrics::truncate_from(&metrics_path, state.step).map_err(|e| output(&metrics_path, &e))?;
     let end = until.step.map_or(config.steps, |s| s.min(config.steps));
     let over_budget = |elapsed_s: f64| until.training_s.is_some_and(|budget| elapsed_s >= budget);
