@@ -31,3 +31,8 @@ async fn bad_input_is_an_error_and_the_module_lives_on() {
 fn cameras_from_photos_scale_and_export() {
     web_common::cameras_from_photos_scale_and_export();
 }
+
+#[wasm_bindgen_test]
+async fn tracks_keypoints_through_frames_and_refuses_bad_calls() {
+    web_common::tracks_keypoints_through_frames_and_refuses_bad_calls().await;
+}

@@ -449,3 +449,60 @@ pub fn cameras_from_photos_scale_and_export() {
     estimator.clear();
     assert_eq!(estimator.count(), 0);
 }
+
+pub async fn tracks_keypoints_through_frames_and_refuses_bad_calls() {
+    let model = model().await;
+    let task = sample();
+    let err = model
+        .track_frame(image_data(&task, 0), 0.0)
+        .await
+        .unwrap_err();
+    assert!(message(err).contains("no tracking started"));
+    let bad = Array::of1(&Float32Array::new_with_length(3));
+    assert!(message(model.start_tracking(bad).unwrap_err()).contains("has 3 values"));
+    assert!(message(model.start_tracking(Array::new()).unwrap_err()).contains("at least one"));
+    let not_typed = Array::of1(&JsValue::from_f64(1.0));
+    assert!(message(model.start_tracking(not_typed).unwrap_err()).contains("Float32Array"));
+    let embed = |view: usize| {
+        let v = &task.views[view];
+        model.embed(Array::of1(&annotation(image_data(&task, view), v.point.x, v.point.y)).into())
+    };
+    let a = embed(0).await.map_err(JsValue::from).unwrap();
+    let b = embed(1).await.map_err(JsValue::from).unwrap();
+    model
+        .start_tracking(Array::of2(&a, &b))
+        .map_err(JsValue::from)
+        .unwrap();
+    for (i, t) in [(0, 0.0), (1, 100.0)] {
+        let points: Array = model
+            .track_frame(image_data(&task, i), t)
+            .await
+            .map_err(JsValue::from)
+            .unwrap()
+            .dyn_into()
+            .unwrap();
+        assert_eq!(points.length(), 2);
+        for p in points.iter() {
+            assert_eq!(field(&p, "t").as_f64(), Some(t / 1e3));
+            let (x, y) = (
+                field(&p, "x").as_f64().unwrap(),
+                field(&p, "y").as_f64().unwrap(),
+            );
+            assert!(
+                (-0.5..=159.5).contains(&x) && (-0.5..=119.5).contains(&y),
+                "{x} {y}"
+            );
+            // Weights without a visibility head find every point.
+            assert_eq!(field(&p, "found").as_bool(), Some(true));
+            let heatmap: Float32Array = field(&p, "heatmap").dyn_into().unwrap();
+            let (w, h) = (
+                field(&p, "width").as_f64().unwrap(),
+                field(&p, "height").as_f64().unwrap(),
+            );
+            assert_eq!(f64::from(heatmap.length()), w * h);
+        }
+        if i == 0 {
+            assert_eq!(field(&points.get(0), "wholeFrame").as_bool(), Some(true));
+        }
+    }
+}
