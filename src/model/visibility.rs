@@ -72,8 +72,8 @@ impl VisibilityHead {
             let [n, c, _, _] = f.dims();
             let f = f.detach();
             [
-                weighted_mean(f.clone(), belief.clone()),
-                f.mean_dims(&[2, 3]).reshape([n, c]),
+                standardised(weighted_mean(f.clone(), belief.clone())),
+                standardised(f.mean_dims(&[2, 3]).reshape([n, c])),
             ]
         };
         let mut input: Vec<Tensor<2>> = pooled(features).into_iter().collect();
@@ -84,10 +84,38 @@ impl VisibilityHead {
     }
 }
 
+/// Each row scaled to zero mean and unit variance: the trunk's and the decoder's features differ
+/// in scale by orders of magnitude, and the MLP's steps are the same size for both.
+fn standardised(x: Tensor<2>) -> Tensor<2> {
+    let centred = x.clone() - x.mean_dim(1);
+    let std = centred
+        .clone()
+        .powi_scalar(2)
+        .mean_dim(1)
+        .sqrt()
+        .add_scalar(1e-5);
+    centred / std
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use burn::tensor::TensorData;
+
+    #[test]
+    fn standardised_rows_have_zero_mean_and_unit_variance() {
+        // [1, 2, 3]: mean 2, variance 2/3, so (x − 2)/√(2/3) = [−1.2247, 0, 1.2247].
+        let dev = Device::flex();
+        let x = Tensor::<2>::from_data(
+            TensorData::new(vec![1.0f32, 2.0, 3.0, 5.0, 5.0, 5.0], [2, 3]),
+            &dev,
+        );
+        let y = standardised(x).into_data().try_to_vec::<f32>().unwrap();
+        let r = (1.5f32).sqrt();
+        for (a, b) in y.iter().zip([-r, 0.0, r, 0.0, 0.0, 0.0]) {
+            assert!((a - b).abs() < 1e-4, "{y:?}");
+        }
+    }
 
     #[test]
     fn one_logit_per_image_and_no_gradient_into_its_inputs() {
