@@ -655,26 +655,24 @@ pub fn reconstruct(
         ) else {
             continue;
         };
-        // The share of matches that agree, with the fundamental matrix or the pose (which
-        // also counts the matches off a plane that a degenerate fundamental matrix drops).
-        let agreeing = checked
-            .inliers
-            .iter()
-            .zip(&pose.inliers)
-            .filter(|(f, e)| **f || **e)
-            .count();
+        // The share of matches that agree with the fundamental matrix. (Counting those that
+        // agree with the pose too let pairs of photos 60° and more apart through on wrong
+        // matches of the floor's repeated pattern: a fifth of them fit some fundamental matrix
+        // and another few per cent the pose, and their tracks merged unrelated points.)
+        let agreeing = checked.inlier_count();
         if (agreeing as f64) < config.min_inlier_ratio * pixels.len() as f64 {
             if agreeing > best_inliers.0 {
                 best_inliers = (agreeing, m.a, m.b);
             }
             continue;
         }
+        // Tracks join only the matches that agree with both, which a wrong match seldom does.
         verified.push(Matches {
             pairs: m
                 .pairs
                 .iter()
                 .zip(checked.inliers.iter().zip(&pose.inliers))
-                .filter(|(_, (f, e))| **f || **e)
+                .filter(|(_, (f, e))| **f && **e)
                 .map(|(pair, _)| *pair)
                 .collect(),
             ..m.clone()
