@@ -65,6 +65,18 @@ pub fn field(o: &JsValue, key: &str) -> JsValue {
     Reflect::get(o, &key.into()).unwrap()
 }
 
+/// Asserts that `value`'s `x` and `y` lie in a 160×120 image (pixel-centre convention).
+fn assert_in_frame(value: &JsValue) {
+    let (x, y) = (
+        field(value, "x").as_f64().unwrap(),
+        field(value, "y").as_f64().unwrap(),
+    );
+    assert!(
+        (-0.5..=159.5).contains(&x) && (-0.5..=119.5).contains(&y),
+        "{x} {y}"
+    );
+}
+
 pub fn annotation(image: JsValue, x: f64, y: f64) -> JsValue {
     let o = js_sys::Object::new();
     set(&o, "image", image);
@@ -98,14 +110,7 @@ pub async fn embed_and_detect_on_a_sample() {
         .await
         .map_err(JsValue::from)
         .unwrap();
-    let (x, y) = (
-        field(&d, "x").as_f64().unwrap(),
-        field(&d, "y").as_f64().unwrap(),
-    );
-    assert!(
-        (-0.5..=159.5).contains(&x) && (-0.5..=119.5).contains(&y),
-        "{x} {y}"
-    );
+    assert_in_frame(&d);
     let (w, h) = (
         field(&d, "width").as_f64().unwrap(),
         field(&d, "height").as_f64().unwrap(),
@@ -484,14 +489,7 @@ pub async fn tracks_keypoints_through_frames_and_refuses_bad_calls() {
         assert_eq!(points.length(), 2);
         for p in points.iter() {
             assert_eq!(field(&p, "t").as_f64(), Some(t / 1e3));
-            let (x, y) = (
-                field(&p, "x").as_f64().unwrap(),
-                field(&p, "y").as_f64().unwrap(),
-            );
-            assert!(
-                (-0.5..=159.5).contains(&x) && (-0.5..=119.5).contains(&y),
-                "{x} {y}"
-            );
+            assert_in_frame(&p);
             // Weights without a visibility head find every point.
             assert_eq!(field(&p, "found").as_bool(), Some(true));
             let heatmap: Float32Array = field(&p, "heatmap").dyn_into().unwrap();
