@@ -14,10 +14,12 @@ use crate::detect::{Letterbox, PlanarRgb};
 /// How keypoints are found and matched.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FeatureConfig {
-    /// The longest side a photo is reduced to before XFeat sees it, pixels. XFeat was trained
-    /// on 640–1200-pixel images; a phone's 4000 pixels would only cost time and find
-    /// sensor noise.
-    pub max_side: usize,
+    /// The longest side a photo is brought to before XFeat sees it, pixels: reduced or
+    /// enlarged. XFeat was trained on 640–1200-pixel images; a phone's 4000 pixels would only
+    /// cost time and find sensor noise, and a small photo enlarged to 1 024 matches better
+    /// (on the 20 rendered 640×480 sets of `tack eval-cameras`, 109 of 153 photos placed
+    /// instead of 94: more of the matches between photos 30° apart are right).
+    pub side: usize,
     /// Most keypoints per photo (best first).
     pub top_k: usize,
     /// Least keypoint probability (the package's 0.05).
@@ -29,7 +31,7 @@ pub struct FeatureConfig {
 impl Default for FeatureConfig {
     fn default() -> Self {
         Self {
-            max_side: 1024,
+            side: 1024,
             top_k: 2048,
             threshold: 0.05,
             matching: MatchConfig::default(),
@@ -59,7 +61,7 @@ pub fn photo_features(
     config: &FeatureConfig,
 ) -> PhotoFeatures {
     let (w, h) = (image.width(), image.height());
-    let scale = (config.max_side as f64 / w.max(h) as f64).min(1.0);
+    let scale = config.side as f64 / w.max(h) as f64;
     let working = (
         (w as f64 * scale).round() as usize,
         (h as f64 * scale).round() as usize,
@@ -68,9 +70,9 @@ pub fn photo_features(
         xfeat.detect(image, config.top_k, config.threshold)
     } else {
         let fit = Letterbox::fit((w, h), working);
-        let small = PlanarRgb::from_planar(working.0, working.1, fit.rgb(image.planar()))
+        let resized = PlanarRgb::from_planar(working.0, working.1, fit.rgb(image.planar()))
             .unwrap_or_else(|_| unreachable!("a resized valid image"));
-        let mut found = xfeat.detect(&small, config.top_k, config.threshold);
+        let mut found = xfeat.detect(&resized, config.top_k, config.threshold);
         for k in &mut found {
             let p = fit.to_source(Point2::new(f64::from(k.x), f64::from(k.y)));
             (k.x, k.y) = (p.x as f32, p.y as f32);

@@ -262,8 +262,8 @@ struct Builder<'a> {
     cameras: Vec<Option<BundleCamera>>,
     /// Per track, its point once triangulated.
     points: Vec<Option<Point3<f64>>>,
-    /// The relative pose of every verified photo pair `(a, b)`: `b`'s camera from `a`'s, up to
-    /// the translation's length.
+    /// The relative pose of every verified photo pair `(a, b)` seen with parallax enough:
+    /// `b`'s camera from `a`'s, up to the translation's length.
     pair_poses: Vec<((usize, usize), Isometry3<f64>)>,
 }
 
@@ -621,11 +621,12 @@ pub fn reconstruct(
             seed: config.seed,
             ..RansacConfig::pixels(config.threshold_px, focal)
         };
-        if let Some((h, on_plane)) = homography::ransac(&normalised_pairs, &plane) {
+        let mut plane_mask = None;
+        if let Some((h, mask)) = homography::ransac(&normalised_pairs, &plane) {
             let poses = homography::decompose(&h);
             // Nearly every match on one homography that allows no translation: the photos
             // were taken from one place (or are one photo twice), and depth is unobservable.
-            let on_plane = on_plane.iter().filter(|&&i| i).count();
+            let on_plane = mask.iter().filter(|&&i| i).count();
             if poses.is_empty()
                 && on_plane >= config.min_inliers
                 && 10 * on_plane >= 9 * pixels.len()
@@ -645,6 +646,7 @@ pub fn reconstruct(
                 continue;
             }
             candidates.extend(poses);
+            plane_mask = Some(mask);
         }
         // The focal lengths are guesses yet, so the epipolar check in normalised units is
         // looser than the pixel one.
@@ -652,6 +654,7 @@ pub fn reconstruct(
             &candidates,
             &normalised_pairs,
             POSE_TOLERANCE * config.threshold_px / focal,
+            plane_mask.as_deref(),
         ) else {
             continue;
         };
@@ -677,7 +680,12 @@ pub fn reconstruct(
                 .collect(),
             ..m.clone()
         });
-        pair_poses.push(((m.a, m.b), pose.b_from_a));
+        // Without parallax the translation's direction is not observed, and a photo placed
+        // through it would be placed wrong (rendered set 19: photos 47° apart at 1.6° of
+        // parallax, a pose 7° off that the known points it sees could not refute).
+        if pose.median_parallax_deg >= config.min_parallax_deg {
+            pair_poses.push(((m.a, m.b), pose.b_from_a));
+        }
         let start = Start {
             a: m.a,
             b: m.b,

@@ -340,12 +340,17 @@ pub fn relative_pose(
 /// Of candidate poses `(R, t̂)` of view b from view a, the one that the most of `pairs`
 /// (normalised coordinates) agree with: within `threshold` (Sampson distance) of its essential
 /// matrix `[t̂]× R` and in front of both cameras. The candidates may come from several models
-/// (an essential matrix's four, a plane's eight): the correspondences off a plane, which a
-/// plane's wrong candidates cannot explain, decide between them.
+/// (an essential matrix's four, a plane's eight): the correspondences off the plane, which a
+/// plane's wrong candidates cannot explain, decide between them. So where `on_plane` marks the
+/// pairs a plane explains, the pairs off it are counted first and all of them only break ties:
+/// a plane's two decompositions in front of the cameras both explain its own pairs, and
+/// counted on all, noise picked the wrong one (rendered photos 26° apart, mostly floor: 209
+/// pairs for a pose 7° off against 186 for the right one).
 pub fn best_pose(
     candidates: &[(Rotation3<f64>, Vector3<f64>)],
     pairs: &[Correspondence],
     threshold: f64,
+    on_plane: Option<&[bool]>,
 ) -> Option<TwoView> {
     let (e, r, t, inliers) = candidates
         .iter()
@@ -357,7 +362,16 @@ pub fn best_pose(
                 .collect();
             (e, *r, *t, inliers)
         })
-        .max_by_key(|(.., inliers)| inliers.iter().filter(|&&i| i).count())?;
+        .max_by_key(|(.., inliers)| {
+            let off_plane = on_plane.map_or(0, |plane| {
+                inliers
+                    .iter()
+                    .zip(plane)
+                    .filter(|&(&i, &p)| i && !p)
+                    .count()
+            });
+            (off_plane, inliers.iter().filter(|&&i| i).count())
+        })?;
     with_inliers(e, r, t, pairs, inliers)
 }
 
@@ -463,6 +477,37 @@ mod tests {
         let e: Matrix3<f64> = e / e.norm() * expected.norm();
         let err = (e - expected).norm().min((e + expected).norm());
         assert!(err < 1e-9, "{e}");
+    }
+
+    #[test]
+    fn the_pairs_off_a_plane_decide_between_candidates() {
+        // Two candidates: the truth, and one 7° off that more of the plane's pairs happen to
+        // fit (as noise lets a plane's wrong decomposition do). Counted on all pairs the wrong
+        // one wins; counted first on the pairs off the plane, which only the truth explains,
+        // the truth does, and without a plane the count on all stands.
+        let truth = pose(Vector3::y(), 26.0, Vector3::new(-0.5, 0.0, 0.1));
+        let wrong = pose(
+            Vector3::new(0.1, 1.0, 0.0),
+            19.0,
+            Vector3::new(-0.5, 0.1, 0.0),
+        );
+        let mut pairs = scene(&wrong, 60, 1);
+        pairs.extend(scene(&truth, 45, 2));
+        let on_plane: Vec<bool> = (0..pairs.len()).map(|i| i < 90).collect();
+        let candidates: Vec<(Rotation3<f64>, Vector3<f64>)> = [truth, wrong]
+            .iter()
+            .map(|p| {
+                (
+                    p.rotation.to_rotation_matrix(),
+                    p.translation.vector.normalize(),
+                )
+            })
+            .collect();
+        let by_all = best_pose(&candidates, &pairs, 1e-3, None).unwrap();
+        assert!(rotation_error_deg(&by_all.b_from_a, &wrong) < 1e-6);
+        let by_off_plane = best_pose(&candidates, &pairs, 1e-3, Some(&on_plane)).unwrap();
+        assert!(rotation_error_deg(&by_off_plane.b_from_a, &truth) < 1e-6);
+        assert!(direction_error_deg(&by_off_plane.b_from_a, &truth) < 1e-6);
     }
 
     #[test]

@@ -46,9 +46,9 @@ pub struct EstimateArgs {
     /// Fewest agreeing matches that relate two photos or register one.
     #[arg(long, default_value_t = ReconstructConfig::default().min_inliers)]
     min_inliers: usize,
-    /// Longest side a photo is reduced to for finding keypoints, pixels.
-    #[arg(long, default_value_t = FeatureConfig::default().max_side)]
-    max_side: usize,
+    /// Longest side a photo is brought to (reduced or enlarged) for finding keypoints, pixels.
+    #[arg(long, default_value_t = FeatureConfig::default().side)]
+    side: usize,
     /// Most keypoints per photo.
     #[arg(long, default_value_t = FeatureConfig::default().top_k)]
     keypoints: usize,
@@ -68,11 +68,11 @@ impl EstimateArgs {
         if !(self.threshold_px > 0.0 && self.threshold_px.is_finite()) || self.min_inliers < 8 {
             bail!("--threshold-px must be positive and --min-inliers at least 8");
         }
-        if self.max_side < 64 || self.keypoints == 0 || !(self.ratio > 0.0 && self.ratio <= 1.0) {
-            bail!("--max-side at least 64, --keypoints positive, --ratio within (0, 1]");
+        if self.side < 64 || self.keypoints == 0 || !(self.ratio > 0.0 && self.ratio <= 1.0) {
+            bail!("--side at least 64, --keypoints positive, --ratio within (0, 1]");
         }
         let features = FeatureConfig {
-            max_side: self.max_side,
+            side: self.side,
             top_k: self.keypoints,
             matching: MatchConfig {
                 max_ratio: self.ratio,
