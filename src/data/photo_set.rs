@@ -59,6 +59,20 @@ impl Default for PhotoSetConfig {
     }
 }
 
+impl PhotoSetConfig {
+    /// The camera-estimation benchmark's set `index` at `width × height`: 4 to 12 photos
+    /// (`4 + index mod 9`), so every 9 sets cover every count once. `tack eval-cameras` and the
+    /// AKAZE comparison (`scripts/compare-akaze`) both measure these.
+    pub fn benchmark(index: u64, width: u32, height: u32) -> Self {
+        Self {
+            views: 4 + (index % 9) as usize,
+            width,
+            height,
+            ..Self::default()
+        }
+    }
+}
+
 /// A rendered photo set and its truth.
 pub struct PhotoSet {
     /// The photos, in order around the shoe.

@@ -62,16 +62,8 @@ fn main() {
     let (mut rotation, mut direction, mut keypoint) = (Vec::new(), Vec::new(), Vec::new());
     let (mut placed, mut photos_in, mut refused) = (0, 0, 0);
     for set in 0..sets {
-        let truth = photo_set(
-            set,
-            &PhotoSetConfig {
-                views: 4 + (set % 9) as usize,
-                width: 640,
-                height: 480,
-                ..PhotoSetConfig::default()
-            },
-        )
-        .expect("the rendered set");
+        let truth =
+            photo_set(set, &PhotoSetConfig::benchmark(set, 640, 480)).expect("the rendered set");
         let mut photos = Vec::new();
         let mut descriptors = Vec::new();
         for (frame, camera) in truth.photos.iter().zip(&truth.cameras) {

@@ -455,12 +455,7 @@ pub fn run_eval(args: &EvalCamerasArgs) -> Result<()> {
     let mut results = Vec::new();
     for set in args.first..args.first + args.sets {
         let start = Instant::now();
-        let photo_config = PhotoSetConfig {
-            views: 4 + (set % 9) as usize,
-            width: args.size.0 as u32,
-            height: args.size.1 as u32,
-            ..PhotoSetConfig::default()
-        };
+        let photo_config = PhotoSetConfig::benchmark(set, args.size.0 as u32, args.size.1 as u32);
         let truth = photo_set(set, &photo_config)?;
         if let (true, Some(dir)) = (args.photos, &args.out) {
             save_set(&dir.join(format!("set{set}")), &truth, PhotoFormat::Png)?;
