@@ -20,7 +20,7 @@
 
 use burn::tensor::{Tensor, TensorData};
 
-use super::loss::{Batch, Losses, kl_terms};
+use super::loss::{Batch, Losses, kl_terms, location_term};
 use crate::model::DescriptorNet;
 use crate::model::centre;
 use crate::model::descriptor::{MARGIN, point_descriptor};
@@ -153,10 +153,13 @@ pub fn losses(net: &DescriptorNet, batch: &Batch) -> Losses {
         .mean_dim(1)
         .expand([batch.tasks, views, k])
         .reshape([rows, k]);
-    let (adapt, autoenc) = kl_terms(batch, net.decode_descriptors(query, measured).heatmap);
+    let heatmap = net.decode_descriptors(query, measured).heatmap;
+    let location = location_term(batch, heatmap.clone());
+    let (adapt, autoenc) = kl_terms(batch, heatmap);
     Losses {
         adapt,
         autoenc,
+        location,
         segmentation: Tensor::zeros([1], &batch.images.device()),
         visibility: Tensor::zeros([1], &batch.images.device()),
         total,

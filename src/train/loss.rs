@@ -5,7 +5,13 @@
 //! - `L_adapt = KL(t_{L+1} ‖ Dec(c, I_{L+1}))` on the validation view(s) (Eq. 1);
 //! - `L_auto-enc = Σᵢ KL(tᵢ ‖ Dec(c, Iᵢ))` on the conditioning views themselves (Eq. 2);
 //! - `L_seg`: per-pixel binary cross-entropy of the decoder's segmentation logits against the
-//!   shoe mask, on every decoded view.
+//!   shoe mask, on every decoded view;
+//! - `L_loc` (not the paper's, off by default): the distance of each view's soft-argmax from
+//!   the keypoint, in σ, summed over the views. The KL terms are mode-covering: mass left on
+//!   another part of the shoe costs them little (20 % of it elsewhere costs −ln 0.8 ≈ 0.22),
+//!   yet it drags the soft-argmax — the detection and the paper's metric — a fifth of the way
+//!   there. `L_loc` charges that mass by how far it pulls the point (integral regression, Sun
+//!   et al. 2018).
 //!
 //! Each term is averaged over the tasks of a batch.
 
@@ -14,7 +20,7 @@ use burn::tensor::{Device, Int, Tensor, TensorData};
 
 use crate::data::task::Task;
 use crate::detect::Letterbox;
-use crate::heatmap::{gaussian_target, kl_divergence};
+use crate::heatmap::{gaussian_target, kl_divergence, soft_argmax};
 use crate::model::Tack;
 
 /// Which terms the loss includes, with their weights.
@@ -31,6 +37,9 @@ pub struct LossWeights {
     /// head has no such term). Its inputs are detached, so it trains the head alone.
     #[serde(default = "unit_weight")]
     pub visibility: f32,
+    /// Weight of `L_loc` (not the paper's: 0, and 0 in configs written before it existed).
+    #[serde(default)]
+    pub location: f32,
 }
 
 fn unit_weight() -> f32 {
@@ -44,6 +53,7 @@ impl LossWeights {
             && self.autoenc == 0.0
             && self.segmentation == 0.0
             && self.visibility > 0.0
+            && self.location == 0.0
     }
 }
 
@@ -54,6 +64,7 @@ impl Default for LossWeights {
             autoenc: 1.0,
             segmentation: 0.1,
             visibility: 1.0,
+            location: 0.0,
         }
     }
 }
@@ -75,6 +86,11 @@ pub struct Batch {
     pub distinct: Option<(Tensor<4>, Tensor<1, Int>)>,
     /// `[tasks · views, 1, H, W]` Gaussian targets.
     pub targets: Tensor<4>,
+    /// `[tasks · views, 2]`: the keypoint `(x, y)` in each view, model input pixels (it may
+    /// lie outside the image: an off-surface point).
+    pub points: Tensor<2>,
+    /// The targets' σ, model input pixels: `L_loc`'s unit.
+    pub sigma: f32,
     /// `[tasks · views, 1, H, W]` shoe masks.
     pub masks: Tensor<4>,
     /// `[tasks, views]`: 1 where the keypoint is unoccluded in the view, else 0.
@@ -124,6 +140,7 @@ impl Batch {
             Vec::with_capacity(n * w * h),
         );
         let mut visible = Vec::with_capacity(n);
+        let mut keypoints = Vec::with_capacity(n * 2);
         // A view of task t is the previous task's same view when both come from one render.
         let mut rows: Vec<i64> = Vec::with_capacity(n);
         let mut distinct = 0i64;
@@ -151,10 +168,11 @@ impl Batch {
                 images.extend(letterbox.rgb(&v.image));
                 masks.extend(letterbox.gray(&v.mask));
                 visible.push(f32::from(u8::from(v.visible)));
+                let p = letterbox.to_model(v.point);
+                keypoints.extend([p.x as f32, p.y as f32]);
                 if source == input {
                     targets.extend_from_slice(&v.heatmap);
                 } else {
-                    let p = letterbox.to_model(v.point);
                     targets.extend(gaussian_target(w, h, p.x as f32, p.y as f32, model_sigma));
                 }
                 assert_eq!(v.correspondences.len(), points, "tasks differ in points");
@@ -203,6 +221,8 @@ impl Batch {
             images,
             distinct,
             targets: Tensor::from_data(TensorData::new(targets, [n, 1, h, w]), device),
+            points: Tensor::from_data(TensorData::new(keypoints, [n, 2]), device),
+            sigma: model_sigma,
             masks: Tensor::from_data(TensorData::new(masks, [n, 1, h, w]), device),
             visible: Tensor::from_data(TensorData::new(visible, [tasks.len(), views]), device),
             correspondences,
@@ -221,7 +241,10 @@ pub struct Losses {
     pub segmentation: Tensor<1>,
     /// Mean cross-entropy of the visibility head over all decoded views (0 without one).
     pub visibility: Tensor<1>,
-    /// `adapt·w_a + autoenc·w_e + segmentation·w_s`; for the descriptor baseline the
+    /// Mean over tasks of the views' summed soft-argmax distance from the keypoint, in σ
+    /// (`L_loc`); measured whatever its weight.
+    pub location: Tensor<1>,
+    /// `adapt·w_a + autoenc·w_e + segmentation·w_s + location·w_l`; for the descriptor baseline the
     /// pixelwise contrastive loss, with `adapt` and `autoenc` measured beside it, not minimised.
     pub total: Tensor<1>,
 }
@@ -246,6 +269,7 @@ pub fn losses(model: &Tack, batch: &Batch, weights: &LossWeights) -> Losses {
         batch.tasks,
         batch.conditioning,
     );
+    let location = location_term(batch, out.heatmap.clone());
     let (adapt, autoenc) = kl_terms(batch, out.heatmap);
     let segmentation = binary_cross_entropy_with_logits(out.segmentation, batch.masks.clone())
         .mean()
@@ -266,6 +290,7 @@ pub fn losses(model: &Tack, batch: &Batch, weights: &LossWeights) -> Losses {
         (&autoenc, weights.autoenc),
         (&segmentation, weights.segmentation),
         (&visibility, weights.visibility),
+        (&location, weights.location),
     ]
     .into_iter()
     .filter(|(_, w)| *w > 0.0)
@@ -277,8 +302,23 @@ pub fn losses(model: &Tack, batch: &Batch, weights: &LossWeights) -> Losses {
         autoenc,
         segmentation,
         visibility,
+        location,
         total,
     }
+}
+
+/// `L_loc`: each view's soft-argmax distance from its keypoint in units of the targets' σ,
+/// summed over a task's views and averaged over the tasks. The distance is
+/// `√(|Δ|² + (σ/100)²)/σ`, smooth where the detection is exact.
+pub(super) fn location_term(batch: &Batch, heatmap_logits: Tensor<4>) -> Tensor<1> {
+    let views = batch.conditioning + batch.validation;
+    let offset = soft_argmax(heatmap_logits) - batch.points.clone();
+    let floor = (batch.sigma / 100.0).powi(2);
+    (offset.powi_scalar(2).sum_dim(1).add_scalar(floor).sqrt() / batch.sigma)
+        .reshape([batch.tasks, views])
+        .sum_dim(1)
+        .mean()
+        .reshape([1])
 }
 
 /// `(L_adapt, L_auto-enc)`: the validation views' and the conditioning views' KL, each summed
@@ -310,6 +350,34 @@ mod tests {
 
     fn scalar(t: Tensor<1>) -> f32 {
         t.into_data().try_to_vec::<f32>().unwrap()[0]
+    }
+
+    #[test]
+    fn location_is_the_soft_argmax_distance_in_sigma_summed_over_views() {
+        // One task of two 5×1 views, σ = 2. View 0's mass sits on x = 3 (logit 0, the rest
+        // −1e4), its keypoint at x = 1: 2 px off. View 1 is uniform, soft-argmax x = 2, on its
+        // keypoint. With the smoothing floor (σ/100)² = 4e-4:
+        // (√(4 + 4e-4) + √(4e-4)) / 2 = (2.0001 + 0.02) / 2 = 1.01005.
+        let dev = Device::flex();
+        let mut logits = vec![-1e4f32; 5];
+        logits[3] = 0.0;
+        logits.extend([0.0f32; 5]);
+        let batch = Batch {
+            tasks: 1,
+            conditioning: 1,
+            validation: 1,
+            images: Tensor::zeros([2, 3, 1, 5], &dev),
+            distinct: None,
+            targets: Tensor::zeros([2, 1, 1, 5], &dev),
+            points: Tensor::from_data(TensorData::new(vec![1.0f32, 0.0, 2.0, 0.0], [2, 2]), &dev),
+            sigma: 2.0,
+            masks: Tensor::zeros([2, 1, 1, 5], &dev),
+            visible: Tensor::ones([1, 2], &dev),
+            correspondences: None,
+        };
+        let logits = Tensor::<4>::from_data(TensorData::new(logits, [2, 1, 1, 5]), &dev);
+        let got = scalar(location_term(&batch, logits));
+        assert!((got - 1.01005).abs() < 1e-5, "{got}");
     }
 
     #[test]
@@ -644,6 +712,11 @@ mod gradient_tests {
                 validation: 1,
                 images: Tensor::from_data(TensorData::new(images, [n, 3, h, w]), &dev),
                 targets: Tensor::from_data(TensorData::new(targets, [n, 1, h, w]), &dev),
+                points: Tensor::from_data(
+                    TensorData::new(points.iter().flat_map(|&(x, y)| [x, y]).collect(), [n, 2]),
+                    &dev,
+                ),
+                sigma: 1.5,
                 masks: Tensor::zeros([n, 1, h, w], &dev),
                 visible: Tensor::ones([tasks, views], &dev),
                 correspondences: None,
@@ -740,6 +813,8 @@ mod gradient_tests {
             validation: 1,
             images: Tensor::from_data(TensorData::new(images, [n, 3, h, w]), &dev),
             targets: Tensor::ones([n, 1, h, w], &dev),
+            points: Tensor::zeros([n, 2], &dev),
+            sigma: 1.0,
             masks: Tensor::zeros([n, 1, h, w], &dev),
             visible: Tensor::from_data(TensorData::new(labels, [tasks, views]), &dev),
             correspondences: None,
@@ -758,6 +833,7 @@ mod gradient_tests {
             autoenc: 0.0,
             segmentation: 0.0,
             visibility: 1.0,
+            location: 0.0,
         };
         let embedding = Tensor::<2>::ones([1, 4], &dev);
         let heatmap = |m: &crate::model::Tack| {

@@ -23,6 +23,10 @@ pub struct StepMetrics {
     /// Visibility head's loss of the batch (0 without a head; absent in older logs).
     #[serde(default)]
     pub visibility: f32,
+    /// `L_loc` of the batch, the views' summed soft-argmax distance from the keypoint in σ
+    /// (absent in older logs).
+    #[serde(default)]
+    pub location: f32,
     /// The weighted total that was minimised.
     pub total: f32,
     /// Tasks per second over this step (data wait included).
@@ -65,6 +69,7 @@ mod tests {
             autoenc: 2.0,
             segmentation: 0.5,
             visibility: 0.0,
+            location: 1.5,
             total: 3.05,
             tasks_per_s: 4.0,
             elapsed_s: step as f64,

@@ -197,7 +197,7 @@ impl TrainConfig {
             return bad("data.conditioning_views must be positive".into());
         }
         let w = self.loss;
-        if [w.adapt, w.autoenc, w.segmentation, w.visibility]
+        if [w.adapt, w.autoenc, w.segmentation, w.visibility, w.location]
             .iter()
             .any(|x| !x.is_finite() || *x < 0.0)
             || (w.adapt + w.autoenc == 0.0 && !(self.model.visibility && w.visibility > 0.0))

@@ -34,7 +34,7 @@ pub fn plot_curves(metrics: &[StepMetrics], title: &str, path: &Path) -> Result<
     let steps: Vec<f64> = metrics.iter().map(|m| m.step as f64).collect();
     let x_max = steps.last().copied().unwrap_or(1.0).max(1.0);
     let window = (metrics.len() / 50).max(1);
-    let series: [(&str, Vec<f64>, RGBColor); 3] = [
+    let series: [(&str, Vec<f64>, RGBColor); 4] = [
         (
             "L_adapt",
             metrics.iter().map(|m| m.adapt as f64).collect(),
@@ -49,6 +49,11 @@ pub fn plot_curves(metrics: &[StepMetrics], title: &str, path: &Path) -> Result<
             "L_seg",
             metrics.iter().map(|m| m.segmentation as f64).collect(),
             RGBColor(0, 140, 0),
+        ),
+        (
+            "L_loc (σ)",
+            metrics.iter().map(|m| m.location as f64).collect(),
+            RGBColor(140, 0, 160),
         ),
     ];
     let positive = series
@@ -152,6 +157,7 @@ mod tests {
                 autoenc: 8.0 / (1.0 + s as f32),
                 segmentation: 0.6,
                 visibility: 0.0,
+                location: 3.0,
                 total: 0.0,
                 tasks_per_s: 3.0,
                 elapsed_s: s as f64,

@@ -227,11 +227,12 @@ pub fn train(
                 &device,
             );
             let l = step_losses(&model, &batch, &config.loss);
-            let [adapt, autoenc, segmentation, visibility, total] = [
+            let [adapt, autoenc, segmentation, visibility, location, total] = [
                 &l.adapt,
                 &l.autoenc,
                 &l.segmentation,
                 &l.visibility,
+                &l.location,
                 &l.total,
             ]
             .map(scalar);
@@ -258,6 +259,7 @@ pub fn train(
                 autoenc,
                 segmentation,
                 visibility,
+                location,
                 total,
                 tasks_per_s: tasks.len() as f64 / t0.elapsed().as_secs_f64(),
                 elapsed_s: state.elapsed_s,

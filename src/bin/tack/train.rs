@@ -133,6 +133,10 @@ pub struct TrainArgs {
     /// Loss terms (default adapt+autoenc, the paper's).
     #[arg(long, value_enum)]
     losses: Option<Losses>,
+    /// Weight of L_loc, each view's soft-argmax distance from the keypoint in σ (not the
+    /// paper's; default 0): it charges heatmap mass by how far it pulls the detection.
+    #[arg(long, value_name = "W")]
+    location_weight: Option<f32>,
     /// Stop after this many steps of the run are done (resume later to finish).
     #[arg(long)]
     stop_at: Option<u64>,
@@ -168,6 +172,7 @@ impl TrainArgs {
             || self.init_seed.is_some()
             || self.data_seed.is_some()
             || self.losses.is_some()
+            || self.location_weight.is_some()
             || self.init.is_some()
             || self.train_trunk_blocks.is_some()
             || self.visibility
@@ -241,6 +246,7 @@ impl TrainArgs {
                 },
             };
         }
+        c.loss.location = self.location_weight.unwrap_or(c.loss.location);
         if self.data_given() || self.config.is_none() {
             c.data = DataSource {
                 conditioning_views: c.data.conditioning_views,
@@ -312,8 +318,8 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             }
             bar.set_position(m.step + 1);
             bar.set_message(format!(
-                "adapt {:.3} autoenc {:.3} seg {:.3} vis {:.3} lr {:.1e} {:.2} tasks/s",
-                m.adapt, m.autoenc, m.segmentation, m.visibility, m.lr, m.tasks_per_s
+                "adapt {:.3} autoenc {:.3} seg {:.3} vis {:.3} loc {:.3} lr {:.1e} {:.2} tasks/s",
+                m.adapt, m.autoenc, m.segmentation, m.visibility, m.location, m.lr, m.tasks_per_s
             ));
         },
     )?;
