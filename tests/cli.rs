@@ -933,3 +933,62 @@ fn cameras_from_photos_match_the_rendered_truth_and_bad_sets_are_refused() {
     ]);
     assert!(!ok && err.contains("2"), "{err}");
 }
+
+/// `tack track` follows the toe of `tack clip`'s rendered video, clicked on its first frame,
+/// and says how far the track is from the truth; a file that is no video is refused.
+#[test]
+fn track_follows_a_clicked_point_through_a_clip() {
+    let dir = tempfile::tempdir().unwrap();
+    let os = |s: &str| std::ffi::OsString::from(s);
+    let (ok, err) = tack(&[
+        &os("clip"),
+        &os("--out"),
+        dir.path().as_os_str(),
+        &os("--frames"),
+        &os("8"),
+    ]);
+    assert!(ok, "{err}");
+    let truth: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("truth.json")).unwrap())
+            .unwrap();
+    let [x, y] = [0, 1].map(|k| truth["track"][0]["pixel"][k].as_f64().unwrap());
+    let frame0 = dir.path().join("frame0.png");
+    let out = dir.path().join("track.json");
+    let video = dir.path().join("clip.y4m");
+    let run = |video: &Path| {
+        let mut keypoint = frame0.clone().into_os_string();
+        keypoint.push(format!("@{x},{y}"));
+        outcome(
+            Command::new(env!("CARGO_BIN_EXE_tack"))
+                .arg("track")
+                .arg("--keypoint")
+                .arg(&keypoint)
+                .arg(video)
+                .arg("--truth")
+                .arg(dir.path().join("truth.json"))
+                .arg("--out")
+                .arg(&out),
+        )
+    };
+    let (ok, stdout, stderr) = run(&video);
+    assert!(ok, "{stderr}");
+    let accuracy: Value = serde_json::from_str(stdout.trim()).unwrap();
+    assert_eq!(accuracy["frames"], 8, "{stdout}");
+    // It follows the toe: a point anywhere else on the shoe would be several times further off
+    // (the 10 px bar is measured in the model card).
+    let median = accuracy["median_px"].as_f64().unwrap();
+    assert!(median <= 40.0, "{stdout}");
+    let rows: Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
+    assert_eq!(rows.as_array().unwrap().len(), 8);
+    assert_eq!(rows[7]["frame"], 7);
+    assert!(
+        (rows[7]["t"].as_f64().unwrap() - 0.7).abs() < 1e-9,
+        "{}",
+        rows[7]
+    );
+
+    let (ok, _, stderr) = run(&frame0);
+    assert!(!ok);
+    assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
+    assert!(stderr.contains("not a YUV4MPEG2"), "{stderr}");
+}

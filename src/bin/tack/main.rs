@@ -19,6 +19,7 @@ mod render;
 mod samples;
 mod search;
 mod study;
+mod track;
 mod train;
 mod triangulate;
 
@@ -66,6 +67,9 @@ enum Command {
     /// Write a rendered video of a shoe turning and moving (.y4m, as Chromium's fake camera
     /// plays it), its first frame (PNG) and the keypoint's true track: the webcam tests' clip.
     Clip(clip::ClipArgs),
+    /// Follow clicked keypoints through a video (.y4m), as the page's webcam mode does, and
+    /// write the track (CSV or JSON); with a clip's truth.json, say how far it is from the truth.
+    Track(Box<track::TrackArgs>),
     /// Draw the learning-efficiency study's figure from its runs' evals.jsonl logs.
     StudyPlot(study::StudyPlotArgs),
     /// Rerun one of the paper's experiments into a folder: results.json, a PNG figure and the
@@ -93,6 +97,7 @@ fn main() -> ExitCode {
         Command::Eval(args) => eval::run(&args),
         Command::Samples(args) => samples::run(&args),
         Command::Clip(args) => clip::run(&args),
+        Command::Track(args) => track::run(&args),
         Command::StudyPlot(args) => study::run(&args),
         Command::Experiment { command } => experiment::run(&command),
         Command::Data { command } => data::run(&command),
