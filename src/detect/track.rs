@@ -90,7 +90,10 @@ impl OneEuro {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct TrackConfig {
     /// Margin around the last points on each side, as a fraction of the frame's longer side.
-    /// 0.15: at 10 fps a point may move 1.5 frame-widths per second and stay inside.
+    /// 0.25: the network needs context around a point to find it. On five `tack clip` clips
+    /// the toe's median distance from the truth averaged 19.7 px with 0.15, 16.3 with 0.2,
+    /// 14.0 with 0.25, 14.3 with 0.3 and 14.7 searching every frame whole, at 0.9, 1.5, 1.8,
+    /// 2.3 and 4.6 s for the 60 frames (`tack track --margin F`, `weights/README.md`).
     pub margin: f64,
     /// Windows covering more than this fraction of the frame are not worth making: the whole
     /// frame is searched instead.
@@ -102,7 +105,7 @@ pub struct TrackConfig {
 impl Default for TrackConfig {
     fn default() -> Self {
         Self {
-            margin: 0.15,
+            margin: 0.25,
             max_area_fraction: 0.6,
             smoothing: OneEuroConfig::default(),
         }

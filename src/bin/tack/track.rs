@@ -41,6 +41,13 @@ pub struct TrackArgs {
     /// true track (median over the frames where it is found, and how many frames lost it).
     #[arg(long)]
     truth: Option<PathBuf>,
+    /// Search every frame whole, never in a window around the last points (slower).
+    #[arg(long)]
+    whole_frames: bool,
+    /// The window's margin around the last points on each side, as a fraction of the frame's
+    /// longer side (default: the page's, `TrackConfig::default`).
+    #[arg(long, value_name = "FRACTION")]
+    margin: Option<f64>,
     /// Compute backend.
     #[arg(long, value_enum, default_value = "flex")]
     backend: BackendArg,
@@ -106,7 +113,22 @@ pub fn run(args: &TrackArgs) -> Result<()> {
             .with_context(|| format!("--keypoint {}@{},{}", k.image.display(), k.x, k.y))?;
         embeddings.push(embedding);
     }
-    let mut tracker = Tracker::new(embeddings, TrackConfig::default());
+    let config = TrackConfig {
+        max_area_fraction: if args.whole_frames {
+            0.0
+        } else {
+            TrackConfig::default().max_area_fraction
+        },
+        margin: args.margin.unwrap_or(TrackConfig::default().margin),
+        ..TrackConfig::default()
+    };
+    if !(config.margin.is_finite() && config.margin > 0.0) {
+        bail!(
+            "--margin must be a positive fraction of the frame, not {}",
+            config.margin
+        );
+    }
+    let mut tracker = Tracker::new(embeddings, config);
     let bar = indicatif::ProgressBar::new_spinner().with_style(
         indicatif::ProgressStyle::with_template("{spinner} {pos} frames, {per_sec} {msg}")
             .expect("valid template"),
