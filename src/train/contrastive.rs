@@ -20,7 +20,7 @@
 
 use burn::tensor::{Tensor, TensorData};
 
-use super::loss::{Batch, Losses, kl_terms, location_term};
+use super::loss::{Batch, Losses, kl_terms, location_terms};
 use crate::model::DescriptorNet;
 use crate::model::centre;
 use crate::model::descriptor::{MARGIN, point_descriptor};
@@ -154,7 +154,7 @@ pub fn losses(net: &DescriptorNet, batch: &Batch) -> Losses {
         .expand([batch.tasks, views, k])
         .reshape([rows, k]);
     let heatmap = net.decode_descriptors(query, measured).heatmap;
-    let location = location_term(batch, heatmap.clone());
+    let [location, _] = location_terms(batch, heatmap.clone());
     let (adapt, autoenc) = kl_terms(batch, heatmap);
     Losses {
         adapt,

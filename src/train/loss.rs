@@ -40,6 +40,32 @@ pub struct LossWeights {
     /// Weight of `L_loc` (not the paper's: 0, and 0 in configs written before it existed).
     #[serde(default)]
     pub location: f32,
+    /// What `L_loc` charges for a view's offset.
+    #[serde(default)]
+    pub location_norm: LocationNorm,
+}
+
+/// How `L_loc` charges a view whose soft-argmax is `d` σ from its keypoint.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
+)]
+#[serde(rename_all = "lowercase")]
+pub enum LocationNorm {
+    /// `d`: the loss a median minimises. Where the network is torn between two parts it
+    /// learns to commit to the likelier one.
+    #[default]
+    Distance,
+    /// `d²`: the loss the RMS error (the paper's metric) is; it learns to hedge between two
+    /// parts, as the RMS rewards, and outliers dominate its gradient.
+    Squared,
 }
 
 fn unit_weight() -> f32 {
@@ -65,6 +91,7 @@ impl Default for LossWeights {
             segmentation: 0.1,
             visibility: 1.0,
             location: 0.0,
+            location_norm: LocationNorm::Distance,
         }
     }
 }
@@ -241,8 +268,8 @@ pub struct Losses {
     pub segmentation: Tensor<1>,
     /// Mean cross-entropy of the visibility head over all decoded views (0 without one).
     pub visibility: Tensor<1>,
-    /// Mean over tasks of the views' summed soft-argmax distance from the keypoint, in σ
-    /// (`L_loc`); measured whatever its weight.
+    /// Mean over tasks of the views' summed soft-argmax distance from the keypoint, in σ;
+    /// measured whatever `L_loc`'s weight and norm.
     pub location: Tensor<1>,
     /// `adapt·w_a + autoenc·w_e + segmentation·w_s + location·w_l`; for the descriptor baseline the
     /// pixelwise contrastive loss, with `adapt` and `autoenc` measured beside it, not minimised.
@@ -269,7 +296,11 @@ pub fn losses(model: &Tack, batch: &Batch, weights: &LossWeights) -> Losses {
         batch.tasks,
         batch.conditioning,
     );
-    let location = location_term(batch, out.heatmap.clone());
+    let [location, squared] = location_terms(batch, out.heatmap.clone());
+    let charged = match weights.location_norm {
+        LocationNorm::Distance => &location,
+        LocationNorm::Squared => &squared,
+    };
     let (adapt, autoenc) = kl_terms(batch, out.heatmap);
     let segmentation = binary_cross_entropy_with_logits(out.segmentation, batch.masks.clone())
         .mean()
@@ -290,7 +321,7 @@ pub fn losses(model: &Tack, batch: &Batch, weights: &LossWeights) -> Losses {
         (&autoenc, weights.autoenc),
         (&segmentation, weights.segmentation),
         (&visibility, weights.visibility),
-        (&location, weights.location),
+        (charged, weights.location),
     ]
     .into_iter()
     .filter(|(_, w)| *w > 0.0)
@@ -307,18 +338,24 @@ pub fn losses(model: &Tack, batch: &Batch, weights: &LossWeights) -> Losses {
     }
 }
 
-/// `L_loc`: each view's soft-argmax distance from its keypoint in units of the targets' σ,
-/// summed over a task's views and averaged over the tasks. The distance is
-/// `√(|Δ|² + (σ/100)²)/σ`, smooth where the detection is exact.
-pub(super) fn location_term(batch: &Batch, heatmap_logits: Tensor<4>) -> Tensor<1> {
+/// `L_loc` under both norms, `[distance, squared]`: each view's soft-argmax distance `d` from
+/// its keypoint in units of the targets' σ, or `d²`, summed over a task's views and averaged
+/// over the tasks. The distance is `√(|Δ|² + (σ/100)²)/σ`, smooth where the detection is exact.
+pub(super) fn location_terms(batch: &Batch, heatmap_logits: Tensor<4>) -> [Tensor<1>; 2] {
     let views = batch.conditioning + batch.validation;
-    let offset = soft_argmax(heatmap_logits) - batch.points.clone();
-    let floor = (batch.sigma / 100.0).powi(2);
-    (offset.powi_scalar(2).sum_dim(1).add_scalar(floor).sqrt() / batch.sigma)
-        .reshape([batch.tasks, views])
-        .sum_dim(1)
-        .mean()
-        .reshape([1])
+    let offset = (soft_argmax(heatmap_logits) - batch.points.clone()) / batch.sigma;
+    let squared = offset.powi_scalar(2).sum_dim(1);
+    let per_task = |per_view: Tensor<2>| {
+        per_view
+            .reshape([batch.tasks, views])
+            .sum_dim(1)
+            .mean()
+            .reshape([1])
+    };
+    [
+        per_task(squared.clone().add_scalar(1e-4).sqrt()),
+        per_task(squared),
+    ]
 }
 
 /// `(L_adapt, L_auto-enc)`: the validation views' and the conditioning views' KL, each summed
@@ -353,7 +390,7 @@ mod tests {
     }
 
     #[test]
-    fn location_is_the_soft_argmax_distance_in_sigma_summed_over_views() {
+    fn location_is_the_soft_argmax_offset_in_sigma_summed_over_views() {
         // One task of two 5×1 views, σ = 2. View 0's mass sits on x = 3 (logit 0, the rest
         // −1e4), its keypoint at x = 1: 2 px off. View 1 is uniform, soft-argmax x = 2, on its
         // keypoint. With the smoothing floor (σ/100)² = 4e-4:
@@ -376,8 +413,10 @@ mod tests {
             correspondences: None,
         };
         let logits = Tensor::<4>::from_data(TensorData::new(logits, [2, 1, 1, 5]), &dev);
-        let got = scalar(location_term(&batch, logits));
-        assert!((got - 1.01005).abs() < 1e-5, "{got}");
+        let [distance, squared] = location_terms(&batch, logits).map(scalar);
+        assert!((distance - 1.01005).abs() < 1e-5, "{distance}");
+        // (2/2)² + 0² = 1.
+        assert!((squared - 1.0).abs() < 1e-6, "{squared}");
     }
 
     #[test]
@@ -833,7 +872,7 @@ mod gradient_tests {
             autoenc: 0.0,
             segmentation: 0.0,
             visibility: 1.0,
-            location: 0.0,
+            ..LossWeights::default()
         };
         let embedding = Tensor::<2>::ones([1, 4], &dev);
         let heatmap = |m: &crate::model::Tack| {

@@ -25,7 +25,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::data::source::DataSource;
 use crate::model::{Tack, TackConfig, Trunk, objectron};
-pub use loss::LossWeights;
+pub use loss::{LocationNorm, LossWeights};
 
 /// Everything that defines a training run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

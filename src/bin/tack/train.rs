@@ -8,7 +8,7 @@ use clap::Args;
 
 use tack::model::{Conditioning, Norm, TackConfig, Trunk};
 use tack::train::run::{Start, Until, read_config, train};
-use tack::train::{LossWeights, TrainConfig};
+use tack::train::{LocationNorm, LossWeights, TrainConfig};
 
 use tack::data::source::DataSource;
 
@@ -137,6 +137,9 @@ pub struct TrainArgs {
     /// paper's; default 0): it charges heatmap mass by how far it pulls the detection.
     #[arg(long, value_name = "W")]
     location_weight: Option<f32>,
+    /// What L_loc charges for an offset of d σ: d (default) or d², the RMS error's own loss.
+    #[arg(long, value_enum)]
+    location_norm: Option<LocationNorm>,
     /// Stop after this many steps of the run are done (resume later to finish).
     #[arg(long)]
     stop_at: Option<u64>,
@@ -173,6 +176,7 @@ impl TrainArgs {
             || self.data_seed.is_some()
             || self.losses.is_some()
             || self.location_weight.is_some()
+            || self.location_norm.is_some()
             || self.init.is_some()
             || self.train_trunk_blocks.is_some()
             || self.visibility
@@ -247,6 +251,7 @@ impl TrainArgs {
             };
         }
         c.loss.location = self.location_weight.unwrap_or(c.loss.location);
+        c.loss.location_norm = self.location_norm.unwrap_or(c.loss.location_norm);
         if self.data_given() || self.config.is_none() {
             c.data = DataSource {
                 conditioning_views: c.data.conditioning_views,
