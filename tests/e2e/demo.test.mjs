@@ -466,7 +466,7 @@ describe('webcam tracking (cpu)', () => {
   // The shipped weights are off by 9 px on the clicked frame itself (the toe's tip, on the
   // silhouette's edge, is found inside the outline): the bar runs and prints its number as a
   // todo until weights that meet it land.
-  test('the tracked toe is within a median of 10 px of the truth', { todo: 'the shipped weights track the toe 21–22 px off (weights/README.md)' }, () => {
+  test('the tracked toe is within a median of 10 px of the truth', { todo: 'the shipped weights track the toe about 19 px off (weights/README.md)' }, () => {
     assert.ok(medianError !== null && medianError <= 10, `median error ${medianError?.toFixed(2)} px`);
   });
 });
