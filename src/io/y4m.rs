@@ -8,6 +8,16 @@
 
 /// Chroma's zero, 128 of 255.
 const MID: f32 = 128.0 / 255.0;
+/// BT.601's luma weights of R, G and B.
+const LUMA: [f32; 3] = [0.299, 0.587, 0.114];
+/// The scale of `B − Y` into U.
+const U_SCALE: f32 = 0.564;
+/// The scale of `R − Y` into V.
+const V_SCALE: f32 = 0.713;
+
+fn luma([r, g, b]: [f32; 3]) -> f32 {
+    LUMA[0] * r + LUMA[1] * g + LUMA[2] * b
+}
 
 /// The stream header of `width × height` frames at `fps` frames per second.
 pub fn header(width: usize, height: usize, fps: u32) -> String {
@@ -26,7 +36,6 @@ pub fn frame(rgb: &[[f32; 3]], width: usize, height: usize) -> Vec<u8> {
     );
     assert_eq!(rgb.len(), width * height, "frame size");
     let byte = |v: f32| (v * 255.0).round().clamp(0.0, 255.0) as u8;
-    let luma = |[r, g, b]: [f32; 3]| 0.299 * r + 0.587 * g + 0.114 * b;
     let mut out = Vec::with_capacity(6 + width * height * 3 / 2);
     out.extend_from_slice(b"FRAME\n");
     out.extend(rgb.iter().map(|&p| byte(luma(p))));
@@ -43,8 +52,8 @@ pub fn frame(rgb: &[[f32; 3]], width: usize, height: usize) -> Vec<u8> {
                 }
             }
             let l = luma(mean);
-            u.push(byte(MID + 0.564 * (mean[2] - l)));
-            v.push(byte(MID + 0.713 * (mean[0] - l)));
+            u.push(byte(MID + U_SCALE * (mean[2] - l)));
+            v.push(byte(MID + V_SCALE * (mean[0] - l)));
         }
     }
     out.extend(u);
@@ -80,19 +89,29 @@ pub struct Y4mHeader {
     pub height: usize,
     /// Frames per second.
     pub fps: f64,
-    /// Chroma planes of `width/2 × height/2` (4:2:0, any siting) rather than full size (4:4:4);
-    /// `None` for luma only (`Cmono`).
-    pub half_chroma: Option<bool>,
+    /// What the chroma planes are.
+    pub chroma: Chroma,
+}
+
+/// A stream's chroma planes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Chroma {
+    /// `⌈width/2⌉ × ⌈height/2⌉` (4:2:0, any siting).
+    Half,
+    /// Full size (4:4:4).
+    Full,
+    /// None: luma only (`Cmono`).
+    Mono,
 }
 
 impl Y4mHeader {
     /// Bytes of one frame's planes.
     fn planes_len(&self) -> usize {
         let luma = self.width * self.height;
-        luma + match self.half_chroma {
-            Some(true) => 2 * self.width.div_ceil(2) * self.height.div_ceil(2),
-            Some(false) => 2 * luma,
-            None => 0,
+        luma + match self.chroma {
+            Chroma::Half => 2 * self.width.div_ceil(2) * self.height.div_ceil(2),
+            Chroma::Full => 2 * luma,
+            Chroma::Mono => 0,
         }
     }
 }
@@ -110,7 +129,7 @@ pub fn parse(bytes: &[u8]) -> Result<(Y4mHeader, Frames<'_>), Y4mError> {
         .ok_or_else(|| Y4mError::Header("no end of line".into()))?;
     let line =
         std::str::from_utf8(&bytes[10..end]).map_err(|_| Y4mError::Header("not ASCII".into()))?;
-    let (mut width, mut height, mut fps, mut half_chroma) = (None, None, 30.0, Some(true));
+    let (mut width, mut height, mut fps, mut chroma) = (None, None, 30.0, Chroma::Half);
     for field in line.split_ascii_whitespace() {
         let (tag, value) = field.split_at(1);
         let number = |v: &str| {
@@ -130,10 +149,10 @@ pub fn parse(bytes: &[u8]) -> Result<(Y4mHeader, Frames<'_>), Y4mError> {
                 fps = rate.ok_or_else(|| Y4mError::Header(format!("bad frame rate {field:?}")))?;
             }
             "C" => {
-                half_chroma = match value {
-                    "420jpeg" | "420" | "420mpeg2" | "420paldv" => Some(true),
-                    "444" => Some(false),
-                    "mono" => None,
+                chroma = match value {
+                    "420jpeg" | "420" | "420mpeg2" | "420paldv" => Chroma::Half,
+                    "444" => Chroma::Full,
+                    "mono" => Chroma::Mono,
                     other => {
                         return Err(Y4mError::Header(format!(
                             "colour space C{other} is not supported (8-bit 4:2:0, 4:4:4 or mono \
@@ -150,7 +169,7 @@ pub fn parse(bytes: &[u8]) -> Result<(Y4mHeader, Frames<'_>), Y4mError> {
         width: width.ok_or_else(|| missing("width (W)"))?,
         height: height.ok_or_else(|| missing("height (H)"))?,
         fps,
-        half_chroma,
+        chroma,
     };
     Ok((
         header,
@@ -211,31 +230,28 @@ fn to_rgb(planes: &[u8], header: &Y4mHeader) -> Vec<f32> {
     let (w, h) = (header.width, header.height);
     let n = w * h;
     let (luma, chroma) = planes.split_at(n);
-    let (cw, ch) = match header.half_chroma {
-        Some(true) => (w.div_ceil(2), h.div_ceil(2)),
-        _ => (w, h),
+    let (cw, ch) = match header.chroma {
+        Chroma::Half => (w.div_ceil(2), h.div_ceil(2)),
+        Chroma::Full | Chroma::Mono => (w, h),
     };
     let mut rgb = vec![0.0f32; 3 * n];
     for y in 0..h {
         for x in 0..w {
             let l = f32::from(luma[y * w + x]) / 255.0;
-            let (u, v) = match header.half_chroma {
-                None => (0.0, 0.0),
-                Some(half) => {
-                    let k = if half {
-                        (y / 2) * cw + x / 2
-                    } else {
-                        y * w + x
-                    };
-                    (
-                        f32::from(chroma[k]) / 255.0 - MID,
-                        f32::from(chroma[cw * ch + k]) / 255.0 - MID,
-                    )
-                }
+            let k = match header.chroma {
+                Chroma::Half => Some((y / 2) * cw + x / 2),
+                Chroma::Full => Some(y * w + x),
+                Chroma::Mono => None,
             };
-            let b = l + u / 0.564;
-            let r = l + v / 0.713;
-            let g = (l - 0.299 * r - 0.114 * b) / 0.587;
+            let (u, v) = k.map_or((0.0, 0.0), |k| {
+                (
+                    f32::from(chroma[k]) / 255.0 - MID,
+                    f32::from(chroma[cw * ch + k]) / 255.0 - MID,
+                )
+            });
+            let b = l + u / U_SCALE;
+            let r = l + v / V_SCALE;
+            let g = (l - LUMA[0] * r - LUMA[2] * b) / LUMA[1];
             let i = y * w + x;
             rgb[i] = r.clamp(0.0, 1.0);
             rgb[n + i] = g.clamp(0.0, 1.0);
@@ -280,8 +296,8 @@ mod tests {
         video.extend(frame(&block(1), 4, 2));
         let (h, frames) = parse(&video).unwrap();
         assert_eq!(
-            (h.width, h.height, h.fps, h.half_chroma),
-            (4, 2, 25.0, Some(true))
+            (h.width, h.height, h.fps, h.chroma),
+            (4, 2, 25.0, Chroma::Half)
         );
         let frames: Vec<Vec<f32>> = frames.map(Result::unwrap).collect();
         assert_eq!(frames.len(), 2);

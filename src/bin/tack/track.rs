@@ -98,6 +98,23 @@ pub fn run(args: &TrackArgs) -> Result<()> {
             header.height
         );
     }
+    // Every option is checked before the weights load and the network runs.
+    let defaults = TrackConfig::default();
+    let config = TrackConfig {
+        max_area_fraction: if args.whole_frames {
+            0.0
+        } else {
+            defaults.max_area_fraction
+        },
+        margin: args.margin.unwrap_or(defaults.margin),
+        ..defaults
+    };
+    if !(config.margin.is_finite() && config.margin > 0.0) {
+        bail!(
+            "--margin must be a positive fraction of the frame, not {}",
+            config.margin
+        );
+    }
     let detector = load_detector(args.weights.as_deref(), args.backend)?;
     let mut embeddings = Vec::with_capacity(args.keypoints.len());
     for k in &args.keypoints {
@@ -112,21 +129,6 @@ pub fn run(args: &TrackArgs) -> Result<()> {
         let embedding = futures_lite::future::block_on(detector.embed(&[annotation]))
             .with_context(|| format!("--keypoint {}@{},{}", k.image.display(), k.x, k.y))?;
         embeddings.push(embedding);
-    }
-    let config = TrackConfig {
-        max_area_fraction: if args.whole_frames {
-            0.0
-        } else {
-            TrackConfig::default().max_area_fraction
-        },
-        margin: args.margin.unwrap_or(TrackConfig::default().margin),
-        ..TrackConfig::default()
-    };
-    if !(config.margin.is_finite() && config.margin > 0.0) {
-        bail!(
-            "--margin must be a positive fraction of the frame, not {}",
-            config.margin
-        );
     }
     let mut tracker = Tracker::new(embeddings, config);
     let bar = indicatif::ProgressBar::new_spinner().with_style(
