@@ -1,16 +1,18 @@
-"""Converts the Objectron sneakers network's layers up to stride 16 into tack's trunk weights.
+"""Converts the Objectron sneakers network's layers up to stride 32 into tack's trunk weights.
 
 Run by scripts/import-trunk (which installs the pinned tools and unpacks the npm package), not by
 the build or the tests. It reads the ONNX graph that tflite2onnx made of
 `object_detection_3d_sneakers.tflite`, checks that every layer is the one `src/model/objectron.rs`
 builds (shapes, strides, padding, groups, ReLU6 and residual additions, in order), and writes:
 
-- `weights/objectron-trunk.safetensors`: the 33 convolutions' weights and biases in f16, named
-  as the Burn module's parameters. The TFLite file stores f16; the script checks that f16 holds
+- `weights/objectron-trunk.safetensors`: the 45 convolutions' weights and biases in f16, named
+  as the Burn module's parameters (a trunk to stride 16 reads the first 33). The TFLite file stores f16; the script checks that f16 holds
   every value exactly, so nothing is rounded.
 - `tests/fixtures/objectron/input.png` and `reference.safetensors`: a small seeded image and
-  onnxruntime's stride-4, -8 and -16 feature maps of it, which the Rust test compares with the
-  Burn trunk's.
+  onnxruntime's stride-4, -8, -16 and -32 feature maps of it, which the Rust test compares with
+  the Burn trunk's. The image is 80×96, so the stride-32 block sees an odd side (5 rows), which
+  tack pads as TensorFlow's SAME does; the reference graph gets `auto_pad = SAME_UPPER` (the
+  same rule) in place of the fixed 224×224 pads tflite2onnx wrote.
 
     python3 import_trunk.py SNEAKERS.onnx REPO_ROOT
 """
@@ -25,7 +27,7 @@ from onnx import helper, numpy_helper
 from PIL import Image
 from safetensors.numpy import save_file
 
-# The inverted residual blocks of MobileNetV2 as this network has them, up to stride 16:
+# The inverted residual blocks of MobileNetV2 as this network has them, up to stride 32:
 # (input channels, expansion channels or None, depthwise kernel, stride, output channels).
 # A block adds its input to its output when the stride is 1 and the channels match.
 BLOCKS = [
@@ -40,11 +42,16 @@ BLOCKS = [
     (80, 480, 5, 1, 112),
     (112, 672, 5, 1, 112),
     (112, 672, 5, 1, 112),  # stride 16: `add_5`
+    (112, 672, 5, 2, 192),
+    (192, 1152, 5, 1, 192),
+    (192, 1152, 5, 1, 192),
+    (192, 1152, 5, 1, 192),  # stride 32: `add_8`
 ]
 FEATURES = {
     "stride4": "model/tf.__operators__.add/AddV2",
     "stride8": "model/tf.__operators__.add_1/AddV2",
     "stride16": "model/tf.__operators__.add_5/AddV2",
+    "stride32": "model/tf.__operators__.add_8/AddV2",
 }
 
 
@@ -97,11 +104,12 @@ def main(onnx_path, root):
     save_file(tensors, str(out), metadata={
         "source": "npm @mediapipe/objectron@0.4.1675468480, object_detection_3d_sneakers.tflite",
         "licence": "Apache-2.0",
-        "layers": "stem and inverted residual blocks 0-10 (to stride 16)",
+        "layers": "stem and inverted residual blocks 0-14 (to stride 32)",
     })
     print(f"wrote {out} ({out.stat().st_size} bytes, {sum(t.size for t in tensors.values())} parameters)")
 
-    # Reference features: the graph with a free input size and the three feature maps as outputs.
+    # Reference features: the graph with a free input size, TensorFlow's padding rule for any
+    # size, and the four feature maps as outputs.
     for dim, value in zip(graph.input[0].type.tensor_type.shape.dim, ["n", 3, "h", "w"]):
         if isinstance(value, str):
             dim.dim_param = value
@@ -109,6 +117,11 @@ def main(onnx_path, root):
             dim.dim_value = value
     del graph.value_info[:]
     del graph.output[:]
+    for node in convs:
+        kept = [a for a in node.attribute if a.name != "pads"]
+        del node.attribute[:]
+        node.attribute.extend(kept)
+        node.attribute.append(helper.make_attribute("auto_pad", "SAME_UPPER"))
     for key, name in FEATURES.items():
         graph.output.append(helper.make_tensor_value_info(name, onnx.TensorProto.FLOAT, None))
     session = onnxruntime.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
@@ -116,7 +129,7 @@ def main(onnx_path, root):
     fixtures = root / "tests" / "fixtures" / "objectron"
     fixtures.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(26)
-    h, w = 64, 96
+    h, w = 80, 96
     yy, xx = np.mgrid[0:h, 0:w] / np.array([h, w])[:, None, None]
     smooth = np.stack([np.sin(6 * xx + 2 * c) * np.cos(4 * yy - c) for c in range(3)], axis=-1)
     rgb = np.clip(0.5 + 0.35 * smooth + 0.15 * rng.standard_normal((h, w, 3)), 0, 1)

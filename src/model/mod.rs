@@ -98,6 +98,11 @@ pub struct TackConfig {
     /// pretrained trunk's head only.
     #[config(default = false)]
     pub visibility: bool,
+    /// The pretrained trunk's coarsest stride ([`Trunk::Objectron`]): 16, or 32 with the
+    /// sneakers network's blocks 11–14 and a fourth decoder level (issue 26's lever; 1.6 M
+    /// parameters more).
+    #[config(default = 16)]
+    pub trunk_stride: usize,
 }
 
 impl TackConfig {
@@ -233,6 +238,12 @@ impl TackConfig {
             !self.visibility || self.trunk == Trunk::Objectron,
             "a visibility head needs the Objectron trunk",
         )?;
+        check(
+            "trunk_stride",
+            self.trunk_stride,
+            self.trunk_stride == 16 || (self.trunk_stride == 32 && self.trunk == Trunk::Objectron),
+            "16, or 32 with the Objectron trunk",
+        )?;
         if self.trunk == Trunk::ObjectronNearest {
             check(
                 "embedding_size",
@@ -338,7 +349,7 @@ impl TackConfig {
                 descriptor: None,
                 pretrained: Some(
                     self.pretrained_config()
-                        .init(ObjectronTrunk::new(device), device),
+                        .init(ObjectronTrunk::new(self.trunk_stride, device), device),
                 ),
                 feature_match: None,
             },
@@ -348,7 +359,7 @@ impl TackConfig {
                 shared: None,
                 descriptor: None,
                 pretrained: None,
-                feature_match: Some(FeatureMatch::new(ObjectronTrunk::new(device))),
+                feature_match: Some(FeatureMatch::new(ObjectronTrunk::new(16, device))),
             },
         })
     }
@@ -363,6 +374,7 @@ impl TackConfig {
         )
         .with_norm(self.norm)
         .with_visibility(self.visibility)
+        .with_trunk_stride(self.trunk_stride)
     }
 
     /// A [`Trunk::Objectron`] or [`Trunk::ObjectronNearest`] model whose trunk holds the
@@ -371,7 +383,7 @@ impl TackConfig {
     pub fn init_pretrained(&self, trunk: &[u8], device: &Device) -> Result<Tack, PretrainedError> {
         self.validate()?;
         let mut model = self.init(device)?;
-        let trunk = ObjectronTrunk::from_safetensors(trunk, device)?;
+        let trunk = ObjectronTrunk::from_safetensors(trunk, self.trunk_stride, device)?;
         match self.trunk {
             Trunk::Objectron => {
                 model.pretrained = Some(self.pretrained_config().init(trunk, device));
@@ -448,6 +460,24 @@ impl Tack {
             .pretrained
             .map(|net| net.with_visibility_head(&head, device));
         self
+    }
+
+    /// The model carried on to the pretrained trunk's stride 32 ([`Pretrained::with_stride32`]):
+    /// `config` is the model's own with `trunk_stride` 32, `trunk` the safetensors bytes of
+    /// `scripts/import-trunk` that hold the blocks it lacks. It detects exactly as before until
+    /// training opens the new level's gate. A model without a pretrained-trunk decoder is
+    /// returned as it is.
+    pub fn with_trunk_stride32(
+        mut self,
+        config: &TackConfig,
+        trunk: &[u8],
+        device: &Device,
+    ) -> Result<Self, PretrainedError> {
+        if let Some(net) = self.pretrained.take() {
+            let deeper = ObjectronTrunk::from_safetensors(trunk, 32, device)?;
+            self.pretrained = Some(net.with_stride32(deeper, &config.pretrained_config(), device));
+        }
+        Ok(self)
     }
 
     /// The model with every parameter frozen but its visibility head's (a run that trains the

@@ -8,12 +8,13 @@
 //! the annotation's heatmap, as the shared trunk's does ([`super::shared`]); the decoder fuses
 //! strides 16, 8 and 4 top-down (a feature pyramid, Lin et al. 2017), conditioning every level on
 //! the embedding, and reads the heatmap and the shoe's segmentation out at stride 4, upsampled
-//! to the input by the soft-argmax's caller.
+//! to the input by the soft-argmax's caller. With the trunk to stride 32 a fourth level starts
+//! the pyramid ([`Stride32Level`]): features that see the whole shoe, to tell its ends apart.
 
 use burn::config::Config;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
-use burn::nn::{Linear, LinearConfig};
+use burn::nn::{Initializer, Linear, LinearConfig};
 use burn::tensor::activation::relu;
 use burn::tensor::module::interpolate;
 use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
@@ -22,7 +23,7 @@ use burn::tensor::{Device, Tensor};
 use super::blocks::{Norm, he_normal};
 use super::condition::{Conditioning, concat_embedding};
 use super::decoder::{BlockConfig, DecoderBlock, DecoderOutput, head_output};
-use super::objectron::{FEATURE_CHANNELS, ObjectronTrunk, TrunkFeatures};
+use super::objectron::{FEATURE_CHANNELS, ObjectronTrunk, STRIDE32_CHANNELS, TrunkFeatures};
 use super::visibility::VisibilityHead;
 
 /// Channels of the trunk's stride-16 features, which the visibility head also pools.
@@ -46,6 +47,9 @@ pub struct PretrainedConfig {
     /// Whether the decoder has a [`VisibilityHead`].
     #[config(default = false)]
     pub visibility: bool,
+    /// The trunk's coarsest stride: 16, or 32 with a [`Stride32Level`].
+    #[config(default = 16)]
+    pub trunk_stride: usize,
 }
 
 /// The pretrained trunk, the pooling encoder and the conditioned pyramid decoder.
@@ -60,6 +64,8 @@ pub struct Pretrained {
     mlp_out: Linear,
     /// One conditioned block per level, coarse to fine: strides 16, 8, 4.
     levels: Vec<DecoderBlock>,
+    /// The stride-32 level, with a trunk to stride 32.
+    stride32: Option<Stride32Level>,
     out: Conv2d,
     /// Whether the point is in sight, from the finest level.
     visibility: Option<VisibilityHead>,
@@ -68,15 +74,12 @@ pub struct Pretrained {
 
 impl PretrainedConfig {
     /// Builds the network with `trunk` (the pretrained one, or a random one that a weights file
-    /// will overwrite); the trunk is frozen.
+    /// will overwrite) to [`Self::trunk_stride`]; the trunk is frozen.
     pub fn init(&self, trunk: ObjectronTrunk, device: &Device) -> Pretrained {
         let c = self.channels;
-        let block = BlockConfig {
-            conditioning: Some((self.conditioning, self.embedding_size)),
-            norm: self.norm,
-        };
+        let block = self.block();
         let concat = self.conditioning == Conditioning::Concat;
-        let first_in = c + if concat { self.embedding_size } else { 0 };
+        let first_in = self.first_block_channels();
         Pretrained {
             trunk: trunk.with_trainable_tail(0),
             trained_blocks: 0,
@@ -93,12 +96,78 @@ impl PretrainedConfig {
                 .iter()
                 .map(|&c_in| block.init(c_in, c, 1, device))
                 .collect(),
+            stride32: (self.trunk_stride == 32).then(|| Stride32Level::new(self, device)),
             out: Conv2dConfig::new([c, 2], [1, 1]).init(device),
             visibility: self
                 .visibility
                 .then(|| VisibilityHead::new(c, TRUNK_CHANNELS, self.embedding_size, device)),
             concat,
         }
+    }
+}
+
+impl PretrainedConfig {
+    fn block(&self) -> BlockConfig {
+        BlockConfig {
+            conditioning: Some((self.conditioning, self.embedding_size)),
+            norm: self.norm,
+        }
+    }
+
+    /// Input channels of a pyramid's coarsest block: the embedding joins them with concat
+    /// conditioning.
+    fn first_block_channels(&self) -> usize {
+        self.channels
+            + if self.conditioning == Conditioning::Concat {
+                self.embedding_size
+            } else {
+                0
+            }
+    }
+}
+
+/// The pyramid's stride-32 level: the trunk's stride-32 features projected, through a
+/// conditioned block, upsampled and added to the stride-16 level's input through a 1×1
+/// convolution that starts at zero. Weights trained with three levels therefore detect exactly
+/// as before when it joins them ([`Pretrained::with_stride32`]), and training decides how much
+/// the whole-shoe view is heard.
+#[derive(Module, Debug)]
+pub struct Stride32Level {
+    lateral: Conv2d,
+    block: DecoderBlock,
+    gate: Conv2d,
+    concat: bool,
+}
+
+impl Stride32Level {
+    fn new(config: &PretrainedConfig, device: &Device) -> Self {
+        let c = config.channels;
+        Self {
+            lateral: Conv2dConfig::new([STRIDE32_CHANNELS, c], [1, 1]).init(device),
+            block: config
+                .block()
+                .init(config.first_block_channels(), c, 1, device),
+            gate: Conv2dConfig::new([c, c], [1, 1])
+                .with_initializer(Initializer::Zeros)
+                .init(device),
+            concat: config.conditioning == Conditioning::Concat,
+        }
+    }
+
+    /// What the level adds to the stride-16 level's input.
+    ///
+    /// # Shapes
+    /// - `features`: the trunk's `[n, 192, h32, w32]`; `like`: `[n, C, h16, w16]`
+    /// - `embedding`: `[n, K]`; output: `[n, C, h16, w16]`
+    fn forward(&self, features: Tensor<4>, like: &Tensor<4>, embedding: &Tensor<2>) -> Tensor<4> {
+        let x = self.lateral.forward(features);
+        let x = if self.concat {
+            concat_embedding(x, embedding.clone())
+        } else {
+            x
+        };
+        let x = self.block.forward(x, Some(embedding));
+        self.gate.forward(upsample_to(x, like))
     }
 }
 
@@ -117,6 +186,30 @@ impl Pretrained {
         Self {
             trunk: self.trunk.with_trainable_tail(blocks),
             trained_blocks: blocks,
+            ..self
+        }
+    }
+
+    /// The network carried on to stride 32: its trunk extended by `deeper`'s blocks past
+    /// stride 16 (the pretrained trunk to stride 32) and a new [`Stride32Level`] whose gate
+    /// starts at zero, so it detects exactly as before. `config` is the one that built it, with
+    /// `trunk_stride` 32. A network that has the level keeps it.
+    pub fn with_stride32(
+        self,
+        deeper: ObjectronTrunk,
+        config: &PretrainedConfig,
+        device: &Device,
+    ) -> Self {
+        if self.stride32.is_some() {
+            return self;
+        }
+        let trunk = self
+            .trunk
+            .extended_by(deeper)
+            .with_trainable_tail(self.trained_blocks);
+        Self {
+            trunk,
+            stride32: Some(Stride32Level::new(config, device)),
             ..self
         }
     }
@@ -157,7 +250,8 @@ impl Pretrained {
     /// The trunk's features; a gradient reaches only the trained blocks.
     ///
     /// # Shapes
-    /// - `images`: `[batch, 3, H, W]`, RGB in `[0, 1]`, sides multiples of 16
+    /// - `images`: `[batch, 3, H, W]`, RGB in `[0, 1]`, sides multiples of 16 (the stride-32
+    ///   blocks pad an odd side)
     pub fn features(&self, images: Tensor<4>) -> TrunkFeatures {
         self.trunk.forward_with_tail(images, self.trained_blocks)
     }
@@ -211,6 +305,10 @@ impl Pretrained {
         size: [usize; 2],
     ) -> DecoderOutput {
         let [s4, s8, s16] = self.lateral(features);
+        let s16 = match (&self.stride32, &features.stride32) {
+            (Some(level), Some(map)) => level.forward(map.clone(), &s16, &embedding) + s16,
+            _ => s16,
+        };
         let coarse = if self.concat {
             concat_embedding(s16, embedding.clone())
         } else {

@@ -17,6 +17,7 @@ pub mod checkpoint;
 pub mod contrastive;
 pub mod loss;
 pub mod metrics;
+pub mod mirror;
 pub mod plot;
 pub mod run;
 pub mod study;
@@ -78,7 +79,7 @@ pub struct TrainConfig {
     #[serde(default)]
     pub init_from: Option<std::path::PathBuf>,
     /// Blocks at the end of the pretrained trunk ([`Trunk::Objectron`]) trained with the head
-    /// (0, the default: the trunk frozen; at most the 11 of
+    /// (0, the default: the trunk frozen; at most its 11 blocks, or 15 to stride 32: see
     /// [`crate::model::objectron::BLOCKS`]).
     #[serde(default)]
     pub trained_trunk_blocks: usize,
@@ -87,6 +88,11 @@ pub struct TrainConfig {
     /// (30: 3e-5 → 9e-4, Adam's usual rate for a small MLP).
     #[serde(default = "default_visibility_lr_factor")]
     pub visibility_lr_factor: f64,
+    /// Show about half of each render's novel views mirrored left to right, their targets with
+    /// them ([`mirror`]): mirror-aware training, so the network cannot find a part by which
+    /// way the shoe faces (off by default: the paper's data).
+    #[serde(default)]
+    pub mirror_views: bool,
 }
 
 fn default_visibility_lr_factor() -> f64 {
@@ -145,6 +151,7 @@ impl TrainConfig {
             init_from: None,
             trained_trunk_blocks: 0,
             visibility_lr_factor: default_visibility_lr_factor(),
+            mirror_views: false,
         }
     }
 
@@ -179,10 +186,10 @@ impl TrainConfig {
                 self.trained_trunk_blocks, self.model.trunk
             ));
         }
-        if self.trained_trunk_blocks > objectron::BLOCKS.len() {
+        let blocks = objectron::blocks_to_stride(self.model.trunk_stride);
+        if self.trained_trunk_blocks > blocks {
             return bad(format!(
-                "trained_trunk_blocks must be at most the trunk's {} blocks, not {}",
-                objectron::BLOCKS.len(),
+                "trained_trunk_blocks must be at most the trunk's {blocks} blocks, not {}",
                 self.trained_trunk_blocks
             ));
         }

@@ -12,6 +12,7 @@ use super::TrainConfig;
 use super::checkpoint::{self, CheckpointError, RunState};
 use super::loss::Batch;
 use super::metrics::{self, StepMetrics};
+use super::mirror;
 use super::plot::plot_curves;
 use super::step_losses;
 use crate::data::source::SourceError;
@@ -217,7 +218,15 @@ pub fn train(
         while state.step < end && !over_budget(state.elapsed_s) {
             let step = state.step;
             let t0 = Instant::now();
-            let tasks = source.batch(&config, step)?;
+            let mut tasks = source.batch(&config, step)?;
+            if config.mirror_views {
+                tasks = mirror::mirror_novel_views(
+                    tasks,
+                    &config.batch_seeds(step),
+                    config.data.keypoints_per_render,
+                    config.data.conditioning_views,
+                );
+            }
             let lr = config.learning_rate(step);
             let batch = Batch::from_tasks(
                 &tasks,
@@ -360,6 +369,12 @@ fn initial_weights(
     if expected.visibility && same_layers(&config.clone().with_visibility(true), expected) {
         // A trained detector learning to say whether its point is in sight.
         return Ok(model.with_visibility_head(expected, device));
+    }
+    if expected.trunk_stride == 32 && same_layers(&config.clone().with_trunk_stride(32), expected) {
+        // A trained detector given the trunk's stride-32 blocks and a fourth level.
+        return model
+            .with_trunk_stride32(expected, objectron::PRETRAINED, device)
+            .map_err(|e| refuse(e.to_string()));
     }
     widen(&model, &config, expected, device).map_err(|e| {
         refuse(format!(
@@ -769,13 +784,11 @@ mod tests {
         assert_ne!(head(&trained), head(&imported));
     }
 
-    #[test]
-    fn a_visibility_head_joins_trained_weights_and_changes_none_of_their_heatmaps() {
-        // Weights trained without a head start a --visibility run: the head is new, the
-        // decoder's heatmaps on a fixed image are the trained weights' own.
+    /// [`objectron_run`]'s trained model written to `dir/trained.tack`, with its config, the
+    /// file's path and the fixed image.
+    fn trained_weights_file(dir: &Path) -> (Tack, TackConfig, PathBuf, Tensor<4>) {
         let (_, trained, image) = objectron_run(0);
-        let dir = tempfile::tempdir().unwrap();
-        let path = dir.path().join("trained.tack");
+        let path = dir.join("trained.tack");
         let config = TackConfig::new()
             .with_trunk(Trunk::Objectron)
             .with_width(64)
@@ -789,6 +802,15 @@ mod tests {
             weights::to_bytes(&trained, &config, &WeightsMeta::default()).unwrap(),
         )
         .unwrap();
+        (trained, config, path, image)
+    }
+
+    #[test]
+    fn a_visibility_head_joins_trained_weights_and_changes_none_of_their_heatmaps() {
+        // Weights trained without a head start a --visibility run: the head is new, the
+        // decoder's heatmaps on a fixed image are the trained weights' own.
+        let dir = tempfile::tempdir().unwrap();
+        let (trained, config, path, image) = trained_weights_file(dir.path());
         let dev = Device::flex();
         let with_head =
             initial_weights(&path, &config.clone().with_visibility(true), &dev).unwrap();
@@ -807,6 +829,55 @@ mod tests {
         )
         .unwrap();
         assert!(initial_weights(&head_path, &config, &dev).is_err());
+    }
+
+    #[test]
+    fn a_stride32_level_joins_trained_weights_and_changes_none_of_their_heatmaps() {
+        // Weights trained to stride 16 start a --trunk-stride 32 run: the trunk gains the
+        // pretrained blocks 11-14 and the decoder a level whose gate starts at zero, so the
+        // heatmaps on a fixed image are the trained weights' own until a step opens it.
+        let dir = tempfile::tempdir().unwrap();
+        let (trained, config, path, image) = trained_weights_file(dir.path());
+        let dev = Device::flex();
+        let config32 = config.clone().with_trunk_stride(32);
+        let deeper = initial_weights(&path, &config32, &dev).unwrap();
+        let embedding = Tensor::<2>::ones([1, 4], &dev);
+        let heatmap = |m: &Tack| {
+            m.decode(embedding.clone(), image.clone())
+                .heatmap
+                .into_data()
+        };
+        assert_eq!(heatmap(&deeper), heatmap(&trained));
+        let stride32 = |m: &Tack| {
+            let f = m.pretrained.as_ref().unwrap().features(image.clone());
+            f.stride32.unwrap()
+        };
+        // 48×64 is 3×4 at stride 16 and 2×2 at stride 32.
+        assert_eq!(stride32(&deeper).dims(), [1, 192, 2, 2]);
+        // Two steps with the four stride-32 blocks trained move the level and those blocks.
+        let run = dir.path().join("deeper");
+        let mut run_config = tiny_config(2);
+        run_config.model = config32;
+        run_config.init_from = Some(path);
+        run_config.trained_trunk_blocks = 4;
+        train(
+            &run,
+            Start::New(Box::new(run_config)),
+            &dev,
+            Until::END,
+            &mut |_, _| {},
+        )
+        .unwrap();
+        let stepped = load(&run);
+        assert_ne!(heatmap(&stepped), heatmap(&deeper));
+        assert_ne!(
+            stride32(&stepped).into_data(),
+            stride32(&deeper).into_data()
+        );
+        assert_eq!(
+            trunk_features(&stepped, &image),
+            trunk_features(&deeper, &image)
+        );
     }
 
     #[test]

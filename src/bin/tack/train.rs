@@ -121,15 +121,25 @@ pub struct TrainArgs {
     #[arg(long)]
     init: Option<PathBuf>,
     /// Train the pretrained trunk's last N blocks with the head (--trunk objectron; default 0:
-    /// the trunk frozen; at most 11).
+    /// the trunk frozen; at most 11, or 15 with --trunk-stride 32).
     #[arg(long, value_name = "N")]
     train_trunk_blocks: Option<usize>,
+    /// The pretrained trunk's coarsest stride (--trunk objectron): 16, or 32 with its blocks
+    /// 11–14 and a fourth decoder level; weights trained at 16 (--init) get them, the new
+    /// level's output starting at zero so that they detect as before.
+    #[arg(long, value_name = "16|32")]
+    trunk_stride: Option<usize>,
     /// Give the decoder a visibility head (--trunk objectron), which learns whether the point
     /// is in sight from the renderer's truth; started from weights without one, it is added
     /// untrained and the detector's heatmaps stay as they were (the head's inputs are
     /// detached).
     #[arg(long)]
     visibility: bool,
+    /// Mirror-aware training: about half of each render's novel views are shown mirrored left
+    /// to right, their targets with them (the annotated views never), so that the network
+    /// cannot find a part by which way the shoe faces.
+    #[arg(long)]
+    mirror_views: bool,
     /// Loss terms (default adapt+autoenc, the paper's).
     #[arg(long, value_enum)]
     losses: Option<Losses>,
@@ -179,6 +189,8 @@ impl TrainArgs {
             || self.location_norm.is_some()
             || self.init.is_some()
             || self.train_trunk_blocks.is_some()
+            || self.trunk_stride.is_some()
+            || self.mirror_views
             || self.visibility
             || self.data_given()
     }
@@ -226,6 +238,7 @@ impl TrainArgs {
         m.conditioning = self.conditioning.unwrap_or(m.conditioning);
         m.embedding_size = self.embedding_size.unwrap_or(m.embedding_size);
         m.visibility |= self.visibility;
+        m.trunk_stride = self.trunk_stride.unwrap_or(m.trunk_stride);
         c.steps = self.steps.unwrap_or(c.steps);
         c.batch_tasks = self.batch.unwrap_or(c.batch_tasks);
         c.lr_start = self.lr_start.unwrap_or(c.lr_start);
@@ -236,6 +249,7 @@ impl TrainArgs {
         c.init_seed = self.init_seed.unwrap_or(c.init_seed);
         c.data_seed = self.data_seed.unwrap_or(c.data_seed);
         c.trained_trunk_blocks = self.train_trunk_blocks.unwrap_or(c.trained_trunk_blocks);
+        c.mirror_views |= self.mirror_views;
         if let Some(l) = self.losses {
             let d = LossWeights::default();
             c.loss = match l {
