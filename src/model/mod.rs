@@ -496,6 +496,14 @@ impl Tack {
             .and_then(Pretrained::visibility_head)
     }
 
+    /// The stride-32 decoder level, if the model has one (a training run steps it at its own
+    /// rate).
+    pub fn stride32_level(&self) -> Option<&pretrained::Stride32Level> {
+        self.pretrained
+            .as_ref()
+            .and_then(Pretrained::stride32_level)
+    }
+
     fn parts(&self) -> Parts<'_> {
         if let Some(net) = &self.pretrained {
             return Parts::Pretrained(net);

@@ -247,6 +247,11 @@ impl Pretrained {
         self.visibility.as_ref()
     }
 
+    /// The stride-32 level, if the network has one.
+    pub fn stride32_level(&self) -> Option<&Stride32Level> {
+        self.stride32.as_ref()
+    }
+
     /// The trunk's features; a gradient reaches only the trained blocks.
     ///
     /// # Shapes

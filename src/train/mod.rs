@@ -88,6 +88,13 @@ pub struct TrainConfig {
     /// (30: 3e-5 → 9e-4, Adam's usual rate for a small MLP).
     #[serde(default = "default_visibility_lr_factor")]
     pub visibility_lr_factor: f64,
+    /// The stride-32 decoder level's learning rate as a multiple of the run's
+    /// (`--trunk-stride 32`): the level joins trained weights untrained, behind a gate that
+    /// starts at zero, and at the fine-tuning rate it barely opens in hundreds of steps
+    /// (measured: 250 steps at 1e-4 → 3e-5 moved no row by 0.05 px). 10 gives it a new
+    /// network's rate (1e-3 against 1e-4).
+    #[serde(default = "default_stride32_lr_factor")]
+    pub stride32_lr_factor: f64,
     /// Show about half of each render's novel views mirrored left to right, their targets with
     /// them ([`mirror`]): mirror-aware training, so the network cannot find a part by which
     /// way the shoe faces (off by default: the paper's data).
@@ -97,6 +104,10 @@ pub struct TrainConfig {
 
 fn default_visibility_lr_factor() -> f64 {
     30.0
+}
+
+fn default_stride32_lr_factor() -> f64 {
+    10.0
 }
 
 fn default_batch() -> usize {
@@ -151,6 +162,7 @@ impl TrainConfig {
             init_from: None,
             trained_trunk_blocks: 0,
             visibility_lr_factor: default_visibility_lr_factor(),
+            stride32_lr_factor: default_stride32_lr_factor(),
             mirror_views: false,
         }
     }
@@ -193,12 +205,15 @@ impl TrainConfig {
                 self.trained_trunk_blocks
             ));
         }
-        let f = self.visibility_lr_factor;
-        if !(f.is_finite() && f > 0.0 && self.lr_start.max(self.lr_end) * f < 1.0) {
-            return bad(format!(
-                "visibility_lr_factor must be positive with the head's learning rates below 1, \
-                 not {f}"
-            ));
+        for (name, f) in [
+            ("visibility_lr_factor", self.visibility_lr_factor),
+            ("stride32_lr_factor", self.stride32_lr_factor),
+        ] {
+            if !(f.is_finite() && f > 0.0 && self.lr_start.max(self.lr_end) * f < 1.0) {
+                return bad(format!(
+                    "{name} must be positive with the learning rates it gives below 1, not {f}"
+                ));
+            }
         }
         if self.data.conditioning_views == 0 {
             return bad("data.conditioning_views must be positive".into());

@@ -249,12 +249,19 @@ pub fn train(
                 return Err(TrainError::Diverged { step, total });
             }
             let mut grads = l.total.backward();
-            // The visibility head first, at its own rate; what is left is the rest's.
+            // The visibility head and the stride-32 level first, each at its own rate; what is
+            // left is the rest's.
             let head = model
                 .visibility_head()
                 .map(|head| GradientsParams::from_module(&mut grads, head));
             if let Some(head) = head {
                 model = optim.step(lr * config.visibility_lr_factor, model, head);
+            }
+            let level = model
+                .stride32_level()
+                .map(|level| GradientsParams::from_module(&mut grads, level));
+            if let Some(level) = level {
+                model = optim.step(lr * config.stride32_lr_factor, model, level);
             }
             let grads = GradientsParams::from_grads(grads, &model);
             model = optim.step(lr, model, grads);

@@ -300,21 +300,28 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         .init(&burn::tensor::Device::flex())?
         .num_params();
     eprintln!(
-        "tack: training {}×{} base {} stages {} cap {} {:?} trunk{} stem stride {} ({params} parameters), batch {} tasks, steps → {end} of {}; data: {}",
+        "tack: training {}×{} base {} stages {} cap {} {:?} trunk{} stem stride {} ({params} parameters), batch {} tasks, steps → {end} of {}; data: {}{}",
         config.model.width,
         config.model.height,
         config.model.base_channels,
         config.model.stages,
         config.model.max_channels,
         config.model.trunk,
-        match config.trained_trunk_blocks {
-            0 => String::new(),
-            n => format!(" (its last {n} blocks trained)"),
+        match (config.trained_trunk_blocks, config.model.trunk_stride) {
+            (0, 16) => String::new(),
+            (0, s) => format!(" to stride {s}"),
+            (n, 16) => format!(" (its last {n} blocks trained)"),
+            (n, s) => format!(" to stride {s} (its last {n} blocks trained)"),
         },
         config.model.stem_stride,
         config.batch_tasks,
         config.steps,
-        config.data.split.name()
+        config.data.split.name(),
+        if config.mirror_views {
+            ", half the novel views mirrored"
+        } else {
+            ""
+        }
     );
     let bar = indicatif::ProgressBar::new(end).with_style(
         indicatif::ProgressStyle::with_template("{bar:30} {pos}/{len} steps  {msg}  ETA {eta}")
