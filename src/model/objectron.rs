@@ -7,8 +7,10 @@
 //! linear 1×1 projection, ReLU6 after the first two, the input added back where the shape is
 //! kept). This module holds its layers up to stride 16 or 32 and returns the outputs of the last
 //! block of strides 4, 8, 16 and 32 (24, 40, 112 and 192 channels): the feature maps that find
-//! shoe parts across photos with no training at all (issue 26's probe). The stride-32 blocks see
-//! the whole shoe, which is what tells its toe from its heel when the two ends look alike.
+//! shoe parts across photos with no training at all (issue 26's probe). The stride-32 blocks were
+//! added to give the decoder more context for telling a shoe's ends apart; at 250 steps they
+//! moved no row of the evaluation (the stride-16 features' receptive field is already 339 px;
+//! `weights/README.md`).
 //!
 //! `scripts/import-trunk` converts the layers once from the npm package into
 //! `weights/objectron-trunk.safetensors` (f16, exact: the TFLite file stores f16), checking each

@@ -9,7 +9,7 @@
 //! strides 16, 8 and 4 top-down (a feature pyramid, Lin et al. 2017), conditioning every level on
 //! the embedding, and reads the heatmap and the shoe's segmentation out at stride 4, upsampled
 //! to the input by the soft-argmax's caller. With the trunk to stride 32 a fourth level starts
-//! the pyramid ([`Stride32Level`]): features that see the whole shoe, to tell its ends apart.
+//! the pyramid ([`Stride32Level`]), the lever of more context (measured: no gain at 250 steps).
 
 use burn::config::Config;
 use burn::module::Module;
@@ -104,9 +104,7 @@ impl PretrainedConfig {
             concat,
         }
     }
-}
 
-impl PretrainedConfig {
     fn block(&self) -> BlockConfig {
         BlockConfig {
             conditioning: Some((self.conditioning, self.embedding_size)),

@@ -90,9 +90,9 @@ pub struct TrainConfig {
     pub visibility_lr_factor: f64,
     /// The stride-32 decoder level's learning rate as a multiple of the run's
     /// (`--trunk-stride 32`): the level joins trained weights untrained, behind a gate that
-    /// starts at zero, and at the fine-tuning rate it barely opens in hundreds of steps
-    /// (measured: 250 steps at 1e-4 → 3e-5 moved no row by 0.05 px). 10 gives it a new
-    /// network's rate (1e-3 against 1e-4).
+    /// starts at zero, so the fine-tuning rate may leave it shut for hundreds of steps. 10 gives
+    /// it a new network's rate (1e-3 against 1e-4). Measured over 250 steps at 1e-4 → 3e-5,
+    /// neither 1 nor 10 moved a row by 0.05 px (`weights/README.md`).
     #[serde(default = "default_stride32_lr_factor")]
     pub stride32_lr_factor: f64,
     /// Show about half of each render's novel views mirrored left to right, their targets with

@@ -253,15 +253,17 @@ pub fn train(
             // left is the rest's.
             let head = model
                 .visibility_head()
-                .map(|head| GradientsParams::from_module(&mut grads, head));
-            if let Some(head) = head {
-                model = optim.step(lr * config.visibility_lr_factor, model, head);
-            }
+                .map(|p| GradientsParams::from_module(&mut grads, p));
             let level = model
                 .stride32_level()
-                .map(|level| GradientsParams::from_module(&mut grads, level));
-            if let Some(level) = level {
-                model = optim.step(lr * config.stride32_lr_factor, model, level);
+                .map(|p| GradientsParams::from_module(&mut grads, p));
+            for (grads, factor) in [
+                (head, config.visibility_lr_factor),
+                (level, config.stride32_lr_factor),
+            ] {
+                if let Some(grads) = grads {
+                    model = optim.step(lr * factor, model, grads);
+                }
             }
             let grads = GradientsParams::from_grads(grads, &model);
             model = optim.step(lr, model, grads);
