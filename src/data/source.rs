@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 
 use super::load::{MeshLoadError, load_background_images, load_mesh_dir};
 use super::shoe::{ShoeDetail, Split};
-use super::task::{Background, Lighting, TaskConfig, TaskError, TaskSampler};
+use super::task::{Background, Lighting, TaskConfig, TaskError, TaskSampler, ViewPairs};
 
 /// What lies behind the shoe.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -111,6 +111,10 @@ pub struct DataSource {
     /// baseline's dense correspondences (0: none).
     #[arg(long, default_value_t = DataSource::default().correspondences)]
     pub correspondences: usize,
+    /// Views a fixed turn apart round the upright shoe, keypoints in sight in all of them:
+    /// near (45° apart) or sides (the shoe's two sides); the `scanned` evaluation's pairs.
+    #[arg(long, value_enum)]
+    pub pairs: Option<ViewPairs>,
 }
 
 impl Default for DataSource {
@@ -134,6 +138,7 @@ impl Default for DataSource {
             max_roll_deg: task.max_roll_deg,
             keypoints_per_render: task.keypoints_per_render,
             correspondences: task.correspondences,
+            pairs: task.pairs,
         }
     }
 }
@@ -187,6 +192,7 @@ impl DataSource {
             validation_views: self.validation_views,
             orientation_sigma: self.orientation_sigma,
             max_roll_deg: self.max_roll_deg,
+            pairs: self.pairs,
             ..TaskConfig::default()
         };
         let mut warnings = Vec::new();
@@ -213,7 +219,7 @@ impl DataSource {
         };
         let kind = format!("{:?}", self.background).to_lowercase();
         let description = format!(
-            "{from}; background {}; {} lighting{}; shoe width {}; distractors ≤ {}; off-surface σ {}; orientation σ {}; roll ≤ {}°; {} keypoint(s) per render{}",
+            "{from}; background {}; {} lighting{}; shoe width {}; distractors ≤ {}; off-surface σ {}; {}; roll ≤ {}°; {} keypoint(s) per render{}",
             match (&self.backgrounds, self.background) {
                 (Some(d), BackgroundKind::Mixed) =>
                     format!("mixed with photos from {}", d.display()),
@@ -230,7 +236,11 @@ impl DataSource {
             self.distractors,
             self.off_surface
                 .map_or("none (on the surface)".to_string(), |s| format!("{s} m")),
-            self.orientation_sigma,
+            match self.pairs {
+                None => format!("orientation σ {}", self.orientation_sigma),
+                Some(ViewPairs::Near) => "upright views 45° apart".into(),
+                Some(ViewPairs::Sides) => "upright views of the two sides".into(),
+            },
             self.max_roll_deg,
             self.keypoints_per_render,
             match self.correspondences {

@@ -8,7 +8,10 @@
 //! heatmap at the projected point, the shoe's mask, the point itself and its visibility. The
 //! paper's augmentation pads each image by 8 pixels and crops it back at a random offset.
 
-use nalgebra::{Isometry3, Point2, Point3, Quaternion, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{
+    Isometry3, Matrix3, Point2, Point3, Quaternion, Rotation3, Translation3, UnitQuaternion,
+    Vector3,
+};
 use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
 
@@ -104,6 +107,72 @@ pub struct TaskConfig {
     /// baseline trains on. Drawn from a stream of their own, so a render's keypoints and views
     /// are the same with or without them; 0 (the default) draws none.
     pub correspondences: usize,
+    /// Views a fixed turn apart round an upright shoe instead of the paper's random
+    /// orientations, and keypoints seen in every view: the `scanned` evaluation's pairs.
+    pub pairs: Option<ViewPairs>,
+}
+
+/// Controlled viewpoints, for measuring what appearance tells apart: the shoe stands upright
+/// (its object z axis up, as the procedural shoes and `scripts/import-scans`' scans have it),
+/// each camera looks at it from 10–40° above the ground, and each view is a fixed turn round
+/// the shoe from the one before. Every keypoint is a surface point in sight in all the views, so
+/// its pixel in each is an exact correspondence from the mesh.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(not(target_arch = "wasm32"), derive(clap::ValueEnum))]
+#[serde(rename_all = "lowercase")]
+pub enum ViewPairs {
+    /// Each view 45° round from the one before, either way.
+    Near,
+    /// The shoe's two sides: the first view within 30° of square on to one side, each next one
+    /// 180° round, where a mirror image of the first side is what a shape prior expects.
+    Sides,
+}
+
+impl ViewPairs {
+    /// The azimuth of view 0 and the turn from each view to the next, radians (azimuth 0 looks
+    /// at the toe, π/2 at the shoe's left side).
+    fn azimuths(self, rng: &mut Xoshiro256PlusPlus) -> (f64, f64) {
+        use std::f64::consts::{FRAC_PI_2, PI, TAU};
+        match self {
+            Self::Near => {
+                let turn = if rng.random_bool(0.5) {
+                    PI / 4.0
+                } else {
+                    -PI / 4.0
+                };
+                (rng.random_range(0.0..TAU), turn)
+            }
+            Self::Sides => {
+                let side = if rng.random_bool(0.5) {
+                    FRAC_PI_2
+                } else {
+                    -FRAC_PI_2
+                };
+                (side + rng.random_range(-PI / 6.0..PI / 6.0), PI)
+            }
+        }
+    }
+}
+
+/// The rotation of a view: drawn around the task's (the paper's), or an upright shoe seen from
+/// a given direction ([`ViewPairs`]); either way with a random roll about the optical axis.
+#[derive(Debug, Clone, Copy)]
+enum Orientation<'a> {
+    Around(&'a Quaternion<f64>),
+    Upright { azimuth: f64, elevation: f64 },
+}
+
+/// The camera-from-object rotation of a camera that looks at an upright object (z up) from
+/// `azimuth` round it (0 in front of +x, π/2 in front of +y) and `elevation` above the ground,
+/// radians: its optical axis through the object's centre, the object's up pointing up the image.
+pub fn looking_at_upright(azimuth: f64, elevation: f64) -> UnitQuaternion<f64> {
+    let up = Vector3::z();
+    let towards_camera = Vector3::new(azimuth.cos(), azimuth.sin(), 0.0);
+    let forward = -(towards_camera * elevation.cos() + up * elevation.sin());
+    let down = towards_camera * elevation.sin() - up * elevation.cos();
+    let right = down.cross(&forward);
+    let rows = Matrix3::from_rows(&[right.transpose(), down.transpose(), forward.transpose()]);
+    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(rows))
 }
 
 impl Default for TaskConfig {
@@ -126,6 +195,7 @@ impl Default for TaskConfig {
             camera_effects: false,
             keypoints_per_render: 1,
             correspondences: 0,
+            pairs: None,
         }
     }
 }
@@ -156,7 +226,8 @@ pub enum TaskError {
     /// The worker thread of a [`TaskStream`] stopped (it panicked).
     #[error("the task generator thread stopped")]
     WorkerStopped,
-    /// No valid view was found in many tries (the keypoint kept leaving the image).
+    /// No valid view was found in many tries (the keypoint kept leaving the image, or with
+    /// [`ViewPairs`] too few surface points were in sight in every view).
     #[error("no view with the keypoint in the image after {tries} tries")]
     NoView {
         /// Tries made.
@@ -250,6 +321,13 @@ impl TaskSampler {
         if config.correspondences > MAX_CORRESPONDENCES {
             return Err(TaskError::Config("correspondences must lie in 0..=256"));
         }
+        if config.pairs.is_some()
+            && (config.off_surface_sigma.is_some() || config.correspondences > 0)
+        {
+            return Err(TaskError::Config(
+                "view pairs take surface keypoints and no correspondence points",
+            ));
+        }
         let shoes = meshes
             .into_iter()
             .enumerate()
@@ -335,6 +413,9 @@ impl TaskSampler {
     fn render(&self, seed: u64) -> Result<Render, TaskError> {
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
         let mesh = rng.random_range(0..self.shoes.len());
+        if let Some(pairs) = self.config.pairs {
+            return self.render_pairs(mesh, pairs, &mut rng);
+        }
         let shoe = &self.shoes[mesh];
         let keypoints: Vec<(Point3<f64>, Point3<f64>)> = (0..self.config.keypoints_per_render)
             .map(|_| {
@@ -357,7 +438,10 @@ impl TaskSampler {
             .collect();
         let count = self.config.conditioning_views + self.config.validation_views;
         let views = (0..count)
-            .map(|_| self.view(shoe, &points, &correspondences, &q_task, &mut rng))
+            .map(|_| {
+                let orientation = Orientation::Around(&q_task);
+                self.view(shoe, &points, &correspondences, orientation, &mut rng)
+            })
             .collect::<Result<Vec<_>, _>>()?;
         Ok(Render {
             mesh,
@@ -366,19 +450,74 @@ impl TaskSampler {
         })
     }
 
+    /// A render of [`ViewPairs`]: the views first, then the keypoints among surface points
+    /// that all of them show (area-weighted, given that). A render whose views share too few
+    /// points is drawn again.
+    fn render_pairs(
+        &self,
+        mesh: usize,
+        pairs: ViewPairs,
+        rng: &mut Xoshiro256PlusPlus,
+    ) -> Result<Render, TaskError> {
+        const TRIES: usize = 20;
+        let shoe = &self.shoes[mesh];
+        let k = self.config.keypoints_per_render;
+        let count = self.config.conditioning_views + self.config.validation_views;
+        for _ in 0..TRIES {
+            let (first, turn) = pairs.azimuths(rng);
+            let candidates: Vec<Point3<f64>> =
+                (0..32 * k).map(|_| sample_surface(shoe, rng)).collect();
+            let mut views = (0..count)
+                .map(|i| {
+                    let orientation = Orientation::Upright {
+                        azimuth: first + i as f64 * turn,
+                        elevation: rng.random_range(10f64..40.0).to_radians(),
+                    };
+                    self.view(shoe, &[], &candidates, orientation, rng)
+                })
+                .collect::<Result<Vec<_>, _>>()?;
+            let seen: Vec<usize> = (0..candidates.len())
+                .filter(|&c| views.iter().all(|v| v.correspondences[c].is_some()))
+                .take(k)
+                .collect();
+            if seen.len() < k {
+                continue;
+            }
+            for v in &mut views {
+                v.points = seen
+                    .iter()
+                    .map(|&c| (v.correspondences[c].expect("seen in every view"), true))
+                    .collect();
+                v.correspondences = Vec::new();
+            }
+            return Ok(Render {
+                mesh,
+                keypoints: seen
+                    .iter()
+                    .map(|&c| (candidates[c], candidates[c]))
+                    .collect(),
+                views,
+            });
+        }
+        Err(TaskError::NoView { tries: TRIES })
+    }
+
     fn view(
         &self,
         shoe: &Shoe,
         keypoints: &[Point3<f64>],
         correspondences: &[Point3<f64>],
-        q_task: &Quaternion<f64>,
+        orientation: Orientation<'_>,
         rng: &mut Xoshiro256PlusPlus,
     ) -> Result<RenderedView, TaskError> {
         const TRIES: usize = 200;
         let camera = self.camera();
         let (w, h) = (self.config.width, self.config.height);
         for _ in 0..TRIES {
-            let Some(pose) = self.place(shoe, q_task, &camera, rng) else {
+            let Some(rotation) = self.orientation(orientation, rng) else {
+                continue;
+            };
+            let Some(pose) = self.place(shoe, rotation, &camera, rng) else {
                 continue;
             };
             let pad = self.config.pad as i64;
@@ -460,24 +599,40 @@ impl TaskSampler {
         Err(TaskError::NoView { tries: TRIES })
     }
 
-    /// A random pose whose rendered width is within the configured fraction of the image.
-    fn place(
+    /// A view's rotation, camera from object: `None` for a degenerate draw.
+    fn orientation(
         &self,
-        shoe: &Shoe,
-        q_task: &Quaternion<f64>,
-        camera: &Camera,
+        orientation: Orientation<'_>,
         rng: &mut Xoshiro256PlusPlus,
-    ) -> Option<Isometry3<f64>> {
-        let sigma = self.config.orientation_sigma;
-        let noisy = q_task
-            + Quaternion::from_vector(nalgebra::Vector4::from_fn(|_, _| normal(rng) * sigma));
-        let q = UnitQuaternion::try_new(noisy, 1e-9)?;
+    ) -> Option<UnitQuaternion<f64>> {
+        let q = match orientation {
+            Orientation::Around(q_task) => {
+                let sigma = self.config.orientation_sigma;
+                let noisy = q_task
+                    + Quaternion::from_vector(nalgebra::Vector4::from_fn(|_, _| {
+                        normal(rng) * sigma
+                    }));
+                UnitQuaternion::try_new(noisy, 1e-9)?
+            }
+            Orientation::Upright { azimuth, elevation } => looking_at_upright(azimuth, elevation),
+        };
         let max_roll = self.config.max_roll_deg.to_radians();
         let roll = UnitQuaternion::from_axis_angle(
             &Vector3::z_axis(),
             rng.random_range(-max_roll..=max_roll),
         );
-        let rotation = roll * q;
+        Some(roll * q)
+    }
+
+    /// A random pose with this rotation whose rendered width is within the configured fraction
+    /// of the image.
+    fn place(
+        &self,
+        shoe: &Shoe,
+        rotation: UnitQuaternion<f64>,
+        camera: &Camera,
+        rng: &mut Xoshiro256PlusPlus,
+    ) -> Option<Isometry3<f64>> {
         // Centre the mesh's bounding box on the origin before rotating.
         let centre = shoe.centre;
         let rotated: Vec<Vector3<f64>> = shoe
@@ -1368,8 +1523,79 @@ mod tests {
             ..TaskConfig::default()
         };
         assert!(matches!(
+            TaskSampler::new(config, vec![mesh.clone()]),
+            Err(TaskError::Config(_))
+        ));
+        let config = TaskConfig {
+            pairs: Some(ViewPairs::Near),
+            off_surface_sigma: Some(0.05),
+            ..TaskConfig::default()
+        };
+        assert!(matches!(
             TaskSampler::new(config, vec![mesh]),
             Err(TaskError::Config(_))
         ));
+    }
+
+    #[test]
+    fn an_upright_camera_sees_up_as_up_and_the_toe_where_it_stands() {
+        use std::f64::consts::FRAC_PI_2;
+        // In front of the toe, level: up is up the image (−y) and the toe (+x) comes nearer.
+        let r = looking_at_upright(0.0, 0.0);
+        assert!((r * Vector3::z() - Vector3::new(0.0, -1.0, 0.0)).norm() < 1e-12);
+        assert!((r * Vector3::x() - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-12);
+        // On the shoe's left (+y), level: the toe points to the image's left.
+        let r = looking_at_upright(FRAC_PI_2, 0.0);
+        assert!((r * Vector3::x() - Vector3::new(-1.0, 0.0, 0.0)).norm() < 1e-12);
+        assert!((r * Vector3::y() - Vector3::new(0.0, 0.0, -1.0)).norm() < 1e-12);
+        // 30° above the ground: up leans towards the camera by sin 30°.
+        let r = looking_at_upright(1.0, 30f64.to_radians());
+        assert!(((r * Vector3::z()).z + 0.5).abs() < 1e-12);
+        assert!((r.to_rotation_matrix().matrix().determinant() - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn view_pairs_turn_round_the_upright_shoe_and_show_every_keypoint() {
+        for (pairs, turn) in [(ViewPairs::Near, 45.0f64), (ViewPairs::Sides, 180.0)] {
+            let s = sampler(TaskConfig {
+                pairs: Some(pairs),
+                conditioning_views: 1,
+                validation_views: 1,
+                keypoints_per_render: 3,
+                max_roll_deg: 10.0,
+                ..TaskConfig::default()
+            });
+            for seed in 0..6 {
+                let task = s.sample(seed).unwrap();
+                // The direction to each camera in the shoe's frame: its azimuth and elevation.
+                let towards: Vec<Vector3<f64>> = task
+                    .views
+                    .iter()
+                    .map(|v| v.world_from_object.rotation.inverse() * -Vector3::z())
+                    .collect();
+                for t in &towards {
+                    let elevation = t.z.asin().to_degrees();
+                    assert!(
+                        (9.99..=40.01).contains(&elevation),
+                        "{pairs:?}: {elevation}"
+                    );
+                }
+                let (a, b) = (towards[0].xy().normalize(), towards[1].xy().normalize());
+                let angle = a.perp(&b).atan2(a.dot(&b)).abs().to_degrees();
+                assert!((angle - turn).abs() < 1e-6, "{pairs:?}: {angle}");
+                if pairs == ViewPairs::Sides {
+                    // Within 30° of square on to a side (±y).
+                    assert!(a.y.abs() >= 30f64.to_radians().cos() - 1e-9, "{a}");
+                }
+                for v in &task.views {
+                    assert!(v.visible);
+                    let p = v
+                        .camera
+                        .project(&(v.world_from_object * task.keypoint))
+                        .unwrap();
+                    assert!((p.pixel - v.point).norm() < 1e-9);
+                }
+            }
+        }
     }
 }

@@ -231,6 +231,8 @@ pub struct Detector {
     mirror: bool,
     /// Whether each image is cropped around the shoe first ([`Detector::with_crop`]).
     crop: bool,
+    /// Test-time adaptation of each embedding ([`Detector::with_adaptation`]): steps, rate.
+    adaptation: (usize, f64),
 }
 
 impl Detector {
@@ -261,7 +263,18 @@ impl Detector {
             rotations: 1,
             mirror: false,
             crop: false,
+            adaptation: (0, 0.0),
         }
+    }
+
+    /// Adapts each embedding to its annotations before it is returned: `steps` steps of Adam
+    /// at `rate` on the embedding alone, so that the decoder finds every annotated point in its
+    /// own image ([`Tack::adapt_embedding`]). Native only: it needs Burn's autodiff, which the
+    /// wasm32 builds leave out. 0 steps (the default) is the paper's encoder alone.
+    #[cfg(not(target_arch = "wasm32"))]
+    pub fn with_adaptation(mut self, steps: usize, rate: f64) -> Self {
+        self.adaptation = (steps, rate);
+        self
     }
 
     /// Embeds and detects at `n` in-plane rotations of the model input, evenly around the
@@ -399,9 +412,15 @@ impl Detector {
                 targets.push(self.tensor(target, 1));
             }
         }
-        let embedding = self
-            .model
-            .task_embedding(Tensor::cat(images, 0), Tensor::cat(targets, 0));
+        let (images, targets) = (Tensor::cat(images, 0), Tensor::cat(targets, 0));
+        let embedding = self.model.task_embedding(images.clone(), targets.clone());
+        let embedding = match self.adaptation {
+            #[cfg(not(target_arch = "wasm32"))]
+            (steps @ 1.., rate) => self
+                .model
+                .adapt_embedding(embedding, images, targets, steps, rate),
+            _ => embedding,
+        };
         self.read(embedding).await
     }
 
@@ -510,7 +529,7 @@ impl Detector {
             }
         };
         let (tw, th) = letterbox.target;
-        let k = self.config.embedding_size;
+        let k = self.config.embedding_len();
         let rows = embeddings.len();
         let c = Tensor::from_data(
             TensorData::new(embeddings.concat(), [rows, k]),
@@ -612,7 +631,7 @@ impl Detector {
 
     /// Refuses an embedding of the wrong size or with a value that is not finite.
     fn check_embedding(&self, embedding: &[f32]) -> Result<(), DetectError> {
-        let k = self.config.embedding_size;
+        let k = self.config.embedding_len();
         if embedding.len() != k {
             return Err(DetectError::EmbeddingSize {
                 expected: k,
@@ -632,7 +651,7 @@ impl Detector {
         embedding: &[f32],
         images: &[&PlanarRgb],
     ) -> Result<Vec<Detection>, DetectError> {
-        let k = self.config.embedding_size;
+        let k = self.config.embedding_len();
         if images.is_empty() {
             return Ok(Vec::new());
         }

@@ -13,6 +13,7 @@
 use image::{Rgb, RgbImage};
 use serde::Serialize;
 
+use crate::data::mesh::Mesh;
 use crate::data::task::{Task, TaskError, TaskSampler, View};
 use crate::detect::{Annotation, DetectError, Detection, Detector, PlanarRgb};
 use crate::figure::{PREDICTION, PREDICTION_MARK, TARGET_MARK, blend_heatmap, draw_cross};
@@ -73,6 +74,47 @@ impl ErrorStats {
     }
 }
 
+/// Errors as shares of the shoe's length in the image ([`length_px`]): what a user judges on a
+/// real photo, where pixels depend on how near the camera was.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, serde::Deserialize)]
+pub struct LengthStats {
+    /// Median error, as a share of the length.
+    pub median: f64,
+    /// Fraction of detections within 5 % of the length.
+    pub within_5pct: f64,
+    /// Fraction of detections within 10 % of the length.
+    pub within_10pct: f64,
+    /// Detections measured.
+    pub count: usize,
+}
+
+impl LengthStats {
+    /// The statistics of these errors, each a share of its view's shoe length.
+    pub fn of(shares: Vec<f64>) -> Self {
+        let n = shares.len();
+        let within = |limit: f64| shares.iter().filter(|s| **s <= limit).count() as f64 / n as f64;
+        if n == 0 {
+            return Self::default();
+        }
+        Self {
+            median: ErrorStats::of(shares.clone()).median_px,
+            within_5pct: within(0.05),
+            within_10pct: within(0.1),
+            count: n,
+        }
+    }
+}
+
+/// The shoe's length in pixels of `view`: the longest side of `mesh`'s bounding box as it
+/// would look square on at the depth of the box's centre (`f · L / z`).
+pub fn length_px(view: &View, mesh: &Mesh) -> f64 {
+    let (lo, hi) = mesh.bounds();
+    let length = f64::from((hi - lo).max());
+    let centre = nalgebra::Point3::from((lo.coords + hi.coords).cast::<f64>() / 2.0);
+    let depth = (view.world_from_object * centre).z;
+    view.camera.intrinsics.fx * length / depth
+}
+
 /// The result of an evaluation.
 #[derive(Debug, Clone, Serialize)]
 pub struct Report {
@@ -86,6 +128,10 @@ pub struct Report {
     pub annotations: usize,
     /// Task adaptation, all novel views.
     pub adapt: ErrorStats,
+    /// Task adaptation, all novel views, as shares of the shoe's length.
+    pub adapt_length: LengthStats,
+    /// Autoencoder setting, as shares of the shoe's length.
+    pub autoenc_length: LengthStats,
     /// Task adaptation, novel views where the point is visible.
     pub adapt_visible: ErrorStats,
     /// Task adaptation, novel views where the point is hidden (behind the shoe or an occluder).
@@ -178,6 +224,7 @@ pub fn evaluate(
 ) -> Result<Report, EvalError> {
     let (mut adapt, mut visible, mut occluded, mut autoenc) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let (mut adapt_length, mut autoenc_length) = (Vec::new(), Vec::new());
     let mut other = Vec::new();
     let mut mirrored = 0usize;
     let mut unmirrored = Vec::new();
@@ -193,12 +240,16 @@ pub fn evaluate(
             let images = task_images(&task)?;
             let embedding = embed(detector, &images, &task, annotations)?;
             let detections = detect_all(detector, &embedding, &images)?;
+            let mesh = sampler.mesh(task.mesh).expect("the sampler's own task");
             for (v, (view, d)) in task.views.iter().zip(&detections).enumerate() {
                 let dist = (d.point - view.point).norm();
+                let share = dist / length_px(view, mesh);
                 if v < annotations {
                     autoenc.push(dist);
+                    autoenc_length.push(share);
                 } else {
                     adapt.push(dist);
+                    adapt_length.push(share);
                     mirrored += usize::from(d.mirrored);
                     unmirrored.push((d.unmirrored - view.point).norm());
                     scores.push((d.visibility.unwrap_or(d.score), view.visible));
@@ -230,6 +281,8 @@ pub fn evaluate(
         tasks,
         annotations,
         adapt,
+        adapt_length: LengthStats::of(adapt_length),
+        autoenc_length: LengthStats::of(autoenc_length),
         adapt_visible: ErrorStats::of(visible),
         adapt_occluded: ErrorStats::of(occluded),
         autoenc,
@@ -307,5 +360,36 @@ mod tests {
         assert_eq!(s.within_5px, 0.75);
         assert_eq!(s.count, 4);
         assert_eq!(ErrorStats::of(vec![]).count, 0);
+    }
+
+    #[test]
+    fn length_stats_by_hand() {
+        let s = LengthStats::of(vec![0.02, 0.05, 0.08, 0.5]);
+        assert!((s.median - 0.065).abs() < 1e-12);
+        assert_eq!((s.within_5pct, s.within_10pct, s.count), (0.5, 0.75, 4));
+        assert_eq!(LengthStats::of(vec![]), LengthStats::default());
+    }
+
+    #[test]
+    fn a_shoes_length_in_pixels_is_its_length_over_its_depth() {
+        use crate::data::task::{TaskConfig, ViewPairs};
+        // A 0.3 m procedural shoe at 2 m seen by a camera of focal length 400 px is 60 px long.
+        let (_, mesh) = crate::data::shoe::Split::Eval.shoe_with(0, Default::default());
+        let sampler = TaskSampler::new(
+            TaskConfig {
+                pairs: Some(ViewPairs::Sides),
+                ..TaskConfig::default()
+            },
+            vec![mesh.clone()],
+        )
+        .unwrap();
+        let mut view = sampler.sample(3).unwrap().views.remove(0);
+        let (lo, hi) = mesh.bounds();
+        let length = f64::from((hi - lo).max());
+        let centre = (lo.coords + hi.coords).cast::<f64>() / 2.0;
+        view.camera.intrinsics.fx = 400.0;
+        view.world_from_object = nalgebra::Isometry3::translation(0.0, 0.0, 2.0)
+            * nalgebra::Isometry3::translation(-centre.x, -centre.y, -centre.z);
+        assert!((length_px(&view, &mesh) - 400.0 * length / 2.0).abs() < 1e-9);
     }
 }

@@ -6,6 +6,7 @@
 
 pub mod blocks;
 pub mod condition;
+pub mod cost_volume;
 pub mod decoder;
 pub mod descriptor;
 pub mod encoder;
@@ -103,6 +104,14 @@ pub struct TackConfig {
     /// parameters more).
     #[config(default = 16)]
     pub trunk_stride: usize,
+    /// Channels of each level's descriptor in the pretrained trunk's appearance path
+    /// ([`cost_volume`], issue 40; 0: none, the paper's network). Its query follows the K
+    /// numbers of the embedding ([`Self::embedding_len`]).
+    #[config(default = 0)]
+    pub cost_volume: usize,
+    /// Whether the cost volume also correlates each view's mirror image.
+    #[config(default = false)]
+    pub cost_volume_mirror: bool,
 }
 
 impl TackConfig {
@@ -171,6 +180,12 @@ impl TackConfig {
             .with_height(60)
     }
 
+    /// Length of the vector an annotation is embedded as, which the front ends carry: K, and
+    /// with a cost volume its query after it.
+    pub fn embedding_len(&self) -> usize {
+        self.embedding_size + 3 * self.cost_volume
+    }
+
     /// Checks that the config builds a usable model.
     pub fn validate(&self) -> Result<(), ModelError> {
         let check = |field, value: usize, ok: bool, reason| {
@@ -237,6 +252,18 @@ impl TackConfig {
             usize::from(self.visibility),
             !self.visibility || self.trunk == Trunk::Objectron,
             "a visibility head needs the Objectron trunk",
+        )?;
+        check(
+            "cost_volume",
+            self.cost_volume,
+            self.cost_volume == 0 || (self.cost_volume <= 256 && self.trunk == Trunk::Objectron),
+            "0, or up to 256 with the Objectron trunk",
+        )?;
+        check(
+            "cost_volume_mirror",
+            usize::from(self.cost_volume_mirror),
+            !self.cost_volume_mirror || self.cost_volume > 0,
+            "mirror channels need a cost volume",
         )?;
         check(
             "trunk_stride",
@@ -375,6 +402,8 @@ impl TackConfig {
         .with_norm(self.norm)
         .with_visibility(self.visibility)
         .with_trunk_stride(self.trunk_stride)
+        .with_cost_volume(self.cost_volume)
+        .with_cost_volume_mirror(self.cost_volume_mirror)
     }
 
     /// A [`Trunk::Objectron`] or [`Trunk::ObjectronNearest`] model whose trunk holds the
@@ -478,6 +507,23 @@ impl Tack {
             self.pretrained = Some(net.with_stride32(deeper, &config.pretrained_config(), device));
         }
         Ok(self)
+    }
+
+    /// The model with a cost volume whose gates are shut added to its pretrained-trunk decoder
+    /// ([`Pretrained::with_cost_volume`]), so `config` (the model's own with `cost_volume` set)
+    /// describes it and it detects exactly as before; a model without that decoder is
+    /// returned as it is.
+    pub fn with_cost_volume(mut self, config: &TackConfig, device: &Device) -> Self {
+        let head = config.pretrained_config();
+        self.pretrained = self
+            .pretrained
+            .map(|net| net.with_cost_volume(&head, device));
+        self
+    }
+
+    /// The cost volume, if the model has one (a training run steps it at its own rate).
+    pub fn cost_volume(&self) -> Option<&cost_volume::CostVolume> {
+        self.pretrained.as_ref().and_then(Pretrained::cost_volume)
     }
 
     /// The model with every parameter frozen but its visibility head's (a run that trains the
@@ -632,15 +678,24 @@ impl Tack {
                 (embedding, out)
             }
             Parts::Pretrained(net) => {
-                let features = match distinct {
+                let (features, mirrored) = match distinct {
                     Some((distinct, rows)) => {
-                        net.features(distinct).map(|f| f.select(0, rows.clone()))
+                        let select = |f: Tensor<4>| f.select(0, rows.clone());
+                        (
+                            net.features(distinct.clone()).map(select),
+                            net.mirrored_features(&distinct).map(|m| m.map(select)),
+                        )
                     }
-                    None => net.features(images),
+                    None => (net.features(images.clone()), net.mirrored_features(&images)),
                 };
                 let annotated = features.clone().map(first_views);
                 let embedding = mean_per_task(net.encode_features(&annotated, cond_targets), tasks);
-                let out = net.decode_features(per_view(embedding.clone()), &features, [h, w]);
+                let out = net.decode_features(
+                    per_view(embedding.clone()),
+                    &features,
+                    mirrored.as_ref(),
+                    [h, w],
+                );
                 (embedding, out)
             }
             Parts::FeatureMatch(m) => {
@@ -667,11 +722,13 @@ impl Tack {
         let [rows, k] = embedding.dims();
         if n == 1 && rows > 1 {
             if let Parts::Pretrained(net) = self.parts() {
-                let features = net.features(images).map(|f| {
+                let expand = |f: Tensor<4>| {
                     let [_, fc, fh, fw] = f.dims();
                     f.expand([rows, fc, fh, fw])
-                });
-                return net.decode_features(embedding, &features, [h, w]);
+                };
+                let mirrored = net.mirrored_features(&images).map(|m| m.map(expand));
+                let features = net.features(images).map(expand);
+                return net.decode_features(embedding, &features, mirrored.as_ref(), [h, w]);
             }
             return self.decode(embedding, images.expand([rows, c, h, w]));
         }
@@ -691,13 +748,70 @@ impl Tack {
             }
             Parts::Pretrained(net) => {
                 let [_, _, h, w] = images.dims();
-                net.decode_features(embedding, &net.features(images), [h, w])
+                let mirrored = net.mirrored_features(&images);
+                net.decode_features(embedding, &net.features(images), mirrored.as_ref(), [h, w])
             }
             Parts::FeatureMatch(m) => {
                 let [_, _, h, w] = images.dims();
                 m.decode_descriptors(embedding, m.descriptors(images), [h, w])
             }
         }
+    }
+}
+
+/// Adam's moment decays and guard in [`Tack::adapt_embedding`], its usual ones.
+#[cfg(not(target_arch = "wasm32"))]
+const ADAM: (f64, f64, f64) = (0.9, 0.999, 1e-8);
+
+#[cfg(not(target_arch = "wasm32"))]
+impl Tack {
+    /// Test-time adaptation of a task embedding, what the paper's title names: `steps` steps
+    /// of Adam at `rate` on the embedding alone, so that the decoder reproduces each
+    /// annotation's target heatmap in its own image (L_auto-enc, Eq. 2); the network's weights
+    /// stay as they are and need no gradient. The pretrained trunk sees the images once.
+    ///
+    /// # Shapes
+    /// - `embedding`: `[1, E]` ([`TackConfig::embedding_len`])
+    /// - `images`: `[L, 3, H, W]`, RGB in `[0, 1]`; `targets`: `[L, 1, H, W]`
+    /// - output: `[1, E]`
+    pub fn adapt_embedding(
+        &self,
+        embedding: Tensor<2>,
+        images: Tensor<4>,
+        targets: Tensor<4>,
+        steps: usize,
+        rate: f64,
+    ) -> Tensor<2> {
+        let [n, _, h, w] = images.dims();
+        let [_, e] = embedding.dims();
+        let decode: Box<dyn Fn(Tensor<2>) -> Tensor<4> + '_> = match self.parts() {
+            Parts::Pretrained(net) => {
+                let features = net.features(images.clone());
+                let mirrored = net.mirrored_features(&images);
+                Box::new(move |c| {
+                    net.decode_features(c, &features, mirrored.as_ref(), [h, w])
+                        .heatmap
+                })
+            }
+            _ => Box::new(move |c| self.decode(c, images.clone()).heatmap),
+        };
+        let (b1, b2, eps) = ADAM;
+        let mut c = embedding.without_autodiff();
+        let (mut m, mut v) = (c.zeros_like(), c.zeros_like());
+        for t in 1..=steps as i32 {
+            let leaf = c.clone().autodiff().require_grad();
+            let logits = decode(leaf.clone().expand([n, e]));
+            let loss = crate::heatmap::kl_divergence(targets.clone(), logits).mean();
+            let Some(g) = leaf.grad(&loss.backward()) else {
+                break;
+            };
+            m = m * b1 + g.clone() * (1.0 - b1);
+            v = v * b2 + g.powi_scalar(2) * (1.0 - b2);
+            let m_hat = m.clone() / (1.0 - b1.powi(t));
+            let v_hat = v.clone() / (1.0 - b2.powi(t));
+            c = c - m_hat / (v_hat.sqrt() + eps) * rate;
+        }
+        c
     }
 }
 
@@ -717,7 +831,7 @@ fn mean_per_task(encodings: Tensor<2>, tasks: usize) -> Tensor<2> {
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use burn::tensor::Distribution;
+    use burn::tensor::{Distribution, TensorData};
 
     /// A 20×15 network of a few hundred parameters, for tests across the crate.
     pub(crate) fn tiny_config() -> TackConfig {
@@ -756,6 +870,78 @@ pub(crate) mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn adapting_the_embedding_fits_the_annotations_and_no_steps_change_nothing() {
+        // A random tiny network's embedding of two annotations decodes them badly; Adam on the
+        // embedding alone must lower L_auto-enc on them, leaving the weights as they were.
+        let dev = Device::flex();
+        dev.seed(11);
+        let model = tiny(Conditioning::Film).init(&dev).unwrap();
+        let images = Tensor::<4>::random([2, 3, 15, 20], Distribution::Uniform(0.0, 1.0), &dev);
+        let targets = Tensor::<4>::from_data(
+            TensorData::new(
+                [(4.0, 3.0), (15.0, 11.0)]
+                    .iter()
+                    .flat_map(|&(x, y)| crate::heatmap::gaussian_target(20, 15, x, y, 2.0))
+                    .collect::<Vec<f32>>(),
+                [2, 1, 15, 20],
+            ),
+            &dev,
+        );
+        let c = model.task_embedding(images.clone(), targets.clone());
+        let loss = |c: Tensor<2>| -> f32 {
+            let logits = model.decode(c.expand([2, 4]), images.clone()).heatmap;
+            crate::heatmap::kl_divergence(targets.clone(), logits)
+                .mean()
+                .into_scalar()
+        };
+        let same = model.adapt_embedding(c.clone(), images.clone(), targets.clone(), 0, 0.1);
+        assert_eq!(same.clone().into_data(), c.clone().into_data());
+        let adapted = model.adapt_embedding(c.clone(), images.clone(), targets.clone(), 30, 0.1);
+        assert_eq!(adapted.dims(), [1, 4]);
+        let (before, after) = (loss(c.clone()), loss(adapted));
+        assert!(after < before - 0.01, "L_auto-enc {before} → {after}");
+        // The network itself is untouched: the encoder still gives the same embedding.
+        let again = model.task_embedding(images, targets);
+        assert_eq!(again.into_data(), c.into_data());
+    }
+
+    #[test]
+    fn a_cost_volumes_query_follows_the_embedding_and_its_gates_start_shut() {
+        let dev = Device::flex();
+        dev.seed(3);
+        let base = TackConfig::new()
+            .with_trunk(Trunk::Objectron)
+            .with_width(64)
+            .with_height(48)
+            .with_base_channels(8)
+            .with_mlp_hidden(8);
+        let with_cv = base
+            .clone()
+            .with_cost_volume(6)
+            .with_cost_volume_mirror(true);
+        assert_eq!(with_cv.embedding_len(), 4 + 18);
+        assert!(with_cv.validate().is_ok());
+        assert!(
+            base.clone()
+                .with_cost_volume_mirror(true)
+                .validate()
+                .is_err()
+        );
+        assert!(tiny_config().with_cost_volume(6).validate().is_err());
+        let plain = base.init(&dev).unwrap();
+        let joined = plain.clone().with_cost_volume(&with_cv, &dev);
+        let images = Tensor::<4>::random([2, 3, 48, 64], Distribution::Uniform(0.0, 1.0), &dev);
+        let targets = Tensor::<4>::random([2, 1, 48, 64], Distribution::Uniform(0.0, 1.0), &dev);
+        let c = joined.task_embedding(images.clone(), targets.clone());
+        assert_eq!(c.dims(), [1, 22]);
+        let k = plain.task_embedding(images.clone(), targets);
+        let diff = |a: Tensor<2>, b: Tensor<2>| -> f32 { (a - b).abs().max().into_scalar() };
+        assert!(diff(c.clone().narrow(1, 0, 4), k.clone()) < 1e-6);
+        let (new, old) = (joined.decode(c, images.clone()), plain.decode(k, images));
+        assert_eq!(new.heatmap.into_data(), old.heatmap.into_data());
     }
 
     #[test]

@@ -22,6 +22,7 @@ use burn::tensor::{Device, Tensor};
 
 use super::blocks::{Norm, he_normal};
 use super::condition::{Conditioning, concat_embedding};
+use super::cost_volume::{CostVolume, CostVolumeConfig};
 use super::decoder::{BlockConfig, DecoderBlock, DecoderOutput, head_output};
 use super::objectron::{FEATURE_CHANNELS, ObjectronTrunk, STRIDE32_CHANNELS, TrunkFeatures};
 use super::visibility::VisibilityHead;
@@ -50,6 +51,12 @@ pub struct PretrainedConfig {
     /// The trunk's coarsest stride: 16, or 32 with a [`Stride32Level`].
     #[config(default = 16)]
     pub trunk_stride: usize,
+    /// Channels of each level's descriptor in the [`CostVolume`] (0: no cost volume).
+    #[config(default = 0)]
+    pub cost_volume: usize,
+    /// Whether the cost volume correlates the flipped view too.
+    #[config(default = false)]
+    pub cost_volume_mirror: bool,
 }
 
 /// The pretrained trunk, the pooling encoder and the conditioned pyramid decoder.
@@ -69,6 +76,10 @@ pub struct Pretrained {
     out: Conv2d,
     /// Whether the point is in sight, from the finest level.
     visibility: Option<VisibilityHead>,
+    /// The appearance path, whose query follows the embedding's K numbers.
+    cost_volume: Option<CostVolume>,
+    /// K, where the embedding ends and a cost volume's query begins.
+    embedding_size: usize,
     concat: bool,
 }
 
@@ -101,8 +112,17 @@ impl PretrainedConfig {
             visibility: self
                 .visibility
                 .then(|| VisibilityHead::new(c, TRUNK_CHANNELS, self.embedding_size, device)),
+            cost_volume: self.cost_volume_config().map(|cv| cv.init(device)),
+            embedding_size: self.embedding_size,
             concat,
         }
+    }
+
+    fn cost_volume_config(&self) -> Option<CostVolumeConfig> {
+        (self.cost_volume > 0).then(|| {
+            CostVolumeConfig::new(self.cost_volume, self.channels)
+                .with_mirror(self.cost_volume_mirror)
+        })
     }
 
     fn block(&self) -> BlockConfig {
@@ -229,6 +249,34 @@ impl Pretrained {
         }
     }
 
+    /// The network with a new [`CostVolume`] whose gates are shut (`config` is the one that
+    /// built it, with `cost_volume` set), so it detects exactly as before. A network that has
+    /// one keeps it.
+    pub fn with_cost_volume(self, config: &PretrainedConfig, device: &Device) -> Self {
+        Self {
+            cost_volume: self
+                .cost_volume
+                .or_else(|| config.cost_volume_config().map(|cv| cv.init(device))),
+            ..self
+        }
+    }
+
+    /// The cost volume, if the network has one.
+    pub fn cost_volume(&self) -> Option<&CostVolume> {
+        self.cost_volume.as_ref()
+    }
+
+    /// The features of the flipped images when the cost volume correlates them, else `None`.
+    ///
+    /// # Shapes
+    /// - `images`: as [`Self::features`]'
+    pub fn mirrored_features(&self, images: &Tensor<4>) -> Option<TrunkFeatures> {
+        self.cost_volume
+            .as_ref()
+            .filter(|cv| cv.mirror())
+            .map(|_| self.features(images.clone().flip([3])))
+    }
+
     /// The network with everything frozen but its visibility head.
     pub fn with_only_the_visibility_head_trained(self) -> Self {
         let frozen = self.no_grad();
@@ -273,12 +321,17 @@ impl Pretrained {
 
     /// Embeds each annotation: at each level, the projected features' mean weighted by the
     /// target heatmap (what the annotated part looks like), and at stride 16 their plain mean
-    /// over the image (which shoe, which view), through an MLP.
+    /// over the image (which shoe, which view), through an MLP. With a cost volume its query
+    /// follows.
     ///
     /// # Shapes
     /// - `features`: a batch of `n`; `targets`: `[n, 1, H, W]`
-    /// - output: `[n, K]`
+    /// - output: `[n, K]`, or `[n, K + 3·D]` with a cost volume
     pub fn encode_features(&self, features: &TrunkFeatures, targets: Tensor<4>) -> Tensor<2> {
+        let query = self
+            .cost_volume
+            .as_ref()
+            .map(|cv| cv.query(features, targets.clone()));
         let [s4, s8, s16] = self.lateral(features);
         let [n, c, _, _] = s16.dims();
         let overall = s16.clone().mean_dims(&[2, 3]).reshape([n, c]);
@@ -291,13 +344,18 @@ impl Pretrained {
             ],
             1,
         );
-        self.mlp_out.forward(relu(self.mlp_hidden.forward(pooled)))
+        let embedding = self.mlp_out.forward(relu(self.mlp_hidden.forward(pooled)));
+        match query {
+            Some(q) => Tensor::cat(vec![embedding, q], 1),
+            None => embedding,
+        }
     }
 
-    /// Detects the embedded point in each image from its features.
+    /// Detects the embedded point in each image from its features (and with a mirroring cost
+    /// volume its flipped images', [`Self::mirrored_features`]).
     ///
     /// # Shapes
-    /// - `embedding`: `[n, K]`; `features`: a batch of `n`
+    /// - `embedding`: `[n, K]`, or `[n, K + 3·D]` with a cost volume; `features`: a batch of `n`
     /// - `size`: the input's `[H, W]`
     /// - output: heatmap and segmentation logits, each `[n, 1, H, W]`, and with a visibility
     ///   head its logits, `[n, 1]`
@@ -305,9 +363,23 @@ impl Pretrained {
         &self,
         embedding: Tensor<2>,
         features: &TrunkFeatures,
+        mirrored: Option<&TrunkFeatures>,
         size: [usize; 2],
     ) -> DecoderOutput {
         let [s4, s8, s16] = self.lateral(features);
+        let (embedding, [s4, s8, s16]) = match &self.cost_volume {
+            Some(cv) => {
+                let query = embedding
+                    .clone()
+                    .narrow(1, self.embedding_size, cv.query_len());
+                let [a4, a8, a16] = cv.forward(query, features, mirrored);
+                (
+                    embedding.narrow(1, 0, self.embedding_size),
+                    [s4 + a4, s8 + a8, s16 + a16],
+                )
+            }
+            None => (embedding, [s4, s8, s16]),
+        };
         let s16 = match (&self.stride32, &features.stride32) {
             (Some(level), Some(map)) => level.forward(map.clone(), &s16, &embedding) + s16,
             _ => s16,

@@ -95,6 +95,10 @@ pub struct TrainConfig {
     /// neither 1 nor 10 moved a row by 0.05 px (`weights/README.md`).
     #[serde(default = "default_stride32_lr_factor")]
     pub stride32_lr_factor: f64,
+    /// The cost volume's learning rate as a multiple of the run's (`--cost-volume`): like the
+    /// stride-32 level it joins trained weights untrained, behind gates that start at zero.
+    #[serde(default = "default_stride32_lr_factor")]
+    pub cost_volume_lr_factor: f64,
     /// Show about half of each render's novel views mirrored left to right, their targets with
     /// them ([`mirror`]): mirror-aware training, so the network cannot find a part by which
     /// way the shoe faces (off by default: the paper's data).
@@ -163,6 +167,7 @@ impl TrainConfig {
             trained_trunk_blocks: 0,
             visibility_lr_factor: default_visibility_lr_factor(),
             stride32_lr_factor: default_stride32_lr_factor(),
+            cost_volume_lr_factor: default_stride32_lr_factor(),
             mirror_views: false,
         }
     }
@@ -208,6 +213,7 @@ impl TrainConfig {
         for (name, f) in [
             ("visibility_lr_factor", self.visibility_lr_factor),
             ("stride32_lr_factor", self.stride32_lr_factor),
+            ("cost_volume_lr_factor", self.cost_volume_lr_factor),
         ] {
             if !(f.is_finite() && f > 0.0 && self.lr_start.max(self.lr_end) * f < 1.0) {
                 return bad(format!(

@@ -249,17 +249,21 @@ pub fn train(
                 return Err(TrainError::Diverged { step, total });
             }
             let mut grads = l.total.backward();
-            // The visibility head and the stride-32 level first, each at its own rate; what is
-            // left is the rest's.
+            // The visibility head, the stride-32 level and the cost volume first, each at its
+            // own rate; what is left is the rest's.
             let head = model
                 .visibility_head()
                 .map(|p| GradientsParams::from_module(&mut grads, p));
             let level = model
                 .stride32_level()
                 .map(|p| GradientsParams::from_module(&mut grads, p));
+            let cost_volume = model
+                .cost_volume()
+                .map(|p| GradientsParams::from_module(&mut grads, p));
             for (grads, factor) in [
                 (head, config.visibility_lr_factor),
                 (level, config.stride32_lr_factor),
+                (cost_volume, config.cost_volume_lr_factor),
             ] {
                 if let Some(grads) = grads {
                     model = optim.step(lr * factor, model, grads);
@@ -385,6 +389,17 @@ fn initial_weights(
             .with_trunk_stride32(expected, objectron::PRETRAINED, device)
             .map_err(|e| refuse(e.to_string()));
     }
+    let with_cost_volume = config
+        .clone()
+        .with_cost_volume(expected.cost_volume)
+        .with_cost_volume_mirror(expected.cost_volume_mirror);
+    if config.cost_volume == 0
+        && expected.cost_volume > 0
+        && same_layers(&with_cost_volume, expected)
+    {
+        // A trained detector given the appearance path, its gates shut.
+        return Ok(model.with_cost_volume(expected, device));
+    }
     widen(&model, &config, expected, device).map_err(|e| {
         refuse(format!(
             "the weights are for another architecture ({config:?}), the run's model is \
@@ -465,7 +480,7 @@ mod tests {
     use crate::detect::Detector;
     use crate::eval::detect_task;
     use crate::model::TackConfig;
-    use burn::tensor::{Tensor, TensorData};
+    use burn::tensor::{Distribution, Tensor, TensorData};
 
     /// A model small enough to train in a test: 40×30 input from the 160×120 tasks.
     fn tiny_config(steps: u64) -> TrainConfig {
@@ -840,6 +855,25 @@ mod tests {
         assert!(initial_weights(&head_path, &config, &dev).is_err());
     }
 
+    /// The weights after two steps of a run in `run` started from `init` with `model`, the
+    /// trunk's last `trained_blocks` blocks trained.
+    fn two_steps_from(init: &Path, model: TackConfig, trained_blocks: usize, run: &Path) -> Tack {
+        let mut config = tiny_config(2);
+        config.model = model;
+        config.init_from = Some(init.to_path_buf());
+        config.trained_trunk_blocks = trained_blocks;
+        let dev = Device::flex();
+        train(
+            run,
+            Start::New(Box::new(config)),
+            &dev,
+            Until::END,
+            &mut |_, _| {},
+        )
+        .unwrap();
+        load(run)
+    }
+
     #[test]
     fn a_stride32_level_joins_trained_weights_and_changes_none_of_their_heatmaps() {
         // Weights trained to stride 16 start a --trunk-stride 32 run: the trunk gains the
@@ -864,20 +898,7 @@ mod tests {
         // 48×64 is 3×4 at stride 16 and 2×2 at stride 32.
         assert_eq!(stride32(&deeper).dims(), [1, 192, 2, 2]);
         // Two steps with the four stride-32 blocks trained move the level and those blocks.
-        let run = dir.path().join("deeper");
-        let mut run_config = tiny_config(2);
-        run_config.model = config32;
-        run_config.init_from = Some(path);
-        run_config.trained_trunk_blocks = 4;
-        train(
-            &run,
-            Start::New(Box::new(run_config)),
-            &dev,
-            Until::END,
-            &mut |_, _| {},
-        )
-        .unwrap();
-        let stepped = load(&run);
+        let stepped = two_steps_from(&path, config32, 4, &dir.path().join("deeper"));
         assert_ne!(heatmap(&stepped), heatmap(&deeper));
         assert_ne!(
             stride32(&stepped).into_data(),
@@ -886,6 +907,38 @@ mod tests {
         assert_eq!(
             trunk_features(&stepped, &image),
             trunk_features(&deeper, &image)
+        );
+    }
+
+    #[test]
+    fn a_cost_volume_joins_trained_weights_and_changes_none_of_their_heatmaps() {
+        // Weights trained without the appearance path start a --cost-volume run: its gates
+        // start shut, so the heatmaps on a fixed image are the trained weights' own whatever
+        // the query, and two steps open them without touching the frozen trunk.
+        let dir = tempfile::tempdir().unwrap();
+        let (trained, config, path, image) = trained_weights_file(dir.path());
+        let dev = Device::flex();
+        let with_cv = config
+            .clone()
+            .with_cost_volume(8)
+            .with_cost_volume_mirror(true);
+        assert_eq!(with_cv.embedding_len(), 4 + 3 * 8);
+        let joined = initial_weights(&path, &with_cv, &dev).unwrap();
+        let query = Tensor::<2>::random([1, 24], Distribution::Normal(0.0, 1.0), &dev);
+        let embedding = Tensor::cat(vec![Tensor::<2>::ones([1, 4], &dev), query], 1);
+        let heatmap = |m: &Tack, e: Tensor<2>| m.decode(e, image.clone()).heatmap.into_data();
+        assert_eq!(
+            heatmap(&joined, embedding.clone()),
+            heatmap(&trained, Tensor::ones([1, 4], &dev))
+        );
+        let stepped = two_steps_from(&path, with_cv, 0, &dir.path().join("cost-volume"));
+        assert_ne!(
+            heatmap(&stepped, embedding.clone()),
+            heatmap(&joined, embedding)
+        );
+        assert_eq!(
+            trunk_features(&stepped, &image),
+            trunk_features(&joined, &image)
         );
     }
 

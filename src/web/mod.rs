@@ -187,7 +187,7 @@ impl Model {
             backend: self.detector.backend(),
             input_width: c.width,
             input_height: c.height,
-            embedding_size: c.embedding_size,
+            embedding_size: c.embedding_len(),
             base_channels: c.base_channels,
             stages: c.stages,
             steps: m.steps,
@@ -213,7 +213,7 @@ impl Model {
         if embeddings.is_empty() {
             return Err(error("give at least one embedding to track"));
         }
-        let k = self.detector.config().embedding_size;
+        let k = self.detector.config().embedding_len();
         if let Some(i) = embeddings.iter().position(|e| e.len() != k) {
             return Err(error(format!(
                 "embedding {i} has {} values; this model's have {k}",

@@ -163,6 +163,19 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         row("  point occluded", &report.adapt_occluded);
         row("autoencoder", &report.autoenc);
         row("another task's embedding", &report.other_embedding);
+        let share = |s: &tack::eval::LengthStats| {
+            format!(
+                "{:.1}% / {:.1}% (median {:.1}%)",
+                100.0 * s.within_5pct,
+                100.0 * s.within_10pct,
+                100.0 * s.median
+            )
+        };
+        println!(
+            "within 5% / 10% of the shoe's length: novel views {}, annotated views {}",
+            share(&report.adapt_length),
+            share(&report.autoenc_length)
+        );
         let found = &report.found;
         print!(
             "{} as \"point visible\" ({} visible, {} hidden novel views): ROC AUC {:.3}; ",

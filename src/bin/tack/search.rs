@@ -22,6 +22,13 @@ pub struct SearchArgs {
     /// network's segmentation found (for photos where the shoe is small in the frame).
     #[arg(long)]
     crop: bool,
+    /// Test-time adaptation: this many steps of gradient descent on each embedding alone, so
+    /// that the decoder finds the annotated points in their own images (0: none).
+    #[arg(long, default_value_t = 0, value_name = "STEPS")]
+    adapt_steps: usize,
+    /// The adaptation's step size (Adam's learning rate on the embedding).
+    #[arg(long, default_value_t = 0.05, value_name = "RATE")]
+    adapt_rate: f64,
 }
 
 impl SearchArgs {
@@ -33,6 +40,8 @@ impl SearchArgs {
             (_, true) => detector.with_mirror(false),
             _ => detector,
         };
-        detector.with_crop(self.crop)
+        detector
+            .with_crop(self.crop)
+            .with_adaptation(self.adapt_steps, self.adapt_rate)
     }
 }

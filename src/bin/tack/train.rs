@@ -129,6 +129,14 @@ pub struct TrainArgs {
     /// level's output starting at zero so that they detect as before.
     #[arg(long, value_name = "16|32")]
     trunk_stride: Option<usize>,
+    /// Give the decoder the appearance path (--trunk objectron, issue 40): a cost volume of the
+    /// annotation's descriptor against every position of each view, D channels per level; from
+    /// weights without one (--init) its gates start shut, so they detect as before.
+    #[arg(long, value_name = "D")]
+    cost_volume: Option<usize>,
+    /// The cost volume also correlates each view's mirror image (the shoe's other side).
+    #[arg(long)]
+    cost_volume_mirror: bool,
     /// Give the decoder a visibility head (--trunk objectron), which learns whether the point
     /// is in sight from the renderer's truth; started from weights without one, it is added
     /// untrained and the detector's heatmaps stay as they were (the head's inputs are
@@ -190,6 +198,8 @@ impl TrainArgs {
             || self.init.is_some()
             || self.train_trunk_blocks.is_some()
             || self.trunk_stride.is_some()
+            || self.cost_volume.is_some()
+            || self.cost_volume_mirror
             || self.mirror_views
             || self.visibility
             || self.data_given()
@@ -239,6 +249,8 @@ impl TrainArgs {
         m.embedding_size = self.embedding_size.unwrap_or(m.embedding_size);
         m.visibility |= self.visibility;
         m.trunk_stride = self.trunk_stride.unwrap_or(m.trunk_stride);
+        m.cost_volume = self.cost_volume.unwrap_or(m.cost_volume);
+        m.cost_volume_mirror |= self.cost_volume_mirror;
         c.steps = self.steps.unwrap_or(c.steps);
         c.batch_tasks = self.batch.unwrap_or(c.batch_tasks);
         c.lr_start = self.lr_start.unwrap_or(c.lr_start);
@@ -300,7 +312,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         .init(&burn::tensor::Device::flex())?
         .num_params();
     eprintln!(
-        "tack: training {}×{} base {} stages {} cap {} {:?} trunk{} stem stride {} ({params} parameters), batch {} tasks, steps → {end} of {}; data: {}{}",
+        "tack: training {}×{} base {} stages {} cap {} {:?} trunk{}{} stem stride {} ({params} parameters), batch {} tasks, steps → {end} of {}; data: {}{}",
         config.model.width,
         config.model.height,
         config.model.base_channels,
@@ -312,6 +324,11 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             (0, s) => format!(" to stride {s}"),
             (n, 16) => format!(" (its last {n} blocks trained)"),
             (n, s) => format!(" to stride {s} (its last {n} blocks trained)"),
+        },
+        match (config.model.cost_volume, config.model.cost_volume_mirror) {
+            (0, _) => String::new(),
+            (d, false) => format!(", a cost volume of {d} channels a level"),
+            (d, true) => format!(", a cost volume of {d} channels a level with mirror channels"),
         },
         config.model.stem_stride,
         config.batch_tasks,

@@ -1,0 +1,244 @@
+//! The appearance path beside TACK's embedding (issue 40): a cost volume between what the
+//! annotated point looks like and every position of a view, after the first stage of TAPIR
+//! (Doersch, Yang, Vecerik et al., ICCV 2023), TACK's successor from the same group.
+//!
+//! TACK's embedding tells the decoder *which* point (on or off the surface, hidden or not) in
+//! K = 4 numbers, which cannot say what the point looks like. The cost volume can: at each of
+//! the trunk's strides 4, 8 and 16 a learned 1×1 projection (the same for the annotation and
+//! the views) gives every pixel a unit descriptor; the annotation's *query* is the descriptors'
+//! mean under its target heatmap, and in a view each position's cosine similarity to it, raw
+//! and sharpened by a learned temperature, enters that level of the decoder through a 1×1 gate.
+//! The gates start at zero, so weights trained without the path detect exactly as before when it
+//! joins them, and a controlled pair of runs differs in the path alone.
+//!
+//! With `mirror`, the view's horizontally flipped image is correlated too and the maps flipped
+//! back, as two more channels: a shoe's other side looks like the mirror image of the annotated
+//! one, and the network learns when that is the match.
+//!
+//! The query travels with TACK's embedding, after its K numbers ([`CostVolume::query_len`]):
+//! several annotations are averaged as the embedding is (Eq. 1), and the front ends carry one
+//! vector as before.
+
+use burn::config::Config;
+use burn::module::{Module, Param};
+use burn::nn::Initializer;
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::tensor::{Device, Tensor};
+
+use super::objectron::{FEATURE_CHANNELS, TrunkFeatures};
+use crate::heatmap::weighted_mean;
+
+/// The sharpened map's temperature at the start, `exp(τ (cos − max cos))`: a position 0.1 less
+/// similar than the best is e⁻¹ as strong.
+const INITIAL_TEMPERATURE: f32 = 10.0;
+
+/// Configuration of a [`CostVolume`].
+#[derive(Config, Debug)]
+pub struct CostVolumeConfig {
+    /// Channels of each level's descriptor.
+    pub descriptor: usize,
+    /// Channels of the decoder levels it joins.
+    pub channels: usize,
+    /// Whether the flipped view is correlated too.
+    #[config(default = false)]
+    pub mirror: bool,
+}
+
+/// The cost volume of the trunk's strides 4, 8 and 16.
+#[derive(Module, Debug)]
+pub struct CostVolume {
+    /// 1×1 projections of the stride-4, -8 and -16 features to the descriptor's channels.
+    project: Vec<Conv2d>,
+    /// Each level's log temperature, `[3]`.
+    log_temperature: Param<Tensor<1>>,
+    /// Each level's 1×1 gate from its correlation maps into the decoder, zero at first.
+    gate: Vec<Conv2d>,
+    descriptor: usize,
+    mirror: bool,
+}
+
+/// `x` scaled to unit length along dimension 1 (the channels).
+fn unit<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    let norm = x.clone().powi_scalar(2).sum_dim(1).sqrt().clamp_min(1e-6);
+    x / norm
+}
+
+impl CostVolumeConfig {
+    /// A cost volume whose gates are shut.
+    pub fn init(&self, device: &Device) -> CostVolume {
+        let maps = if self.mirror { 4 } else { 2 };
+        CostVolume {
+            project: FEATURE_CHANNELS
+                .iter()
+                .map(|&f| Conv2dConfig::new([f, self.descriptor], [1, 1]).init(device))
+                .collect(),
+            log_temperature: Param::from_tensor(Tensor::from_floats(
+                [INITIAL_TEMPERATURE.ln(); 3],
+                device,
+            )),
+            gate: (0..3)
+                .map(|_| {
+                    Conv2dConfig::new([maps, self.channels], [1, 1])
+                        .with_initializer(Initializer::Zeros)
+                        .init(device)
+                })
+                .collect(),
+            descriptor: self.descriptor,
+            mirror: self.mirror,
+        }
+    }
+}
+
+impl CostVolume {
+    /// Length of the query: a descriptor per level.
+    pub fn query_len(&self) -> usize {
+        3 * self.descriptor
+    }
+
+    /// Whether it correlates the flipped view too (its caller passes that view's features).
+    pub fn mirror(&self) -> bool {
+        self.mirror
+    }
+
+    /// Every pixel's unit descriptor at each level.
+    ///
+    /// # Shapes
+    /// - output: `[n, D, h_s, w_s]` for s = 4, 8, 16
+    fn descriptors(&self, features: &TrunkFeatures) -> [Tensor<4>; 3] {
+        let maps = [&features.stride4, &features.stride8, &features.stride16];
+        std::array::from_fn(|l| unit(self.project[l].forward(maps[l].clone())))
+    }
+
+    /// The annotations' queries: at each level the unit descriptors' mean under the target
+    /// heatmap, made unit again.
+    ///
+    /// # Shapes
+    /// - `features`: a batch of `n`; `targets`: `[n, 1, H, W]`
+    /// - output: `[n, 3·D]`
+    pub fn query(&self, features: &TrunkFeatures, targets: Tensor<4>) -> Tensor<2> {
+        let levels = self
+            .descriptors(features)
+            .into_iter()
+            .map(|d| unit(weighted_mean(d, targets.clone())))
+            .collect();
+        Tensor::cat(levels, 1)
+    }
+
+    /// What the cost volume adds to the decoder's stride-4, -8 and -16 inputs.
+    ///
+    /// # Shapes
+    /// - `query`: `[n, 3·D]` (a mean of queries is fine: each level is made unit again)
+    /// - `features`, `mirrored`: a batch of `n` (`mirrored`: the flipped images')
+    /// - output: `[n, C, h_s, w_s]` for s = 4, 8, 16
+    pub fn forward(
+        &self,
+        query: Tensor<2>,
+        features: &TrunkFeatures,
+        mirrored: Option<&TrunkFeatures>,
+    ) -> [Tensor<4>; 3] {
+        let [n, _] = query.dims();
+        let d = self.descriptor;
+        let seen = self.descriptors(features);
+        let flipped = mirrored
+            .filter(|_| self.mirror)
+            .map(|m| self.descriptors(m));
+        let temperature = self.log_temperature.val().exp();
+        std::array::from_fn(|l| {
+            let q = unit(query.clone().narrow(1, l * d, d)).reshape([n, d, 1, 1]);
+            let t = temperature.clone().narrow(0, l, 1).reshape([1, 1, 1, 1]);
+            let mut maps = correlation(q.clone(), seen[l].clone(), t.clone());
+            if let Some(f) = &flipped {
+                maps.extend(
+                    correlation(q, f[l].clone(), t)
+                        .into_iter()
+                        .map(|m| m.flip([3])),
+                );
+            }
+            self.gate[l].forward(Tensor::cat(maps, 1))
+        })
+    }
+}
+
+/// The raw cosine map of unit `query` against unit `descriptors` and its sharpened form
+/// `exp(t (cos − max cos))`, 1 at the best match of each image.
+///
+/// # Shapes
+/// - `query`: `[n, D, 1, 1]`; `descriptors`: `[n, D, h, w]`; `t`: `[1, 1, 1, 1]`
+/// - output: two `[n, 1, h, w]` maps
+fn correlation(query: Tensor<4>, descriptors: Tensor<4>, t: Tensor<4>) -> Vec<Tensor<4>> {
+    let cos = (descriptors * query).sum_dim(1);
+    let best = cos.clone().max_dims(&[2, 3]);
+    let sharp = ((cos.clone() - best) * t).exp();
+    vec![cos, sharp]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::{Distribution, TensorData};
+
+    fn features(n: usize, device: &Device) -> TrunkFeatures {
+        let map = |c, h, w| Tensor::random([n, c, h, w], Distribution::Normal(0.0, 1.0), device);
+        TrunkFeatures {
+            stride4: map(FEATURE_CHANNELS[0], 8, 12),
+            stride8: map(FEATURE_CHANNELS[1], 4, 6),
+            stride16: map(FEATURE_CHANNELS[2], 2, 3),
+            stride32: None,
+        }
+    }
+
+    #[test]
+    fn a_shut_gate_adds_nothing_and_the_query_is_unit_per_level() {
+        let device = Device::flex();
+        let cv = CostVolumeConfig::new(8, 16).with_mirror(true).init(&device);
+        let f = features(2, &device);
+        let targets = Tensor::random([2, 1, 32, 48], Distribution::Uniform(0.0, 1.0), &device);
+        let q = cv.query(&f, targets);
+        assert_eq!(q.dims(), [2, 24]);
+        let norms = q.clone().reshape([2, 3, 8]).powi_scalar(2).sum_dim(2).sqrt();
+        norms.into_data().assert_approx_eq::<f32>(
+            &TensorData::new(vec![1.0f32; 6], [2, 3, 1]),
+            Default::default(),
+        );
+        let m = features(2, &device);
+        for (added, size) in cv
+            .forward(q, &f, Some(&m))
+            .into_iter()
+            .zip([[8, 12], [4, 6], [2, 3]])
+        {
+            assert_eq!(added.dims(), [2, 16, size[0], size[1]]);
+            assert_eq!(added.abs().max().into_scalar::<f32>(), 0.0);
+        }
+    }
+
+    #[test]
+    fn the_maps_peak_where_the_view_looks_like_the_query() {
+        // Descriptors by hand: the query is channel 0; the view's pixel (1, 2) is channel 0 and
+        // every other pixel channel 1, so the cosine is 1 there and 0 elsewhere, and the
+        // sharpened map is 1 there and e^(−t) elsewhere.
+        let device = Device::flex();
+        let (h, w) = (3, 4);
+        let mut view = vec![0.0f32; 2 * h * w];
+        for i in 0..h * w {
+            view[if i == w + 2 { i } else { h * w + i }] = 1.0;
+        }
+        let view = Tensor::<4>::from_data(TensorData::new(view, [1, 2, h, w]), &device);
+        let query =
+            Tensor::<4>::from_data(TensorData::new(vec![1.0f32, 0.0], [1, 2, 1, 1]), &device);
+        let t = Tensor::<4>::from_data(TensorData::new(vec![2.0f32], [1, 1, 1, 1]), &device);
+        let maps = correlation(query, view, t);
+        let cos: Vec<f32> = maps[0].clone().into_data().try_to_vec().unwrap();
+        let sharp: Vec<f32> = maps[1].clone().into_data().try_to_vec().unwrap();
+        for i in 0..h * w {
+            let (c, s) = if i == w + 2 {
+                (1.0, 1.0)
+            } else {
+                (0.0, (-2.0f32).exp())
+            };
+            assert!(
+                (cos[i] - c).abs() < 1e-6 && (sharp[i] - s).abs() < 1e-6,
+                "{i}"
+            );
+        }
+    }
+}
