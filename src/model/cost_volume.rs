@@ -195,7 +195,12 @@ mod tests {
         let targets = Tensor::random([2, 1, 32, 48], Distribution::Uniform(0.0, 1.0), &device);
         let q = cv.query(&f, targets);
         assert_eq!(q.dims(), [2, 24]);
-        let norms = q.clone().reshape([2, 3, 8]).powi_scalar(2).sum_dim(2).sqrt();
+        let norms = q
+            .clone()
+            .reshape([2, 3, 8])
+            .powi_scalar(2)
+            .sum_dim(2)
+            .sqrt();
         norms.into_data().assert_approx_eq::<f32>(
             &TensorData::new(vec![1.0f32; 6], [2, 3, 1]),
             Default::default(),
