@@ -54,6 +54,33 @@ impl std::fmt::Display for ShoeWidth {
     }
 }
 
+/// The size of the rendered views, written `WxH` (`320x240`); JSON `[w, h]`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ViewSize(pub usize, pub usize);
+
+impl std::str::FromStr for ViewSize {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        let bad = || format!("expected WxH, each side 8 to 2048 (e.g. 320x240), not {s:?}");
+        let (w, h) = s.split_once(['x', '×']).ok_or_else(bad)?;
+        let (w, h): (usize, usize) = (
+            w.trim().parse().map_err(|_| bad())?,
+            h.trim().parse().map_err(|_| bad())?,
+        );
+        let side = 8..=2048;
+        (side.contains(&w) && side.contains(&h))
+            .then_some(Self(w, h))
+            .ok_or_else(bad)
+    }
+}
+
+impl std::fmt::Display for ViewSize {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}x{}", self.0, self.1)
+    }
+}
+
 /// The data a sampler draws: shoes, backgrounds, distractors, keypoint placement and viewpoints.
 /// Fields missing from JSON take their defaults.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, clap::Args)]
@@ -115,6 +142,9 @@ pub struct DataSource {
     /// near (45° apart) or sides (the shoe's two sides); the `scanned` evaluation's pairs.
     #[arg(long, value_enum)]
     pub pairs: Option<ViewPairs>,
+    /// Size of the rendered views, WxH (paper: 160x120); the target's σ scales with the width.
+    #[arg(long, default_value_t = DataSource::default().view_size)]
+    pub view_size: ViewSize,
 }
 
 impl Default for DataSource {
@@ -139,6 +169,7 @@ impl Default for DataSource {
             keypoints_per_render: task.keypoints_per_render,
             correspondences: task.correspondences,
             pairs: task.pairs,
+            view_size: ViewSize(task.width, task.height),
         }
     }
 }
@@ -165,7 +196,7 @@ pub struct Sampled {
 }
 
 impl DataSource {
-    /// Builds the sampler at the paper's 160×120 resolution.
+    /// Builds the sampler, at the paper's 160×120 resolution unless `view_size` says otherwise.
     pub fn sampler(&self) -> Result<Sampled, SourceError> {
         let photos = self
             .backgrounds
@@ -193,6 +224,10 @@ impl DataSource {
             orientation_sigma: self.orientation_sigma,
             max_roll_deg: self.max_roll_deg,
             pairs: self.pairs,
+            width: self.view_size.0,
+            height: self.view_size.1,
+            sigma: TaskConfig::default().sigma * self.view_size.0 as f32
+                / TaskConfig::default().width as f32,
             ..TaskConfig::default()
         };
         let mut warnings = Vec::new();
@@ -219,7 +254,8 @@ impl DataSource {
         };
         let kind = format!("{:?}", self.background).to_lowercase();
         let description = format!(
-            "{from}; background {}; {} lighting{}; shoe width {}; distractors ≤ {}; off-surface σ {}; {}; roll ≤ {}°; {} keypoint(s) per render{}",
+            "{from} at {}; background {}; {} lighting{}; shoe width {}; distractors ≤ {}; off-surface σ {}; {}; roll ≤ {}°; {} keypoint(s) per render{}",
+            self.view_size,
             match (&self.backgrounds, self.background) {
                 (Some(d), BackgroundKind::Mixed) =>
                     format!("mixed with photos from {}", d.display()),
@@ -310,6 +346,16 @@ mod tests {
         let config = d.sampler().unwrap().sampler.config().clone();
         assert_eq!(config.size_fraction, (0.2, 0.9));
         assert_eq!(config.background, Background::Mixed(Vec::new()));
+        let parsed = Cli::try_parse_from(["tack", "--view-size", "320x240"]).unwrap();
+        let config = parsed.data.sampler().unwrap().sampler.config().clone();
+        assert_eq!((config.width, config.height), (320, 240));
+        assert_eq!(config.sigma, 2.0 * TaskConfig::default().sigma);
+        for bad in ["320", "4x240", "ax240", "320x240x3"] {
+            let err = Cli::try_parse_from(["tack", "--view-size", bad])
+                .err()
+                .unwrap();
+            assert!(err.to_string().contains("expected WxH"), "{bad}: {err}");
+        }
         for bad in ["0.9-0.2", "0.2", "a-b", "0-0.5", "0.2-2.5"] {
             let err = Cli::try_parse_from(["tack", "--shoe-width", bad])
                 .err()
