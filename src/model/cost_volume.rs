@@ -25,6 +25,7 @@ use burn::nn::Initializer;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::tensor::{Device, Tensor};
 
+use super::feature_match::unit;
 use super::objectron::{FEATURE_CHANNELS, TrunkFeatures};
 use crate::heatmap::weighted_mean;
 
@@ -55,12 +56,6 @@ pub struct CostVolume {
     gate: Vec<Conv2d>,
     descriptor: usize,
     mirror: bool,
-}
-
-/// `x` scaled to unit length along dimension 1 (the channels).
-fn unit<const D: usize>(x: Tensor<D>) -> Tensor<D> {
-    let norm = x.clone().powi_scalar(2).sum_dim(1).sqrt().clamp_min(1e-6);
-    x / norm
 }
 
 impl CostVolumeConfig {

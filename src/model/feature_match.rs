@@ -24,8 +24,9 @@ pub const TEMPERATURE: f32 = 0.01;
 /// The descriptor size: the stride-16 features' channels.
 pub const DESCRIPTOR_SIZE: usize = FEATURE_CHANNELS[2];
 
-/// `x` scaled to unit length along dimension 1 (the channels).
-fn unit<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+/// `x` scaled to unit length along dimension 1 (the channels); the cost volume's descriptors
+/// are made unit the same way.
+pub(crate) fn unit<const D: usize>(x: Tensor<D>) -> Tensor<D> {
     let norm = x.clone().powi_scalar(2).sum_dim(1).sqrt().clamp_min(1e-6);
     x / norm
 }
