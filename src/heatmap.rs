@@ -136,6 +136,21 @@ pub fn kl_divergence(targets: Tensor<4>, logits: Tensor<4>) -> Tensor<1> {
     (probs * (log_probs - log_pred)).sum_dim(1).reshape([batch])
 }
 
+/// The row-major indices of a `width × height` map's pixels whose centres lie within `radius`
+/// of `(x, y)`, and always the pixel nearest to it, so that the set is never empty.
+pub fn disc(width: usize, height: usize, x: f64, y: f64, radius: f64) -> Vec<usize> {
+    let nearest = (
+        x.round().clamp(0.0, width as f64 - 1.0) as usize,
+        y.round().clamp(0.0, height as f64 - 1.0) as usize,
+    );
+    (0..width * height)
+        .filter(|&k| {
+            let (i, j) = (k % width, k / width);
+            (i as f64 - x).powi(2) + (j as f64 - y).powi(2) <= radius * radius || (i, j) == nearest
+        })
+        .collect()
+}
+
 /// One heatmap of logits on the CPU, as the decoder produced it for one view.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Heatmap {
@@ -288,6 +303,24 @@ impl Heatmap {
         (sx / total, sy / total)
     }
 
+    /// [`Self::soft_argmax`] over the pixels of [`disc`] alone: a refinement that may move an
+    /// estimate but not jump away from it.
+    pub fn soft_argmax_within(&self, x: f64, y: f64, radius: f64) -> (f64, f64) {
+        let inside = disc(self.width, self.height, x, y, radius);
+        let max = inside
+            .iter()
+            .map(|&k| self.logits[k])
+            .fold(f32::NEG_INFINITY, f32::max);
+        let (mut total, mut sx, mut sy) = (0.0f64, 0.0f64, 0.0f64);
+        for k in inside {
+            let w = f64::from(self.logits[k] - max).exp();
+            total += w;
+            sx += w * (k % self.width) as f64;
+            sy += w * (k / self.width) as f64;
+        }
+        (sx / total, sy / total)
+    }
+
     /// `exp(p − max p)` at a sub-pixel position, bilinearly interpolated between pixel centres; the
     /// per-view term of the paper's detection score S ("Determining 3D Points"). Positions beyond
     /// the outermost pixel centres clamp to the border; positions off the image (more than half a
@@ -350,6 +383,22 @@ mod tests {
 
     fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
         t.into_data().try_to_vec::<f32>().unwrap()
+    }
+
+    #[test]
+    fn soft_argmax_within_a_disc_by_hand() {
+        // 5×1 logits [0, ln 3, 0, 0, ln 9]: within 1 px of x = 1 the weights are 1, 3, 1 at
+        // x = 0, 1, 2, so E[x] = (0 + 3 + 2) / 5 = 1; the far peak at x = 4 is left out, and the
+        // whole map's soft-argmax is pulled to (0 + 3 + 2 + 3 + 36) / 15.
+        let h = Heatmap::new(5, 1, vec![0.0, 3f32.ln(), 0.0, 0.0, 9f32.ln()]).unwrap();
+        let (x, y) = h.soft_argmax_within(1.0, 0.0, 1.0);
+        assert!((x - 1.0).abs() < 1e-6 && y.abs() < 1e-12, "{x}");
+        assert!((h.soft_argmax().0 - 44.0 / 15.0).abs() < 1e-6);
+        // A disc with no pixel centre in it keeps the nearest pixel.
+        assert_eq!(h.soft_argmax_within(3.4, 0.3, 0.1), (3.0, 0.0));
+        // A disc over everything is the plain soft-argmax.
+        let all = h.soft_argmax_within(2.0, 0.0, 10.0);
+        assert!((all.0 - h.soft_argmax().0).abs() < 1e-9);
     }
 
     #[test]

@@ -449,7 +449,12 @@ fn detect_finds_the_annotated_point_and_triangulates_it() {
     );
     assert_eq!(t["reprojectionPx"].as_array().unwrap().len(), 4);
     assert_eq!(t["reprojected"].as_array().unwrap().len(), 4);
-    assert_eq!(v["embedding"].as_array().unwrap().len(), 4);
+    let shipped = std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join("weights/tack.tack"));
+    let (config, _) = tack::model::weights::read_header(&shipped.unwrap()).unwrap();
+    assert_eq!(
+        v["embedding"].as_array().unwrap().len(),
+        config.embedding_len()
+    );
     assert_eq!(v["backend"], "flex");
     for i in 0..4 {
         let png = image::open(dir.path().join(format!("0{i}-view{i}.png"))).unwrap();

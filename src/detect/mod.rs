@@ -35,7 +35,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::geometry::Camera;
 use crate::heatmap::{Heatmap, HeatmapError, gaussian_target};
-use crate::model::weights::{self, WeightsError, WeightsMeta};
+use crate::model::weights::{self, Appearance, WeightsError, WeightsMeta};
 use crate::model::{Tack, TackConfig};
 
 /// Why an annotation or detection could not be made.
@@ -80,6 +80,23 @@ pub enum DetectError {
     /// An embedding value is NaN or infinite.
     #[error("the embedding contains a value that is not finite")]
     EmbeddingNotFinite,
+    /// The appearance refinement was asked of weights without a cost volume.
+    #[error(
+        "the appearance refinement needs weights with a cost volume (trained with --cost-volume); these have none"
+    )]
+    NoAppearancePath,
+    /// The appearance refinement's settings are out of range.
+    #[error(
+        "the appearance refinement needs a finite weight ≥ 0, a radius ≥ 0 (σ) and a gate in [−1, 1], not {weight}, {radius} and {gate}"
+    )]
+    AppearanceSettings {
+        /// Weight given.
+        weight: f32,
+        /// Radius given.
+        radius: f32,
+        /// Gate given.
+        gate: f32,
+    },
     /// The weights file is unusable.
     #[error(transparent)]
     Weights(#[from] WeightsError),
@@ -233,6 +250,8 @@ pub struct Detector {
     crop: bool,
     /// Test-time adaptation of each embedding ([`Detector::with_adaptation`]): steps, rate.
     adaptation: (usize, f64),
+    /// The appearance refinement ([`Detector::with_appearance`]); `None`: the decoder alone.
+    appearance: Option<Appearance>,
 }
 
 impl Detector {
@@ -256,15 +275,54 @@ impl Detector {
     ) -> Self {
         Self {
             model,
-            config,
-            meta,
             device,
             backend: backend.into(),
             rotations: 1,
             mirror: false,
             crop: false,
             adaptation: (0, 0.0),
+            appearance: meta
+                .appearance
+                .filter(|a| valid(a) && a.weight > 0.0 && config.cost_volume > 0),
+            meta,
+            config,
         }
+    }
+
+    /// Refines each detection by appearance: the decoder's heatmap logits plus `weight` times
+    /// how much each pixel looks like the annotation ([`crate::model::cost_volume::appearance`],
+    /// a cosine in `[−1, 1]`), their soft-argmax taken within `radius` target σ of the
+    /// decoder's own estimate. The decoder knows which point it is looking for but places it
+    /// coarsely (in the annotated image itself 6.8 px off); the cost volume knows what the
+    /// point looks like but not which of the look-alikes it is. So the decoder picks the place
+    /// and the appearance the pixel: in the annotated image the click. A weight of 0 is the
+    /// decoder alone; the default is the weights' own ([`WeightsMeta::appearance`]), else none.
+    /// Needs weights with a cost volume.
+    pub fn with_appearance(
+        mut self,
+        weight: f32,
+        radius: f32,
+        gate: f32,
+    ) -> Result<Self, DetectError> {
+        let mut settings = Appearance {
+            weight,
+            radius,
+            gate,
+        };
+        // An infinite radius (the whole view) as the largest finite one, which JSON can hold.
+        settings.radius = settings.radius.min(f32::MAX);
+        if !valid(&settings) || radius.is_nan() {
+            return Err(DetectError::AppearanceSettings {
+                weight,
+                radius,
+                gate,
+            });
+        }
+        if weight > 0.0 && self.config.cost_volume == 0 {
+            return Err(DetectError::NoAppearancePath);
+        }
+        self.appearance = (weight > 0.0).then_some(settings);
+        Ok(self)
     }
 
     /// Adapts each embedding to its annotations before it is returned: `steps` steps of Adam
@@ -311,6 +369,11 @@ impl Detector {
     /// Whether each image is cropped around the shoe first.
     pub fn crop(&self) -> bool {
         self.crop
+    }
+
+    /// The appearance refinement, if any.
+    pub fn appearance(&self) -> Option<Appearance> {
+        self.appearance
     }
 
     /// Whether each image is also searched mirrored.
@@ -683,6 +746,10 @@ impl Detector {
         let c = Tensor::from_data(TensorData::new(embedding.to_vec(), [1, k]), &self.device);
         let out = self.model.decode(c, Tensor::cat(inputs, 0));
         let logits = self.read(out.heatmap).await?;
+        let looks = match (out.appearance, self.appearance) {
+            (Some(looks), Some(_)) => Some(self.read(looks).await?),
+            _ => None,
+        };
         let visibility = match out.visibility {
             Some(v) => Some(self.read(v).await?),
             None => None,
@@ -701,13 +768,22 @@ impl Detector {
                 maps.chunks_exact(w * h).zip(&searches).enumerate()
             {
                 // Back into the image's frame; what the rotated input did not cover is as
-                // unlikely as the least likely pixel.
+                // unlikely as the least likely pixel (and looks like nothing).
+                let upright = |map: &[f32], fill: f32| {
+                    let turned = rotation::rotate_plane(map, w, h, -angle, fill);
+                    if mirrored {
+                        rotation::mirror_planes(&turned, w)
+                    } else {
+                        turned
+                    }
+                };
                 let low = map.iter().copied().fold(f32::INFINITY, f32::min);
-                let mut upright = rotation::rotate_plane(map, w, h, -angle, low);
-                if mirrored {
-                    upright = rotation::mirror_planes(&upright, w);
+                let mut candidate = detection(&upright(map, low), letterbox, sigma)?;
+                if let (Some(looks), Some(settings)) = (&looks, self.appearance) {
+                    let k = i * searches.len() + j;
+                    let looks = upright(&looks[k * w * h..(k + 1) * w * h], -1.0);
+                    candidate.refine(&looks, settings, sigma)?;
                 }
-                let mut candidate = detection(&upright, letterbox, sigma)?;
                 candidate.mirrored = mirrored;
                 candidate.visibility = visibility
                     .as_ref()
@@ -764,17 +840,7 @@ fn detection(logits: &[f32], letterbox: Letterbox, sigma: f32) -> Result<Detecti
         message: e.to_string(),
     })?;
     let (x, y) = heatmap.soft_argmax();
-    let probabilities = heatmap.softmax();
-    let radius = 2.0 * f64::from(sigma);
-    let score = probabilities
-        .iter()
-        .enumerate()
-        .filter(|(k, _)| {
-            let (dx, dy) = ((k % cw) as f64 - x, (k / cw) as f64 - y);
-            dx * dx + dy * dy <= radius * radius
-        })
-        .map(|(_, p)| f64::from(*p))
-        .sum();
+    let score = score_at(&heatmap, x, y, sigma);
     let point = letterbox.to_source(Point2::new(x + ox as f64, y + oy as f64));
     Ok(Detection {
         point,
@@ -786,6 +852,68 @@ fn detection(logits: &[f32], letterbox: Letterbox, sigma: f32) -> Result<Detecti
         visibility: None,
         found: None,
     })
+}
+
+/// Whether appearance settings are usable: a finite weight ≥ 0, a radius ≥ 0 (infinite: the
+/// whole view), a gate that a cosine can reach.
+fn valid(a: &Appearance) -> bool {
+    a.weight.is_finite() && a.weight >= 0.0 && a.radius >= 0.0 && (-1.0..=1.0).contains(&a.gate)
+}
+
+impl Detection {
+    /// [`Detector::with_appearance`] on this detection: `looks` is the appearance map at the
+    /// model input, upright like the logits its heatmap came from.
+    fn refine(
+        &mut self,
+        looks: &[f32],
+        settings: Appearance,
+        sigma: f32,
+    ) -> Result<(), DetectError> {
+        let (w, _) = self.letterbox.target;
+        let (cw, ch) = self.letterbox.scaled;
+        let (ox, oy) = self.letterbox.offset;
+        let fused: Vec<f32> = (0..ch)
+            .flat_map(|y| (0..cw).map(move |x| (x, y)))
+            .zip(self.heatmap.logits())
+            .map(|((x, y), &p)| p + settings.weight * looks[(oy + y) * w + ox + x])
+            .collect();
+        let fused = Heatmap::new(cw, ch, fused).map_err(|e| DetectError::Backend {
+            backend: "model".into(),
+            message: e.to_string(),
+        })?;
+        let (x0, y0) = self.heatmap.soft_argmax();
+        let radius = f64::from(settings.radius) * f64::from(sigma);
+        let best = crate::heatmap::disc(cw, ch, x0, y0, radius)
+            .into_iter()
+            .map(|k| looks[(oy + k / cw) * w + ox + k % cw])
+            .fold(f32::NEG_INFINITY, f32::max);
+        if best < settings.gate {
+            return Ok(());
+        }
+        let (x, y) = fused.soft_argmax_within(x0, y0, radius);
+        self.score = score_at(&self.heatmap, x, y, sigma);
+        self.point = self
+            .letterbox
+            .to_source(Point2::new(x + ox as f64, y + oy as f64));
+        self.unmirrored = self.point;
+        Ok(())
+    }
+}
+
+/// The paper's detection score at `(x, y)`: the heatmap's probability within 2σ of it.
+fn score_at(heatmap: &Heatmap, x: f64, y: f64, sigma: f32) -> f64 {
+    let width = heatmap.width();
+    let radius = 2.0 * f64::from(sigma);
+    heatmap
+        .softmax()
+        .iter()
+        .enumerate()
+        .filter(|(k, _)| {
+            let (dx, dy) = ((k % width) as f64 - x, (k / width) as f64 - y);
+            dx * dx + dy * dy <= radius * radius
+        })
+        .map(|(_, p)| f64::from(*p))
+        .sum()
 }
 
 /// `1 / (1 + e^{−x})`, in f64.
@@ -1084,6 +1212,100 @@ mod tests {
         assert_eq!(err, DetectError::EmbeddingNotFinite);
         let err = Detector::from_weights(b"garbage", Device::flex(), "flex").unwrap_err();
         assert!(matches!(err, DetectError::Weights(_)), "{err}");
+    }
+
+    #[test]
+    fn the_appearance_refinement_adds_the_weighted_cosine_map_to_the_logits() {
+        // A 64×48 network with a cost volume. Over the whole view, the refined point is the
+        // soft-argmax of the decoder's logits plus the weight times the appearance map computed
+        // from the same model; within a radius of 0 it is the decoder's nearest pixel. The
+        // weights' own settings are the default, and bad settings are refused.
+        let dev = Device::flex();
+        dev.seed(11);
+        let config = TackConfig::new()
+            .with_trunk(crate::model::Trunk::Objectron)
+            .with_width(64)
+            .with_height(48)
+            .with_base_channels(8)
+            .with_mlp_hidden(8)
+            .with_cost_volume(6);
+        let model = config.init(&dev).unwrap();
+        let image = gradient(64, 48);
+        let with_meta = |appearance| {
+            let meta = WeightsMeta {
+                appearance,
+                ..WeightsMeta::default()
+            };
+            let bytes = weights::to_bytes(&model, &config, &meta).unwrap();
+            Detector::from_weights(&bytes, dev.clone(), "flex").unwrap()
+        };
+        let plain = with_meta(None);
+        assert_eq!(plain.appearance(), None);
+        let whole = Appearance {
+            weight: 7.5,
+            radius: f32::MAX,
+            gate: -1.0,
+        };
+        let own = with_meta(Some(whole));
+        assert_eq!(own.appearance(), Some(whole));
+        let embedding = embed_one(&plain, &image, 20.0, 30.0);
+        assert_eq!(embedding.len(), config.embedding_len());
+        let before = block(plain.detect(&embedding, &image)).unwrap();
+        let refined = block(own.detect(&embedding, &image)).unwrap();
+        let c = Tensor::from_data(TensorData::new(embedding.clone(), [1, 22]), &dev);
+        let input = TensorData::new(image.planar().to_vec(), [1, 3, 48, 64]);
+        let out = model.decode(c, Tensor::from_data(input, &dev));
+        let looks: Vec<f32> = out.appearance.unwrap().into_data().try_to_vec().unwrap();
+        assert!(looks.iter().all(|a| (-1.0 - 1e-5..=1.0 + 1e-5).contains(a)));
+        let fused: Vec<f32> = before
+            .heatmap
+            .logits()
+            .iter()
+            .zip(&looks)
+            .map(|(p, a)| p + 7.5 * a)
+            .collect();
+        let (x, y) = Heatmap::new(64, 48, fused).unwrap().soft_argmax();
+        assert!(
+            (refined.point - Point2::new(x, y)).norm() < 1e-3,
+            "{:?}",
+            refined.point
+        );
+        assert_eq!(refined.heatmap, before.heatmap);
+        let pinned = plain.with_appearance(7.5, 0.0, -1.0).unwrap();
+        let p = block(pinned.detect(&embedding, &image)).unwrap().point;
+        assert_eq!(
+            p,
+            Point2::new(before.point.x.round(), before.point.y.round())
+        );
+        // Told 0, it is the decoder alone again.
+        let off = own.with_appearance(0.0, 1.0, 0.0).unwrap();
+        // A gate above every cosine leaves the decoder's point where it was.
+        let shut = with_meta(None).with_appearance(7.5, 100.0, 1.0).unwrap();
+        assert_eq!(
+            block(shut.detect(&embedding, &image)).unwrap().point,
+            before.point
+        );
+        assert_eq!(
+            block(off.detect(&embedding, &image)).unwrap().point,
+            before.point
+        );
+        assert_eq!(
+            detector().with_appearance(1.0, 2.0, 0.0).unwrap_err(),
+            DetectError::NoAppearancePath
+        );
+        for (weight, radius, gate) in [
+            (-1.0, 2.0, 0.0),
+            (f32::NAN, 2.0, 0.0),
+            (1.0, -1.0, 0.0),
+            (1.0, f32::NAN, 0.0),
+            (1.0, 2.0, 1.5),
+            (1.0, 2.0, f32::NAN),
+        ] {
+            assert!(matches!(
+                with_meta(None).with_appearance(weight, radius, gate),
+                Err(DetectError::AppearanceSettings { .. })
+            ));
+        }
     }
 
     fn embed_one(det: &Detector, image: &PlanarRgb, x: f64, y: f64) -> Vec<f32> {

@@ -23,6 +23,8 @@ use burn::config::Config;
 use burn::module::{Module, Param};
 use burn::nn::Initializer;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::tensor::module::interpolate;
+use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 use burn::tensor::{Device, Tensor};
 
 use super::feature_match::unit;
@@ -119,18 +121,19 @@ impl CostVolume {
         Tensor::cat(levels, 1)
     }
 
-    /// What the cost volume adds to the decoder's stride-4, -8 and -16 inputs.
+    /// What the cost volume adds to the decoder's stride-4, -8 and -16 inputs, and each level's
+    /// raw cosine map of the view as it is (what [`appearance`] reads).
     ///
     /// # Shapes
     /// - `query`: `[n, 3·D]` (a mean of queries is fine: each level is made unit again)
     /// - `features`, `mirrored`: a batch of `n` (`mirrored`: the flipped images')
-    /// - output: `[n, C, h_s, w_s]` for s = 4, 8, 16
+    /// - output: `[n, C, h_s, w_s]` and `[n, 1, h_s, w_s]` for s = 4, 8, 16
     pub fn forward(
         &self,
         query: Tensor<2>,
         features: &TrunkFeatures,
         mirrored: Option<&TrunkFeatures>,
-    ) -> [Tensor<4>; 3] {
+    ) -> ([Tensor<4>; 3], [Tensor<4>; 3]) {
         let [n, _] = query.dims();
         let d = self.descriptor;
         let seen = self.descriptors(features);
@@ -138,10 +141,12 @@ impl CostVolume {
             .filter(|_| self.mirror)
             .map(|m| self.descriptors(m));
         let temperature = self.log_temperature.val().exp();
-        std::array::from_fn(|l| {
+        let mut cosines: [Option<Tensor<4>>; 3] = [None, None, None];
+        let added = std::array::from_fn(|l| {
             let q = unit(query.clone().narrow(1, l * d, d)).reshape([n, d, 1, 1]);
             let t = temperature.clone().narrow(0, l, 1).reshape([1, 1, 1, 1]);
             let mut maps = correlation(q.clone(), seen[l].clone(), t.clone());
+            cosines[l] = Some(maps[0].clone());
             if let Some(f) = &flipped {
                 maps.extend(
                     correlation(q, f[l].clone(), t)
@@ -150,8 +155,33 @@ impl CostVolume {
                 );
             }
             self.gate[l].forward(Tensor::cat(maps, 1))
-        })
+        });
+        (added, cosines.map(|c| c.expect("every level correlated")))
     }
+}
+
+/// How much a view looks like the annotation at each pixel: the mean over the levels of their
+/// cosine maps, bilinearly upsampled to the input's `size`, in `[−1, 1]`. The detector's
+/// appearance refinement ([`crate::detect::Detector::with_appearance`]) adds it to the
+/// decoder's logits, so that inside the decoder's estimate the pixel that looks most like the
+/// annotation wins (TAPIR's second stage reads the same local correlations, with a learned
+/// network).
+///
+/// # Shapes
+/// - `cosines`: `[n, 1, h_s, w_s]` for s = 4, 8, 16; output: `[n, 1, H, W]`
+pub fn appearance(cosines: [Tensor<4>; 3], size: [usize; 2]) -> Tensor<4> {
+    let levels = cosines.len() as f32;
+    cosines
+        .into_iter()
+        .map(|c| {
+            interpolate(
+                c,
+                InterpolateOptions::new(InterpolateMode::Bilinear).with_output_size(size),
+            )
+        })
+        .reduce(|a, b| a + b)
+        .expect("three levels")
+        .div_scalar(levels)
 }
 
 /// The raw cosine map of unit `query` against unit `descriptors` and its sharpened form
@@ -201,14 +231,45 @@ mod tests {
             Default::default(),
         );
         let m = features(2, &device);
-        for (added, size) in cv
-            .forward(q, &f, Some(&m))
+        let (added, cosines) = cv.forward(q, &f, Some(&m));
+        for ((added, cos), size) in added
             .into_iter()
+            .zip(cosines)
             .zip([[8, 12], [4, 6], [2, 3]])
         {
             assert_eq!(added.dims(), [2, 16, size[0], size[1]]);
             assert_eq!(added.abs().max().into_scalar::<f32>(), 0.0);
+            assert_eq!(cos.dims(), [2, 1, size[0], size[1]]);
+            assert!(cos.abs().max().into_scalar::<f32>() <= 1.0 + 1e-5);
         }
+    }
+
+    #[test]
+    fn appearance_is_the_levels_mean_at_the_inputs_size() {
+        // Constant levels 0.3, 0.6 and 0.9 upsample to themselves: the mean is 0.6 everywhere.
+        // A level that is 1 in its left half and −1 in its right adds ±1/3 on those halves.
+        let device = Device::flex();
+        let constant = |v: f32, h, w| Tensor::<4>::full([1, 1, h, w], v, &device);
+        let flat = appearance(
+            [
+                constant(0.3, 8, 12),
+                constant(0.6, 4, 6),
+                constant(0.9, 2, 3),
+            ],
+            [32, 48],
+        );
+        assert_eq!(flat.dims(), [1, 1, 32, 48]);
+        flat.into_data().assert_approx_eq::<f32>(
+            &TensorData::new(vec![0.6f32; 32 * 48], [1, 1, 32, 48]),
+            Default::default(),
+        );
+        let halves = Tensor::<4>::from_data(
+            TensorData::new(vec![1.0f32, 1.0, -1.0, -1.0], [1, 1, 1, 4]),
+            &device,
+        );
+        let split = appearance([halves, constant(0.0, 1, 4), constant(0.0, 1, 4)], [2, 16]);
+        let v: Vec<f32> = split.into_data().try_to_vec().unwrap();
+        assert!((v[0] - 1.0 / 3.0).abs() < 1e-6 && (v[15] + 1.0 / 3.0).abs() < 1e-6);
     }
 
     #[test]

@@ -179,6 +179,7 @@ pub(super) fn head_output(out: Tensor<4>, size: [usize; 2]) -> DecoderOutput {
             .reshape([batch, 1, height, width]),
         segmentation: out.narrow(1, 1, 1).reshape([batch, 1, height, width]),
         visibility: None,
+        appearance: None,
     }
 }
 
@@ -192,6 +193,9 @@ pub struct DecoderOutput {
     /// Logits of "the point is in sight", `[batch, 1]`, from a decoder with a
     /// [`super::visibility::VisibilityHead`].
     pub visibility: Option<Tensor<2>>,
+    /// How much each pixel looks like the annotation, `[batch, 1, H, W]` in `[−1, 1]`, from a
+    /// network with a cost volume ([`super::cost_volume::appearance`]).
+    pub appearance: Option<Tensor<4>>,
 }
 
 /// The conditioned residual U-Net.

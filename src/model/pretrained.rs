@@ -22,7 +22,7 @@ use burn::tensor::{Device, Tensor};
 
 use super::blocks::{Norm, he_normal};
 use super::condition::{Conditioning, concat_embedding};
-use super::cost_volume::{CostVolume, CostVolumeConfig};
+use super::cost_volume::{self, CostVolume, CostVolumeConfig};
 use super::decoder::{BlockConfig, DecoderBlock, DecoderOutput, head_output};
 use super::objectron::{FEATURE_CHANNELS, ObjectronTrunk, STRIDE32_CHANNELS, TrunkFeatures};
 use super::visibility::VisibilityHead;
@@ -367,18 +367,19 @@ impl Pretrained {
         size: [usize; 2],
     ) -> DecoderOutput {
         let [s4, s8, s16] = self.lateral(features);
-        let (embedding, [s4, s8, s16]) = match &self.cost_volume {
+        let (embedding, [s4, s8, s16], appearance) = match &self.cost_volume {
             Some(cv) => {
                 let query = embedding
                     .clone()
                     .narrow(1, self.embedding_size, cv.query_len());
-                let [a4, a8, a16] = cv.forward(query, features, mirrored);
+                let ([a4, a8, a16], cosines) = cv.forward(query, features, mirrored);
                 (
                     embedding.narrow(1, 0, self.embedding_size),
                     [s4 + a4, s8 + a8, s16 + a16],
+                    Some(cost_volume::appearance(cosines, size)),
                 )
             }
-            None => (embedding, [s4, s8, s16]),
+            None => (embedding, [s4, s8, s16], None),
         };
         let s16 = match (&self.stride32, &features.stride32) {
             (Some(level), Some(map)) => level.forward(map.clone(), &s16, &embedding) + s16,
@@ -403,6 +404,7 @@ impl Pretrained {
         });
         DecoderOutput {
             visibility,
+            appearance,
             ..head_output(out, size)
         }
     }

@@ -42,6 +42,25 @@ pub struct WeightsMeta {
     /// precision of 0.9 ([`crate::eval::found`]). Only weights with a visibility head have one.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub found_threshold: Option<f64>,
+    /// The appearance refinement that every front end's detector uses unless told otherwise
+    /// ([`crate::detect::Detector::with_appearance`]), written by `tack eval --appearance W
+    /// --appearance-radius R --set-appearance`. Only weights with a cost volume have one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub appearance: Option<Appearance>,
+}
+
+/// The appearance refinement's settings ([`crate::detect::Detector::with_appearance`]).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Appearance {
+    /// How many times the cost volume's cosine map is added to the decoder's logits.
+    pub weight: f32,
+    /// How far the refined point may move from the decoder's, in the target's σ.
+    pub radius: f32,
+    /// The least cosine within that radius for the refinement to move the point at all: below
+    /// it nothing there looks like the annotation, and the decoder's estimate stands.
+    #[serde(default)]
+    pub gate: f32,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -164,6 +183,11 @@ mod tests {
                 tasks: 28,
                 note: "test".into(),
                 found_threshold: Some(0.25),
+                appearance: Some(Appearance {
+                    weight: 15.0,
+                    radius: 2.0,
+                    gate: 0.5,
+                }),
             };
             let bytes = to_bytes(&model, &config, &meta).unwrap();
             let (loaded, c2, m2) = from_bytes(&bytes, &dev).unwrap();

@@ -42,6 +42,7 @@ console.log(JSON.stringify({
   colmapImages: colmap.images.split('\\n').filter((l) => l.includes('.jpg')).length,
   again,
   backend: tack.backend,
+  embeddingSize: tack.info().embeddingSize,
   embedding: [...embedding],
   detections: detections.map((d) => [d.x, d.y]),
   annotated: [x, y],
@@ -63,7 +64,9 @@ test('the packed package runs embed, detect, triangulate and camera estimation i
     writeFileSync(join(app, 'main.mjs'), consumer);
     const out = JSON.parse(execFileSync(process.execPath, ['main.mjs', samples, join(root, 'www/samples/photos0')], { cwd: app, encoding: 'utf8' }));
     assert.equal(out.backend, 'cpu');
-    assert.equal(out.embedding.length, 4);
+    // K numbers, and with a cost volume the annotation's query after them.
+    assert.ok(out.embeddingSize >= 4, `embeddingSize ${out.embeddingSize}`);
+    assert.equal(out.embedding.length, out.embeddingSize);
     assert.ok(out.embedding.every(Number.isFinite));
     assert.equal(out.detections.length, 4);
     assert.ok(out.detections.flat().every(Number.isFinite));

@@ -182,7 +182,7 @@ pub fn run(args: &DetectArgs) -> Result<()> {
     let backend = args.backend.name().to_owned();
     let detector = args
         .search
-        .apply(load_detector(args.weights.as_deref(), args.backend)?);
+        .apply(load_detector(args.weights.as_deref(), args.backend)?)?;
     let load = milliseconds(start);
 
     let start = Instant::now();

@@ -47,6 +47,11 @@ pub struct EvalArgs {
     /// found" (needs weights with a visibility head: `tack train --visibility`).
     #[arg(long, requires = "weights")]
     set_found_threshold: bool,
+    /// Write the appearance refinement this evaluation ran with (--appearance,
+    /// --appearance-radius) into the weights file, which every front end then uses by default
+    /// (needs weights with a cost volume).
+    #[arg(long, requires_all = ["weights", "appearance"])]
+    set_appearance: bool,
     /// Compute backend.
     #[arg(long, value_enum, default_value_t = BackendArg::Flex)]
     backend: BackendArg,
@@ -99,8 +104,9 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         meta,
         device,
         args.backend.name(),
-    ));
+    ))?;
     let mirrored = detector.mirror();
+    let detector_appearance = detector.appearance();
     let source = DataSource {
         conditioning_views: args.annotations,
         validation_views: 1,
@@ -197,6 +203,10 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         }
     }
     eprintln!("tack: wrote {}", figure.display());
+    let mut meta = kept_meta.clone();
+    if args.set_appearance {
+        meta.appearance = detector_appearance;
+    }
     if args.set_found_threshold {
         let path = args.weights.as_ref().expect("clap requires --weights");
         let Some(chosen) = report.found.threshold else {
@@ -206,15 +216,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
                 path.display()
             );
         };
-        let bytes =
-            std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
-        let meta = WeightsMeta {
-            found_threshold: Some(chosen.threshold),
-            ..kept_meta
-        };
-        let bytes = weights::with_meta(&bytes, &meta)?;
-        tack::io::atomic::write_atomically(path, &bytes)
-            .with_context(|| format!("{}: cannot write", path.display()))?;
+        meta.found_threshold = Some(chosen.threshold);
         eprintln!(
             "tack: {}: \"found\" at visibility ≥ {:.3} (precision {:.3}, recall {:.3} here)",
             path.display(),
@@ -222,6 +224,25 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             chosen.precision,
             chosen.recall
         );
+    }
+    if meta != kept_meta {
+        let path = args.weights.as_ref().expect("clap requires --weights");
+        let bytes =
+            std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
+        let bytes = weights::with_meta(&bytes, &meta)?;
+        tack::io::atomic::write_atomically(path, &bytes)
+            .with_context(|| format!("{}: cannot write", path.display()))?;
+        if args.set_appearance {
+            match meta.appearance {
+                Some(a) => eprintln!(
+                    "tack: {}: appearance refinement by default, weight {} within {} σ",
+                    path.display(),
+                    a.weight,
+                    a.radius
+                ),
+                None => eprintln!("tack: {}: no appearance refinement", path.display()),
+            }
+        }
     }
     Ok(())
 }

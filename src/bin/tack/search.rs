@@ -1,8 +1,9 @@
-//! How `tack detect` and `tack eval` search each image: rotations, the mirror, the crop.
+//! How `tack detect` and `tack eval` search each image: rotations, the mirror, the crop, the
+//! embedding's adaptation and the appearance refinement.
 
 use clap::Args;
 
-use tack::detect::Detector;
+use tack::detect::{DetectError, Detector};
 
 /// The detector's search options, shared by the commands that detect.
 #[derive(Args, Clone, Debug)]
@@ -29,19 +30,42 @@ pub struct SearchArgs {
     /// The adaptation's step size (Adam's learning rate on the embedding).
     #[arg(long, default_value_t = 0.05, value_name = "RATE")]
     adapt_rate: f64,
+    /// Refine each detection by appearance: add this many times the cost volume's similarity
+    /// to the annotation (a cosine) to the heatmap's logits, near the decoder's estimate (0:
+    /// none; needs weights with a cost volume; default: the weights' own, else none).
+    #[arg(long, value_name = "WEIGHT")]
+    pub appearance: Option<f32>,
+    /// How far the appearance refinement may move a detection, in the target's σ (inf: the
+    /// whole view).
+    #[arg(
+        long,
+        default_value_t = 2.0,
+        value_name = "SIGMAS",
+        requires = "appearance"
+    )]
+    pub appearance_radius: f32,
+    /// The least cosine within that radius for the refinement to move a detection at all.
+    #[arg(long, default_value_t = -1.0, value_name = "COSINE", requires = "appearance", allow_negative_numbers = true)]
+    pub appearance_gate: f32,
 }
 
 impl SearchArgs {
     /// `detector` searching as these options say.
-    pub fn apply(&self, detector: Detector) -> Detector {
+    pub fn apply(&self, detector: Detector) -> Result<Detector, DetectError> {
         let detector = detector.with_rotations(usize::from(self.rotations));
         let detector = match (self.mirror, self.no_mirror) {
             (true, _) => detector.with_mirror(true),
             (_, true) => detector.with_mirror(false),
             _ => detector,
         };
-        detector
+        let detector = detector
             .with_crop(self.crop)
-            .with_adaptation(self.adapt_steps, self.adapt_rate)
+            .with_adaptation(self.adapt_steps, self.adapt_rate);
+        match self.appearance {
+            Some(weight) => {
+                detector.with_appearance(weight, self.appearance_radius, self.appearance_gate)
+            }
+            None => Ok(detector),
+        }
     }
 }
