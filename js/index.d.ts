@@ -82,7 +82,12 @@ export interface ModelInfo {
   backend: 'webgpu' | 'cpu';
   inputWidth: number;
   inputHeight: number;
+  /** Values in an embedding: TACK's K, then with a cost volume the annotation's query. */
   embeddingSize: number;
+  /** TACK's K, the latent numbers that say which point. */
+  latentSize: number;
+  /** Channels of each level of the cost volume's query (0: none). */
+  costVolume: number;
   baseChannels: number;
   stages: number;
   steps: number;

@@ -159,7 +159,7 @@ async function loadModel() {
     state.backend = backend;
     state.ready = true;
     $('load-progress').hidden = true;
-    $('load-text').textContent = `Model ready (${info.inputWidth}×${info.inputHeight}, K = ${info.embeddingSize}${weights ? `, ${weights.split('/').pop()}` : ''}) in ${((performance.now() - t0) / 1000).toFixed(1)} s; ${loadedFrom(source)}`;
+    $('load-text').textContent = `Model ready (${info.inputWidth}×${info.inputHeight}, K = ${info.latentSize}${info.costVolume ? ` + a cost volume` : ''}${weights ? `, ${weights.split('/').pop()}` : ''}) in ${((performance.now() - t0) / 1000).toFixed(1)} s; ${loadedFrom(source)}`;
     $('backend-used').textContent = backend !== 'webgpu' ? 'CPU (WebAssembly)'
       : gpu?.fallback ? 'WebGPU (software adapter: slower than the CPU)' : `WebGPU${gpu?.description ? ` (${gpu.description})` : ''}`;
     document.body.dataset.ready = 'true';

@@ -152,6 +152,8 @@ struct ModelInfo<'a> {
     input_width: usize,
     input_height: usize,
     embedding_size: usize,
+    latent_size: usize,
+    cost_volume: usize,
     base_channels: usize,
     stages: usize,
     steps: u64,
@@ -178,8 +180,9 @@ impl Model {
         self.detector.backend().into()
     }
 
-    /// The network and its training: `{backend, inputWidth, inputHeight, embeddingSize,
-    /// baseChannels, stages, steps, tasks, note}`.
+    /// The network and its training: `{backend, inputWidth, inputHeight, embeddingSize
+    /// (an embedding's length), latentSize (TACK's K), costVolume (its query's channels per
+    /// level, 0: none), baseChannels, stages, steps, tasks, note}`.
     pub fn info(&self) -> Result<JsValue, JsError> {
         let c = self.detector.config();
         let m = self.detector.meta();
@@ -188,6 +191,8 @@ impl Model {
             input_width: c.width,
             input_height: c.height,
             embedding_size: c.embedding_len(),
+            latent_size: c.embedding_size,
+            cost_volume: c.cost_volume,
             base_channels: c.base_channels,
             stages: c.stages,
             steps: m.steps,

@@ -43,6 +43,8 @@ console.log(JSON.stringify({
   again,
   backend: tack.backend,
   embeddingSize: tack.info().embeddingSize,
+  latentSize: tack.info().latentSize,
+  costVolume: tack.info().costVolume,
   embedding: [...embedding],
   detections: detections.map((d) => [d.x, d.y]),
   annotated: [x, y],
@@ -65,7 +67,8 @@ test('the packed package runs embed, detect, triangulate and camera estimation i
     const out = JSON.parse(execFileSync(process.execPath, ['main.mjs', samples, join(root, 'www/samples/photos0')], { cwd: app, encoding: 'utf8' }));
     assert.equal(out.backend, 'cpu');
     // K numbers, and with a cost volume the annotation's query after them.
-    assert.ok(out.embeddingSize >= 4, `embeddingSize ${out.embeddingSize}`);
+    assert.equal(out.embeddingSize, out.latentSize + 3 * out.costVolume);
+    assert.ok(out.latentSize >= 4, `latentSize ${out.latentSize}`);
     assert.equal(out.embedding.length, out.embeddingSize);
     assert.ok(out.embedding.every(Number.isFinite));
     assert.equal(out.detections.length, 4);

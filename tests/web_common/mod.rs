@@ -105,6 +105,10 @@ pub async fn embed_and_detect_on_a_sample() {
         .map_err(JsValue::from)
         .unwrap();
     assert_eq!(embedding.length(), 4);
+    let info = model.info().map_err(JsValue::from).unwrap();
+    assert_eq!(field(&info, "embeddingSize").as_f64(), Some(4.0));
+    assert_eq!(field(&info, "latentSize").as_f64(), Some(4.0));
+    assert_eq!(field(&info, "costVolume").as_f64(), Some(0.0));
     let d = model
         .detect(embedding, image_data(&task, 1))
         .await
