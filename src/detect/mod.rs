@@ -36,7 +36,7 @@ use serde::{Deserialize, Serialize};
 use crate::geometry::Camera;
 use crate::heatmap::{Heatmap, HeatmapError, gaussian_target};
 use crate::model::weights::{self, Appearance, WeightsError, WeightsMeta};
-use crate::model::{Tack, TackConfig};
+use crate::model::{Tack, TackConfig, cost_volume};
 
 /// Why an annotation or detection could not be made.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -746,8 +746,10 @@ impl Detector {
         let c = Tensor::from_data(TensorData::new(embedding.to_vec(), [1, k]), &self.device);
         let out = self.model.decode(c, Tensor::cat(inputs, 0));
         let logits = self.read(out.heatmap).await?;
-        let looks = match (out.appearance, self.appearance) {
-            (Some(looks), Some(_)) => Some(self.read(looks).await?),
+        let looks = match (out.cosines, self.appearance) {
+            (Some(cosines), Some(_)) => {
+                Some(self.read(cost_volume::appearance(cosines, [h, w])).await?)
+            }
             _ => None,
         };
         let visibility = match out.visibility {
@@ -1255,7 +1257,8 @@ mod tests {
         let c = Tensor::from_data(TensorData::new(embedding.clone(), [1, 22]), &dev);
         let input = TensorData::new(image.planar().to_vec(), [1, 3, 48, 64]);
         let out = model.decode(c, Tensor::from_data(input, &dev));
-        let looks: Vec<f32> = out.appearance.unwrap().into_data().try_to_vec().unwrap();
+        let looks = cost_volume::appearance(out.cosines.unwrap(), [48, 64]);
+        let looks: Vec<f32> = looks.into_data().try_to_vec().unwrap();
         assert!(looks.iter().all(|a| (-1.0 - 1e-5..=1.0 + 1e-5).contains(a)));
         let fused: Vec<f32> = before
             .heatmap

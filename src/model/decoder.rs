@@ -179,7 +179,7 @@ pub(super) fn head_output(out: Tensor<4>, size: [usize; 2]) -> DecoderOutput {
             .reshape([batch, 1, height, width]),
         segmentation: out.narrow(1, 1, 1).reshape([batch, 1, height, width]),
         visibility: None,
-        appearance: None,
+        cosines: None,
     }
 }
 
@@ -193,9 +193,10 @@ pub struct DecoderOutput {
     /// Logits of "the point is in sight", `[batch, 1]`, from a decoder with a
     /// [`super::visibility::VisibilityHead`].
     pub visibility: Option<Tensor<2>>,
-    /// How much each pixel looks like the annotation, `[batch, 1, H, W]` in `[−1, 1]`, from a
-    /// network with a cost volume ([`super::cost_volume::appearance`]).
-    pub appearance: Option<Tensor<4>>,
+    /// A cost volume's cosine maps of each view as it is, `[batch, 1, h_s, w_s]` for s = 4, 8,
+    /// 16, from which the detector's refinement makes its appearance map
+    /// ([`super::cost_volume::appearance`]) only when it runs, not on every training step.
+    pub cosines: Option<[Tensor<4>; 3]>,
 }
 
 /// The conditioned residual U-Net.

@@ -147,7 +147,7 @@ impl DescriptorNet {
             heatmap: distance.div_scalar(-TEMPERATURE),
             segmentation: Tensor::zeros([batch, 1, height, width], &device),
             visibility: None,
-            appearance: None,
+            cosines: None,
         }
     }
 }

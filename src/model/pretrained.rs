@@ -22,7 +22,7 @@ use burn::tensor::{Device, Tensor};
 
 use super::blocks::{Norm, he_normal};
 use super::condition::{Conditioning, concat_embedding};
-use super::cost_volume::{self, CostVolume, CostVolumeConfig};
+use super::cost_volume::{CostVolume, CostVolumeConfig};
 use super::decoder::{BlockConfig, DecoderBlock, DecoderOutput, head_output};
 use super::objectron::{FEATURE_CHANNELS, ObjectronTrunk, STRIDE32_CHANNELS, TrunkFeatures};
 use super::visibility::VisibilityHead;
@@ -367,7 +367,7 @@ impl Pretrained {
         size: [usize; 2],
     ) -> DecoderOutput {
         let [s4, s8, s16] = self.lateral(features);
-        let (embedding, [s4, s8, s16], appearance) = match &self.cost_volume {
+        let (embedding, [s4, s8, s16], cosines) = match &self.cost_volume {
             Some(cv) => {
                 let query = embedding
                     .clone()
@@ -376,7 +376,7 @@ impl Pretrained {
                 (
                     embedding.narrow(1, 0, self.embedding_size),
                     [s4 + a4, s8 + a8, s16 + a16],
-                    Some(cost_volume::appearance(cosines, size)),
+                    Some(cosines),
                 )
             }
             None => (embedding, [s4, s8, s16], None),
@@ -404,7 +404,7 @@ impl Pretrained {
         });
         DecoderOutput {
             visibility,
-            appearance,
+            cosines,
             ..head_output(out, size)
         }
     }
