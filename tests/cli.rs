@@ -777,11 +777,16 @@ fn cameras_from_photos_match_the_rendered_truth_and_bad_sets_are_refused() {
             .arg("cameras")
             .args(&photos)
             .arg("--out")
-            .arg(&estimate),
+            .arg(&estimate)
+            .arg("--verbose"),
     );
     assert!(ok, "{err}");
     let summary: Value = serde_json::from_str(&out).unwrap();
     assert_eq!(summary["units"], "arbitrary");
+    // --verbose: every pair's check and the start, photos by file name.
+    assert_eq!(err.matches("tack: pair ").count(), 6, "{err}");
+    assert!(err.contains("tack: start: photos "), "{err}");
+    assert!(err.contains(" (view0.png)"), "{err}");
     let truth = tack::calibration::load_calibration(&set.join("cameras.json")).unwrap();
     let found = tack::calibration::load_calibration(&estimate).unwrap();
     assert!(found.cameras.len() >= 3, "{summary}");

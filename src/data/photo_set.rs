@@ -71,6 +71,17 @@ impl PhotoSetConfig {
             ..Self::default()
         }
     }
+
+    /// The benchmark's wide set `index`: 6 to 10 photos (`6 + index mod 5`) 30–50° apart (a
+    /// mean turn of 40°, each within a quarter of it), as a person walking round a shoe takes
+    /// them; ten go round once, evenly.
+    pub fn wide(index: u64, width: u32, height: u32) -> Self {
+        Self {
+            views: 6 + (index % 5) as usize,
+            spacing_deg: 40.0,
+            ..Self::benchmark(index, width, height)
+        }
+    }
 }
 
 /// A rendered photo set and its truth.

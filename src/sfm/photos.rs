@@ -7,7 +7,9 @@
 use nalgebra::Point2;
 use rayon::prelude::*;
 
-use super::reconstruct::{Matches, Photo, ReconstructConfig, ReconstructError, Reconstruction};
+use super::reconstruct::{
+    Matches, Photo, ReconstructConfig, ReconstructError, Reconstruction, Step,
+};
 use super::xfeat::{Keypoint, MatchConfig, XFeat, match_mutual};
 use crate::detect::{Letterbox, PlanarRgb};
 
@@ -103,11 +105,13 @@ pub fn match_photos(photos: &[PhotoFeatures], config: &MatchConfig) -> Vec<Match
         .collect()
 }
 
-/// Cameras for the photos from their features.
+/// Cameras for the photos from their features; each decision taken is pushed onto `steps`
+/// ([`super::reconstruct::reconstruct_explained`]).
 pub fn estimate_cameras(
     photos: &[PhotoFeatures],
     matching: &MatchConfig,
     config: &ReconstructConfig,
+    steps: &mut Vec<Step>,
 ) -> Result<Reconstruction, ReconstructError> {
     let matches = match_photos(photos, matching);
     let photos: Vec<Photo> = photos
@@ -123,7 +127,7 @@ pub fn estimate_cameras(
             focal_px: p.focal_px,
         })
         .collect();
-    super::reconstruct::reconstruct(&photos, &matches, config)
+    super::reconstruct::reconstruct_explained(&photos, &matches, config, steps)
 }
 
 /// A reconstruction's refusal with its photos named: the library names photos by index

@@ -102,6 +102,163 @@ pub struct ScenePoint {
     pub track: Vec<(usize, usize)>,
 }
 
+/// One decision of a reconstruction, in the order taken: what `tack cameras --verbose` prints,
+/// so that a person can see where a photo set's chain broke (its matches, a pair's check, the
+/// start, or a registration).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Step {
+    /// A photo pair's matches checked against its two-view geometry.
+    Pair(PairCheck),
+    /// The pair the reconstruction started from, and how many of its points triangulated.
+    Start {
+        /// First photo.
+        a: usize,
+        /// Second photo.
+        b: usize,
+        /// Matches that agree with their relative pose.
+        inliers: usize,
+        /// Their median parallax, degrees.
+        parallax_deg: f64,
+        /// Points triangulated from them.
+        points: usize,
+    },
+    /// A photo placed against the points known so far.
+    Placed {
+        /// Which photo.
+        photo: usize,
+        /// Known points it sees.
+        known: usize,
+        /// Of those, how many agree with its pose.
+        agreeing: usize,
+        /// `Some(neighbour)` when placed through its relative pose to a placed photo, `None`
+        /// when by PnP on the known points alone.
+        through: Option<usize>,
+        /// RMS reprojection error of the whole after the adjustment that follows, pixels.
+        rms_px: f64,
+    },
+    /// A photo's placement undone: the whole, adjusted with it, no longer fit.
+    Undone {
+        /// Which photo.
+        photo: usize,
+        /// RMS reprojection error of the whole adjusted with it, pixels.
+        rms_px: f64,
+    },
+    /// A photo left out: it sees too few known points for any pose.
+    Unplaced {
+        /// Which photo.
+        photo: usize,
+        /// Known points it sees.
+        known: usize,
+    },
+}
+
+/// What one photo pair's check found.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PairCheck {
+    /// First photo.
+    pub a: usize,
+    /// Second photo.
+    pub b: usize,
+    /// Its matches.
+    pub matches: usize,
+    /// Of those, how many agree with the best fundamental matrix.
+    pub fundamental: usize,
+    /// Of those, how many agree with the relative pose too, where one was found.
+    pub pose: Option<usize>,
+    /// The relative pose's median parallax, degrees, where one was found.
+    pub parallax_deg: Option<f64>,
+    /// What the check decided.
+    pub verdict: PairVerdict,
+}
+
+/// What a pair's check decided.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PairVerdict {
+    /// Too few matches agree with any fundamental matrix.
+    TooFewAgree,
+    /// Some agree, but under the least share of its matches (random matches do that).
+    SmallShare,
+    /// No relative pose fits.
+    NoPose,
+    /// Nearly every match fits one homography that allows no translation: one place.
+    SamePlace,
+    /// Verified: its matches join tracks, and it may start the reconstruction.
+    Verified,
+    /// Verified, but under the least parallax: its matches join tracks, but it neither starts
+    /// nor places a photo through its relative pose.
+    VerifiedWithoutParallax,
+}
+
+impl Step {
+    /// The step in words, each photo named by `name` (its index, or its file name).
+    pub fn describe(&self, name: &dyn Fn(usize) -> String) -> String {
+        match self {
+            Step::Pair(p) => {
+                let mut text = format!(
+                    "pair {}–{}: {} matches, {} fit a fundamental matrix",
+                    name(p.a),
+                    name(p.b),
+                    p.matches,
+                    p.fundamental
+                );
+                if let (Some(pose), Some(parallax)) = (p.pose, p.parallax_deg) {
+                    text += &format!(", {pose} a pose at {parallax:.1}° of parallax");
+                }
+                let verdict = match p.verdict {
+                    PairVerdict::TooFewAgree => "too few agree",
+                    PairVerdict::SmallShare => "too small a share agrees",
+                    PairVerdict::NoPose => "no pose fits",
+                    PairVerdict::SamePlace => "taken from one place",
+                    PairVerdict::Verified => "verified",
+                    PairVerdict::VerifiedWithoutParallax => "verified, too little parallax",
+                };
+                text + ": " + verdict
+            }
+            Step::Start {
+                a,
+                b,
+                inliers,
+                parallax_deg,
+                points,
+            } => format!(
+                "start: photos {} and {} ({inliers} matches, {parallax_deg:.1}° of parallax), {points} points",
+                name(*a),
+                name(*b)
+            ),
+            Step::Placed {
+                photo,
+                known,
+                agreeing,
+                through,
+                rms_px,
+            } => {
+                let mut text = format!(
+                    "placed photo {}: {agreeing} of the {known} known points it sees agree",
+                    name(*photo)
+                );
+                if let Some(n) = through {
+                    text += &format!(", through its pose to photo {}", name(*n));
+                }
+                text + &format!("; adjusted, RMS {rms_px:.2} px")
+            }
+            Step::Undone { photo, rms_px } => format!(
+                "undid photo {}: adjusted with it, the whole is at RMS {rms_px:.2} px",
+                name(*photo)
+            ),
+            Step::Unplaced { photo, known } => format!(
+                "left out photo {}: it sees {known} known points, and no pose that fits them fits the whole",
+                name(*photo)
+            ),
+        }
+    }
+}
+
+impl std::fmt::Display for Step {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.describe(&|i| i.to_string()))
+    }
+}
+
 /// Why photos give no cameras.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum ReconstructError {
@@ -265,6 +422,13 @@ struct Builder<'a> {
     /// The relative pose of every verified photo pair `(a, b)` seen with parallax enough:
     /// `b`'s camera from `a`'s, up to the translation's length.
     pair_poses: Vec<((usize, usize), Isometry3<f64>)>,
+    /// RMS reprojection error after the last adjustment that was kept, pixels.
+    rms_px: f64,
+    /// Photos whose placement was undone ([`Builder::place_next`]): not tried again until
+    /// another photo is placed.
+    refused: Vec<bool>,
+    /// The decisions so far.
+    steps: &'a mut Vec<Step>,
 }
 
 impl Builder<'_> {
@@ -312,7 +476,9 @@ impl Builder<'_> {
     }
 
     /// Bundle adjustment of every registered camera and triangulated point; points left far
-    /// from any of their observations are dropped afterwards.
+    /// from any of their observations are dropped afterwards. The RMS reprojection error of
+    /// the points kept: over all of them, a track that joined a wrong match (a few per cent of
+    /// the points, hundreds of pixels off) would swamp it.
     fn adjust(&mut self) -> f64 {
         let registered: Vec<usize> = (0..self.photos.len())
             .filter(|&i| self.cameras[i].is_some())
@@ -360,7 +526,7 @@ impl Builder<'_> {
                 })
             })
             .collect();
-        let Ok(report) = bundle::adjust(&mut cameras, &groups, &mut points, &observations, &config)
+        let Ok(_) = bundle::adjust(&mut cameras, &groups, &mut points, &observations, &config)
         else {
             unreachable!("observations are built from the registered cameras and known points")
         };
@@ -378,7 +544,30 @@ impl Builder<'_> {
             });
             self.points[t] = (!far).then_some(*point);
         }
-        report.final_rms_px
+        self.rms_px = self.kept_rms();
+        self.rms_px
+    }
+
+    /// RMS reprojection error over every observation of a known point by a placed photo.
+    fn kept_rms(&self) -> f64 {
+        let (sum, n) = self
+            .tracks
+            .iter()
+            .zip(&self.points)
+            .filter_map(|(track, point)| point.map(|p| (track, p)))
+            .flat_map(|(track, point)| {
+                track.iter().filter_map(move |&(photo, k)| {
+                    self.cameras[photo].map(|c| {
+                        (c.project(&point).0 - self.photos[photo].keypoints[k]).norm_squared()
+                    })
+                })
+            })
+            .fold((0.0, 0usize), |(s, n), r| (s + r, n + 1));
+        if n == 0 {
+            f64::INFINITY
+        } else {
+            (sum / n as f64).sqrt()
+        }
     }
 
     /// The starting camera of a photo to register: without a focal length of its own, the
@@ -401,11 +590,37 @@ impl Builder<'_> {
         start
     }
 
+    /// Places one more photo and adjusts the whole, or undoes the placement when the adjusted
+    /// whole no longer fits (a wrong pose drags every camera with it: fox photos 40° apart
+    /// placed through a 10 % agreement gave a reconstruction at 17 px RMS, 34° off); `false`
+    /// when no photo can be added.
+    fn place_next(&mut self) -> bool {
+        let before = (self.cameras.clone(), self.points.clone(), self.rms_px);
+        let Some(photo) = self.register_next() else {
+            return false;
+        };
+        self.triangulate();
+        let rms_px = self.adjust();
+        if rms_px > MAX_RMS_FACTOR * self.config.threshold_px {
+            (self.cameras, self.points, self.rms_px) = before;
+            self.refused[photo] = true;
+            self.steps.push(Step::Undone { photo, rms_px });
+            return true;
+        }
+        if let Some(Step::Placed { rms_px: after, .. }) = self.steps.last_mut() {
+            *after = rms_px;
+        }
+        self.triangulate();
+        // More is known now: an undone photo may fit.
+        self.refused.fill(false);
+        true
+    }
+
     /// Registers the unregistered photo that sees the most triangulated points, if PnP finds
-    /// its pose; `false` when no photo can be added.
-    fn register_next(&mut self) -> bool {
+    /// its pose; which one, or `None` when no photo can be added.
+    fn register_next(&mut self) -> Option<usize> {
         let mut candidates: Vec<(usize, Vec<Observation>, BundleCamera)> = (0..self.photos.len())
-            .filter(|&i| self.cameras[i].is_none())
+            .filter(|&i| self.cameras[i].is_none() && !self.refused[i])
             .map(|photo| {
                 let start = self.starting_camera(photo);
                 let observations = self
@@ -434,18 +649,31 @@ impl Builder<'_> {
                 ..RansacConfig::pixels(2.0 * self.config.threshold_px, start.focal)
             };
             let pose = pnp::estimate(&observations, &config)
-                .map(|found| found.camera_from_world)
+                .map(|found| {
+                    let agreeing = found.inliers.iter().filter(|&&i| i).count();
+                    (found.camera_from_world, agreeing, None)
+                })
                 .ok()
-                .or_else(|| self.through_neighbour(photo, &observations, config.threshold));
-            if let Some(camera_from_world) = pose {
+                .or_else(|| {
+                    self.through_neighbour(photo, &observations, config.threshold)
+                        .map(|(n, agreeing, pose)| (pose, agreeing, Some(n)))
+                });
+            if let Some((camera_from_world, agreeing, through)) = pose {
                 self.cameras[photo] = Some(BundleCamera {
                     camera_from_world,
                     ..start
                 });
-                return true;
+                self.steps.push(Step::Placed {
+                    photo,
+                    known: observations.len(),
+                    agreeing,
+                    through,
+                    rms_px: f64::NAN,
+                });
+                return Some(photo);
             }
         }
-        false
+        None
     }
 
     /// The pose of `photo` from its relative pose to a registered photo, when too few of the
@@ -453,14 +681,15 @@ impl Builder<'_> {
     /// each neighbour but few tracks that reach three photos. The relative pose gives the
     /// rotation and the translation's direction; the known points it sees give the
     /// translation's length (each point's least-squares length along it, the median of them).
-    /// `None` unless at least [`MIN_SCALE_POINTS`] points agree with the result.
+    /// `None` unless at least [`MIN_SCALE_POINTS`] points agree with the result; else the
+    /// neighbour, how many agree, and the pose.
     fn through_neighbour(
         &self,
         photo: usize,
         observations: &[Observation],
         threshold: f64,
-    ) -> Option<Isometry3<f64>> {
-        let mut best: Option<(usize, Isometry3<f64>)> = None;
+    ) -> Option<(usize, usize, Isometry3<f64>)> {
+        let mut best: Option<(usize, usize, Isometry3<f64>)> = None;
         for &((a, b), b_from_a) in &self.pair_poses {
             let (other, this_from_other) = match (a == photo, b == photo) {
                 (false, true) => (a, b_from_a),
@@ -505,12 +734,17 @@ impl Builder<'_> {
                 .copied()
                 .collect();
             if agreeing.len() >= MIN_SCALE_POINTS
-                && best.as_ref().is_none_or(|(n, _)| agreeing.len() > *n)
+                && agreeing.len() as f64 >= MIN_AGREEING_SHARE * observations.len() as f64
+                && best.as_ref().is_none_or(|(_, n, _)| agreeing.len() > *n)
             {
-                best = Some((agreeing.len(), pnp::refine(&pose, &agreeing, threshold)));
+                best = Some((
+                    other,
+                    agreeing.len(),
+                    pnp::refine(&pose, &agreeing, threshold),
+                ));
             }
         }
-        best.map(|(_, pose)| pose)
+        best
     }
 }
 
@@ -526,6 +760,21 @@ struct Start {
 /// Fewest known points that must agree with a pose found through a neighbouring photo.
 const MIN_SCALE_POINTS: usize = 6;
 
+/// Least share of the known points a photo sees that must agree with a pose found through a
+/// neighbouring photo: a right pose fits most of them, a wrong one a few (16 of 151 on the fox
+/// photos).
+const MIN_AGREEING_SHARE: f64 = 0.25;
+
+/// Largest RMS reprojection error of the adjusted whole after a photo is placed, in multiples
+/// of the inlier threshold; above it the placement is undone.
+const MAX_RMS_FACTOR: f64 = 2.0;
+
+/// Least median parallax of a preferred starting pair, degrees: depth from less is too
+/// uncertain for the next photos to be placed on it (fox photos 9° apart at 3.6° of parallax
+/// started a reconstruction none of the others fitted). Without such a pair, any pair with
+/// [`ReconstructConfig::min_parallax_deg`] may start.
+const START_PARALLAX_DEG: f64 = 12.0;
+
 /// How much looser than the pixel threshold a pose's epipolar check is (in normalised units,
 /// through guessed focal lengths that may be 20 % off).
 const POSE_TOLERANCE: f64 = 2.0;
@@ -535,6 +784,16 @@ pub fn reconstruct(
     photos: &[Photo],
     matches: &[Matches],
     config: &ReconstructConfig,
+) -> Result<Reconstruction, ReconstructError> {
+    reconstruct_explained(photos, matches, config, &mut Vec::new())
+}
+
+/// [`reconstruct`], with each decision it takes pushed onto `steps`, on success or failure.
+pub fn reconstruct_explained(
+    photos: &[Photo],
+    matches: &[Matches],
+    config: &ReconstructConfig,
+    steps: &mut Vec<Step>,
 ) -> Result<Reconstruction, ReconstructError> {
     if photos.len() < 2 {
         return Err(ReconstructError::TooFewPhotos(photos.len()));
@@ -586,16 +845,31 @@ pub fn reconstruct(
             seed: config.seed,
             ..RansacConfig::pixels(config.threshold_px, 1.0)
         };
+        let mut check = PairCheck {
+            a: m.a,
+            b: m.b,
+            matches: pixels.len(),
+            fundamental: 0,
+            pose: None,
+            parallax_deg: None,
+            verdict: PairVerdict::TooFewAgree,
+        };
         let checked = match two_view::ransac(&pixels, &ransac, Epipolar::Fundamental) {
             Ok(checked) => checked,
             Err(RansacError::NoConsensus { inliers, .. }) => {
                 if inliers > best_inliers.0 {
                     best_inliers = (inliers, m.a, m.b);
                 }
+                check.fundamental = inliers;
+                steps.push(Step::Pair(check));
                 continue;
             }
-            Err(_) => continue,
+            Err(_) => {
+                steps.push(Step::Pair(check));
+                continue;
+            }
         };
+        check.fundamental = checked.inlier_count();
         let normalised_pairs: Vec<Correspondence> = pixels
             .iter()
             .map(|p| Correspondence {
@@ -643,6 +917,8 @@ pub fn reconstruct(
                         parallax_deg: 0.0,
                     });
                 }
+                check.verdict = PairVerdict::SamePlace;
+                steps.push(Step::Pair(check));
                 continue;
             }
             candidates.extend(poses);
@@ -656,8 +932,12 @@ pub fn reconstruct(
             POSE_TOLERANCE * config.threshold_px / focal,
             plane_mask.as_deref(),
         ) else {
+            check.verdict = PairVerdict::NoPose;
+            steps.push(Step::Pair(check));
             continue;
         };
+        check.pose = Some(pose.inlier_count());
+        check.parallax_deg = Some(pose.median_parallax_deg);
         // The share of matches that agree with the fundamental matrix. (Counting those that
         // agree with the pose too let pairs of photos 60° and more apart through on wrong
         // matches of the floor's repeated pattern: a fifth of them fit some fundamental matrix
@@ -667,6 +947,8 @@ pub fn reconstruct(
             if agreeing > best_inliers.0 {
                 best_inliers = (agreeing, m.a, m.b);
             }
+            check.verdict = PairVerdict::SmallShare;
+            steps.push(Step::Pair(check));
             continue;
         }
         // Tracks join only the matches that agree with both, which a wrong match seldom does.
@@ -697,9 +979,16 @@ pub fn reconstruct(
             best_inliers = (start.inliers, m.a, m.b);
         }
         if start.inliers < config.min_inliers {
+            steps.push(Step::Pair(check));
             continue;
         }
         linked.union(m.a, m.b);
+        check.verdict = if start.parallax_deg >= config.min_parallax_deg {
+            PairVerdict::Verified
+        } else {
+            PairVerdict::VerifiedWithoutParallax
+        };
+        steps.push(Step::Pair(check));
         if start.parallax_deg >= config.min_parallax_deg {
             starts.push(start);
         } else if best_without_parallax
@@ -716,9 +1005,13 @@ pub fn reconstruct(
     for photo in 0..photos.len() {
         group_size[linked.find(photo)] += 1;
     }
-    let best = starts
-        .into_iter()
-        .max_by_key(|s| (group_size[linked.find(s.a)], s.inliers));
+    let best = starts.into_iter().max_by_key(|s| {
+        (
+            group_size[linked.find(s.a)],
+            s.parallax_deg >= START_PARALLAX_DEG,
+            s.inliers,
+        )
+    });
     let Some(start) = best else {
         if let Some(s) = best_without_parallax {
             return Err(ReconstructError::NoParallax {
@@ -747,6 +1040,9 @@ pub fn reconstruct(
         cameras: vec![None; photos.len()],
         points: Vec::new(),
         pair_poses,
+        rms_px: f64::INFINITY,
+        refused: vec![false; photos.len()],
+        steps,
     };
     builder.points = vec![None; builder.tracks.len()];
     builder.cameras[start.a] = Some(starting_camera(
@@ -756,8 +1052,15 @@ pub fn reconstruct(
     ));
     builder.cameras[start.b] = Some(starting_camera(&photos[start.b], config, start.b_from_a));
     builder.triangulate();
-    let mut rms_px = builder.adjust();
+    builder.adjust();
     let started = builder.points.iter().flatten().count();
+    builder.steps.push(Step::Start {
+        a: start.a,
+        b: start.b,
+        inliers: start.inliers,
+        parallax_deg: start.parallax_deg,
+        points: started,
+    });
     if started < config.min_inliers {
         return Err(ReconstructError::NothingShared {
             best: started,
@@ -768,10 +1071,15 @@ pub fn reconstruct(
             ),
         });
     }
-    while builder.register_next() {
-        builder.triangulate();
-        rms_px = builder.adjust();
-        builder.triangulate();
+    while builder.place_next() {}
+    for photo in (0..photos.len()).filter(|&i| builder.cameras[i].is_none()) {
+        let known = builder
+            .tracks
+            .iter()
+            .zip(&builder.points)
+            .filter(|(track, point)| point.is_some() && track.iter().any(|&(p, _)| p == photo))
+            .count();
+        builder.steps.push(Step::Unplaced { photo, known });
     }
     let cameras = photos
         .iter()
@@ -798,7 +1106,7 @@ pub fn reconstruct(
         cameras,
         points,
         initial_pair: (start.a, start.b),
-        rms_px,
+        rms_px: builder.rms_px,
     })
 }
 
@@ -850,6 +1158,19 @@ mod tests {
         noise_px: f64,
         wrong: f64,
     ) -> (Vec<Photo>, Vec<Matches>, Vec<Camera>, Vec<Point3<f64>>) {
+        let angles: Vec<f64> = (0..views)
+            .map(|i| -0.8 + 1.6 * i as f64 / (views - 1) as f64)
+            .collect();
+        scene_at(&angles, noise_px, wrong)
+    }
+
+    /// [`scene`] with the cameras at `angles` round the object, radians.
+    fn scene_at(
+        angles: &[f64],
+        noise_px: f64,
+        wrong: f64,
+    ) -> (Vec<Photo>, Vec<Matches>, Vec<Camera>, Vec<Point3<f64>>) {
+        let views = angles.len();
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(11);
         let points: Vec<Point3<f64>> = (0..400)
             .map(|_| {
@@ -866,9 +1187,9 @@ mod tests {
             cx: 399.5,
             cy: 299.5,
         };
-        let cameras: Vec<Camera> = (0..views)
-            .map(|i| {
-                let angle = -0.8 + 1.6 * i as f64 / (views - 1) as f64;
+        let cameras: Vec<Camera> = angles
+            .iter()
+            .map(|&angle| {
                 let eye = Point3::new(0.6 * angle.sin(), 0.25, -0.6 * angle.cos());
                 Camera::look_at(intrinsics, 800, 600, eye, Point3::origin(), Vector3::y()).unwrap()
             })
@@ -941,6 +1262,92 @@ mod tests {
                 found.intrinsics.fx
             );
         }
+    }
+
+    #[test]
+    fn the_steps_name_every_pair_the_start_and_each_photo_placed() {
+        let (photos, matches, ..) = scene(5, 0.5, 0.2);
+        let mut steps = Vec::new();
+        let found =
+            reconstruct_explained(&photos, &matches, &ReconstructConfig::default(), &mut steps)
+                .unwrap();
+        let pairs = steps.iter().filter(|s| matches!(s, Step::Pair(_))).count();
+        assert_eq!(pairs, 10);
+        let starts: Vec<&Step> = steps
+            .iter()
+            .filter(|s| matches!(s, Step::Start { .. }))
+            .collect();
+        let (a, b) = found.initial_pair;
+        assert!(
+            matches!(starts[..], [Step::Start { a: sa, b: sb, points, .. }] if (*sa, *sb) == (a, b) && *points >= 30),
+            "{starts:?}"
+        );
+        let placed: Vec<usize> = steps
+            .iter()
+            .filter_map(|s| match s {
+                Step::Placed { photo, rms_px, .. } => {
+                    assert!(*rms_px < 1.0, "{s}");
+                    Some(*photo)
+                }
+                _ => None,
+            })
+            .collect();
+        let mut all: Vec<usize> = placed.iter().copied().chain([a, b]).collect();
+        all.sort_unstable();
+        assert_eq!(all, vec![0, 1, 2, 3, 4]);
+        // Photos by name, and by index in the default text.
+        let named = steps[pairs].describe(&|i| format!("photo{i}.jpg"));
+        assert!(
+            named.starts_with(&format!("start: photos photo{a}.jpg and photo{b}.jpg (")),
+            "{named}"
+        );
+        assert!(
+            steps[pairs]
+                .to_string()
+                .starts_with(&format!("start: photos {a} and {b} (")),
+            "{}",
+            steps[pairs]
+        );
+    }
+
+    #[test]
+    fn a_start_with_parallax_is_preferred_to_more_matches_without() {
+        // Photos 0 and 1 are 9° apart, with every match; the other pairs, 21° and more
+        // apart, lose a third of theirs. Started from 0 and 1, depth would be twice as
+        // uncertain as from a pair 21° apart.
+        let (photos, mut matches, truth, _) =
+            scene_at(&[-0.8, -0.64, -0.2, 0.2, 0.5, 0.8], 0.5, 0.0);
+        for m in &mut matches {
+            if (m.a, m.b) != (0, 1) {
+                m.pairs.truncate(270);
+            }
+        }
+        let mut steps = Vec::new();
+        let found =
+            reconstruct_explained(&photos, &matches, &ReconstructConfig::default(), &mut steps)
+                .unwrap();
+        // The premise: 0 and 1 are verified with parallax, and with the most inliers.
+        let close = steps.iter().find_map(|s| match s {
+            Step::Pair(p) if (p.a, p.b) == (0, 1) => Some(p.clone()),
+            _ => None,
+        });
+        assert!(
+            close
+                .as_ref()
+                .is_some_and(|p| p.verdict == PairVerdict::Verified
+                    && p.pose.is_some_and(|n| n > 270)
+                    && p.parallax_deg.is_some_and(|d| d < START_PARALLAX_DEG)),
+            "{close:?}"
+        );
+        assert_ne!(found.initial_pair, (0, 1));
+        assert!(found.cameras.iter().all(Option::is_some));
+        let estimated: Vec<Option<Camera>> = found.cameras.clone();
+        let errors = super::super::accuracy::pose_errors(&estimated, &truth);
+        assert!(
+            errors.rotation_deg.iter().all(|&e| e < 0.5),
+            "{:?}",
+            errors.rotation_deg
+        );
     }
 
     #[test]

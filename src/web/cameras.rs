@@ -205,8 +205,9 @@ impl CameraEstimator {
             )));
         }
         let features: Vec<PhotoFeatures> = self.photos.iter().map(|(_, f)| f.clone()).collect();
-        let reconstruction = estimate_cameras(&features, &self.features.matching, &config)
-            .map_err(|e| error(name_photos(&e, &names)))?;
+        let reconstruction =
+            estimate_cameras(&features, &self.features.matching, &config, &mut Vec::new())
+                .map_err(|e| error(name_photos(&e, &names)))?;
         let named = reconstruction.calibration(&names);
         to_js(&Estimate {
             calibration: named.calibration.to_record(),

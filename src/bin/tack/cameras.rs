@@ -58,6 +58,10 @@ pub struct EstimateArgs {
     /// Compute backend of the feature network.
     #[arg(long, value_enum, default_value = "flex")]
     backend: BackendArg,
+    /// Print each decision of the reconstruction to stderr, photos by name: every pair's
+    /// check, the start, each photo placed or left out.
+    #[arg(long)]
+    verbose: bool,
 }
 
 impl EstimateArgs {
@@ -196,8 +200,17 @@ pub fn run(args: &CamerasArgs) -> Result<()> {
         bar.inc(1);
     }
     bar.finish_and_clear();
-    let reconstruction = estimate_cameras(&photos, &features_config.matching, &config)
-        .map_err(|e| anyhow::anyhow!(name_photos(&e, &names)))?;
+    let mut steps = Vec::new();
+    let reconstruction = estimate_cameras(&photos, &features_config.matching, &config, &mut steps);
+    if args.estimate.verbose {
+        for step in &steps {
+            eprintln!(
+                "tack: {}",
+                step.describe(&|i| format!("{i} ({})", names[i]))
+            );
+        }
+    }
+    let reconstruction = reconstruction.map_err(|e| anyhow::anyhow!(name_photos(&e, &names)))?;
     let PlacedPhotos {
         mut calibration,
         placed: registered,
@@ -393,7 +406,8 @@ fn progress(len: usize, what: &str) -> indicatif::ProgressBar {
 /// Options of `tack eval-cameras`.
 #[derive(Args)]
 pub struct EvalCamerasArgs {
-    /// Photo sets to render and estimate (set `i` has `4 + i mod 9` photos: 4 to 12).
+    /// Photo sets to render and estimate (set `i` has `4 + i mod 9` photos: 4 to 12; with
+    /// `--spacing wide`, `6 + i mod 5`).
     #[arg(long, default_value_t = 20)]
     sets: u64,
     /// First set's index.
@@ -406,6 +420,10 @@ pub struct EvalCamerasArgs {
     /// field of view, refined).
     #[arg(long)]
     known_focal: bool,
+    /// How far apart the photos are: `standard`, 4 to 12 photos about 30° apart; `wide`, 6 to
+    /// 10 photos 30–50° apart all round, as a person walking round a shoe takes them.
+    #[arg(long, value_enum, default_value = "standard")]
+    spacing: Spacing,
     /// Write results.json (one record per set and the summary) into this folder, and with
     /// `--photos` each set's photos and true cameras (setN/viewM.png, setN/cameras.json).
     #[arg(long)]
@@ -416,6 +434,13 @@ pub struct EvalCamerasArgs {
     photos: bool,
     #[command(flatten)]
     estimate: EstimateArgs,
+}
+
+/// The photo sets of `tack eval-cameras --spacing`.
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum Spacing {
+    Standard,
+    Wide,
 }
 
 #[derive(Serialize)]
@@ -455,7 +480,11 @@ pub fn run_eval(args: &EvalCamerasArgs) -> Result<()> {
     let mut results = Vec::new();
     for set in args.first..args.first + args.sets {
         let start = Instant::now();
-        let photo_config = PhotoSetConfig::benchmark(set, args.size.0 as u32, args.size.1 as u32);
+        let (w, h) = (args.size.0 as u32, args.size.1 as u32);
+        let photo_config = match args.spacing {
+            Spacing::Standard => PhotoSetConfig::benchmark(set, w, h),
+            Spacing::Wide => PhotoSetConfig::wide(set, w, h),
+        };
         let truth = photo_set(set, &photo_config)?;
         if let (true, Some(dir)) = (args.photos, &args.out) {
             save_set(&dir.join(format!("set{set}")), &truth, PhotoFormat::Png)?;
@@ -470,7 +499,14 @@ pub fn run_eval(args: &EvalCamerasArgs) -> Result<()> {
                 photo_features(&network, &image, focal, &features_config)
             })
             .collect();
-        let result = match estimate_cameras(&photos, &features_config.matching, &config) {
+        let mut steps = Vec::new();
+        let estimate = estimate_cameras(&photos, &features_config.matching, &config, &mut steps);
+        if args.estimate.verbose {
+            for step in &steps {
+                eprintln!("tack: set {set}: {step}");
+            }
+        }
+        let result = match estimate {
             Err(e) => SetResult {
                 set,
                 views: photos.len(),
