@@ -136,12 +136,12 @@ pub enum Step {
         /// RMS reprojection error of the whole after the adjustment that follows, pixels.
         rms_px: f64,
     },
-    /// A photo's placement undone: the whole, adjusted with it, no longer fit.
+    /// A photo's placement undone.
     Undone {
         /// Which photo.
         photo: usize,
-        /// RMS reprojection error of the whole adjusted with it, pixels.
-        rms_px: f64,
+        /// Why.
+        why: Undo,
     },
     /// A photo left out: it sees too few known points for any pose.
     Unplaced {
@@ -149,6 +149,22 @@ pub enum Step {
         photo: usize,
         /// Known points it sees.
         known: usize,
+    },
+}
+
+/// Why a photo's placement was undone.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Undo {
+    /// Adjusted with it, the whole's RMS reprojection error went over twice the threshold
+    /// (pixels).
+    Rms(f64),
+    /// Placed through its relative pose to `neighbour`, the adjusted whole turned it `deg`
+    /// degrees from that pose.
+    Turned {
+        /// The neighbour it was placed through.
+        neighbour: usize,
+        /// How far it turned, degrees.
+        deg: f64,
     },
 }
 
@@ -241,9 +257,20 @@ impl Step {
                 }
                 text + &format!("; adjusted, RMS {rms_px:.2} px")
             }
-            Step::Undone { photo, rms_px } => format!(
+            Step::Undone {
+                photo,
+                why: Undo::Rms(rms_px),
+            } => format!(
                 "undid photo {}: adjusted with it, the whole is at RMS {rms_px:.2} px",
                 name(*photo)
+            ),
+            Step::Undone {
+                photo,
+                why: Undo::Turned { neighbour, deg },
+            } => format!(
+                "undid photo {}: adjusted, it turned {deg:.1}° from its pose to photo {}",
+                name(*photo),
+                name(*neighbour)
             ),
             Step::Unplaced { photo, known } => format!(
                 "left out photo {}: it sees {known} known points, and no pose that fits them fits the whole",
@@ -601,10 +628,15 @@ impl Builder<'_> {
         };
         self.triangulate();
         let rms_px = self.adjust();
-        if rms_px > MAX_RMS_FACTOR * self.config.threshold_px {
+        let why = if rms_px > MAX_RMS_FACTOR * self.config.threshold_px {
+            Some(Undo::Rms(rms_px))
+        } else {
+            self.turned_from_neighbour(photo)
+        };
+        if let Some(why) = why {
             (self.cameras, self.points, self.rms_px) = before;
             self.refused[photo] = true;
-            self.steps.push(Step::Undone { photo, rms_px });
+            self.steps.push(Step::Undone { photo, why });
             return true;
         }
         if let Some(Step::Placed { rms_px: after, .. }) = self.steps.last_mut() {
@@ -614,6 +646,41 @@ impl Builder<'_> {
         // More is known now: an undone photo may fit.
         self.refused.fill(false);
         true
+    }
+
+    /// For a photo just placed through its relative pose to a neighbour: how far the adjusted
+    /// whole turned it from that pose, if more than [`MAX_NEIGHBOUR_TURN_DEG`]. The pose came
+    /// from the pair's own matches; a whole that keeps the photo only by turning it away says
+    /// the few known points it was scaled on are wrong (a rendered wide set: 14 of 32 points
+    /// agreeing, the photo turned 10° and the set 8° off). Only where both photos' files gave
+    /// their focal lengths: the pair's pose was found through the guessed ones otherwise, and
+    /// is itself that far off (the fox photos, a focal length guessed 32 % short: right photos
+    /// turned 10–16° from their pairs' poses).
+    fn turned_from_neighbour(&self, photo: usize) -> Option<Undo> {
+        let Some(Step::Placed {
+            through: Some(neighbour),
+            ..
+        }) = self.steps.last()
+        else {
+            return None;
+        };
+        let neighbour = *neighbour;
+        if self.photos[photo].focal_px.is_none() || self.photos[neighbour].focal_px.is_none() {
+            return None;
+        }
+        let own = self.pair_poses.iter().find_map(|&((a, b), b_from_a)| {
+            if (a, b) == (neighbour, photo) {
+                Some(b_from_a.rotation)
+            } else if (a, b) == (photo, neighbour) {
+                Some(b_from_a.rotation.inverse())
+            } else {
+                None
+            }
+        })?;
+        let (this, other) = (self.cameras[photo]?, self.cameras[neighbour]?);
+        let placed = this.camera_from_world.rotation * other.camera_from_world.rotation.inverse();
+        let deg = placed.angle_to(&own).to_degrees();
+        (deg > MAX_NEIGHBOUR_TURN_DEG).then_some(Undo::Turned { neighbour, deg })
     }
 
     /// Registers the unregistered photo that sees the most triangulated points, if PnP finds
@@ -764,6 +831,10 @@ const MIN_SCALE_POINTS: usize = 6;
 /// neighbouring photo: a right pose fits most of them, a wrong one a few (16 of 151 on the fox
 /// photos).
 const MIN_AGREEING_SHARE: f64 = 0.25;
+
+/// Largest turn of a photo placed through a neighbour away from its pose to it, once the whole
+/// is adjusted, degrees.
+const MAX_NEIGHBOUR_TURN_DEG: f64 = 3.0;
 
 /// Largest RMS reprojection error of the adjusted whole after a photo is placed, in multiples
 /// of the inlier threshold; above it the placement is undone.
@@ -962,12 +1033,6 @@ pub fn reconstruct_explained(
                 .collect(),
             ..m.clone()
         });
-        // Without parallax the translation's direction is not observed, and a photo placed
-        // through it would be placed wrong (rendered set 19: photos 47° apart at 1.6° of
-        // parallax, a pose 7° off that the known points it sees could not refute).
-        if pose.median_parallax_deg >= config.min_parallax_deg {
-            pair_poses.push(((m.a, m.b), pose.b_from_a));
-        }
         let start = Start {
             a: m.a,
             b: m.b,
@@ -981,6 +1046,14 @@ pub fn reconstruct_explained(
         if start.inliers < config.min_inliers {
             steps.push(Step::Pair(check));
             continue;
+        }
+        // Without parallax the translation's direction is not observed, and a photo placed
+        // through it would be placed wrong (rendered set 19: photos 47° apart at 1.6° of
+        // parallax, a pose 7° off that the known points it sees could not refute). Nor does a
+        // pair too few of whose matches agree with its pose lend it (rendered set 8: photos
+        // 60° apart, 21 matches, a photo turned 16°).
+        if pose.median_parallax_deg >= config.min_parallax_deg {
+            pair_poses.push(((m.a, m.b), pose.b_from_a));
         }
         linked.union(m.a, m.b);
         check.verdict = if start.parallax_deg >= config.min_parallax_deg {
@@ -1348,6 +1421,56 @@ mod tests {
             "{:?}",
             errors.rotation_deg
         );
+    }
+
+    #[test]
+    fn a_photo_turned_from_its_neighbours_pose_is_undone() {
+        use nalgebra::{Translation3, UnitQuaternion};
+        let (mut photos, ..) = scene(2, 0.0, 0.0);
+        for p in &mut photos {
+            p.focal_px = Some(700.0);
+        }
+        // Photo 1 placed through photo 0, whose pair pose turns it 20° about y; the whole then
+        // puts it at 20° + `extra`.
+        let turned = |extra_deg: f64| {
+            let at = |deg: f64| BundleCamera {
+                camera_from_world: Isometry3::from_parts(
+                    Translation3::new(0.1, 0.0, 0.0),
+                    UnitQuaternion::from_axis_angle(&Vector3::y_axis(), deg.to_radians()),
+                ),
+                focal: 700.0,
+                principal: Point2::new(399.5, 299.5),
+            };
+            let mut steps = vec![Step::Placed {
+                photo: 1,
+                known: 20,
+                agreeing: 20,
+                through: Some(0),
+                rms_px: 0.5,
+            }];
+            let pair = [(
+                (0, 1),
+                Isometry3::rotation(Vector3::y() * 20f64.to_radians()),
+            )];
+            let builder = Builder {
+                photos: &photos,
+                tracks: Vec::new(),
+                config: ReconstructConfig::default(),
+                cameras: vec![Some(at(0.0)), Some(at(20.0 + extra_deg))],
+                points: Vec::new(),
+                pair_poses: pair.to_vec(),
+                rms_px: 0.5,
+                refused: vec![false; 2],
+                steps: &mut steps,
+            };
+            builder.turned_from_neighbour(1)
+        };
+        assert_eq!(turned(0.0), None);
+        assert_eq!(turned(2.5), None);
+        match turned(-10.0) {
+            Some(Undo::Turned { neighbour: 0, deg }) => assert!((deg - 10.0).abs() < 1e-9, "{deg}"),
+            other => panic!("{other:?}"),
+        }
     }
 
     #[test]
