@@ -1426,13 +1426,14 @@ mod tests {
     #[test]
     fn a_photo_turned_from_its_neighbours_pose_is_undone() {
         use nalgebra::{Translation3, UnitQuaternion};
-        let (mut photos, ..) = scene(2, 0.0, 0.0);
-        for p in &mut photos {
+        let (guessed, ..) = scene(2, 0.0, 0.0);
+        let mut from_files = guessed.clone();
+        for p in &mut from_files {
             p.focal_px = Some(700.0);
         }
         // Photo 1 placed through photo 0, whose pair pose turns it 20° about y; the whole then
         // puts it at 20° + `extra`.
-        let turned = |extra_deg: f64| {
+        let turned = |photos: &[Photo], extra_deg: f64| {
             let at = |deg: f64| BundleCamera {
                 camera_from_world: Isometry3::from_parts(
                     Translation3::new(0.1, 0.0, 0.0),
@@ -1453,7 +1454,7 @@ mod tests {
                 Isometry3::rotation(Vector3::y() * 20f64.to_radians()),
             )];
             let builder = Builder {
-                photos: &photos,
+                photos,
                 tracks: Vec::new(),
                 config: ReconstructConfig::default(),
                 cameras: vec![Some(at(0.0)), Some(at(20.0 + extra_deg))],
@@ -1465,9 +1466,11 @@ mod tests {
             };
             builder.turned_from_neighbour(1)
         };
-        assert_eq!(turned(0.0), None);
-        assert_eq!(turned(2.5), None);
-        match turned(-10.0) {
+        assert_eq!(turned(&from_files, 0.0), None);
+        assert_eq!(turned(&from_files, 2.5), None);
+        // With guessed focal lengths the pair's own pose is no better than the whole's.
+        assert_eq!(turned(&guessed, -10.0), None);
+        match turned(&from_files, -10.0) {
             Some(Undo::Turned { neighbour: 0, deg }) => assert!((deg - 10.0).abs() < 1e-9, "{deg}"),
             other => panic!("{other:?}"),
         }
