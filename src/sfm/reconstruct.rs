@@ -122,7 +122,8 @@ pub enum Step {
         /// Points triangulated from them.
         points: usize,
     },
-    /// A photo placed against the points known so far.
+    /// A photo placed against the points known so far (an [`Step::Undone`] follows if the
+    /// adjusted whole does not keep it).
     Placed {
         /// Which photo.
         photo: usize,
@@ -623,15 +624,25 @@ impl Builder<'_> {
     /// when no photo can be added.
     fn place_next(&mut self) -> bool {
         let before = (self.cameras.clone(), self.points.clone(), self.rms_px);
-        let Some(photo) = self.register_next() else {
+        let Some(placement) = self.register_next() else {
             return false;
         };
+        let photo = placement.photo;
         self.triangulate();
         let rms_px = self.adjust();
+        self.steps.push(Step::Placed {
+            photo,
+            known: placement.known,
+            agreeing: placement.agreeing,
+            through: placement.through,
+            rms_px,
+        });
         let why = if rms_px > MAX_RMS_FACTOR * self.config.threshold_px {
             Some(Undo::Rms(rms_px))
         } else {
-            self.turned_from_neighbour(photo)
+            placement
+                .through
+                .and_then(|neighbour| self.turned_from_neighbour(photo, neighbour))
         };
         if let Some(why) = why {
             (self.cameras, self.points, self.rms_px) = before;
@@ -639,16 +650,13 @@ impl Builder<'_> {
             self.steps.push(Step::Undone { photo, why });
             return true;
         }
-        if let Some(Step::Placed { rms_px: after, .. }) = self.steps.last_mut() {
-            *after = rms_px;
-        }
         self.triangulate();
         // More is known now: an undone photo may fit.
         self.refused.fill(false);
         true
     }
 
-    /// For a photo just placed through its relative pose to a neighbour: how far the adjusted
+    /// For `photo`, just placed through its relative pose to `neighbour`: how far the adjusted
     /// whole turned it from that pose, if more than [`MAX_NEIGHBOUR_TURN_DEG`]. The pose came
     /// from the pair's own matches; a whole that keeps the photo only by turning it away says
     /// the few known points it was scaled on are wrong (a rendered wide set: 14 of 32 points
@@ -656,15 +664,7 @@ impl Builder<'_> {
     /// their focal lengths: the pair's pose was found through the guessed ones otherwise, and
     /// is itself that far off (the fox photos, a focal length guessed 32 % short: right photos
     /// turned 10–16° from their pairs' poses).
-    fn turned_from_neighbour(&self, photo: usize) -> Option<Undo> {
-        let Some(Step::Placed {
-            through: Some(neighbour),
-            ..
-        }) = self.steps.last()
-        else {
-            return None;
-        };
-        let neighbour = *neighbour;
+    fn turned_from_neighbour(&self, photo: usize, neighbour: usize) -> Option<Undo> {
         if self.photos[photo].focal_px.is_none() || self.photos[neighbour].focal_px.is_none() {
             return None;
         }
@@ -684,8 +684,8 @@ impl Builder<'_> {
     }
 
     /// Registers the unregistered photo that sees the most triangulated points, if PnP finds
-    /// its pose; which one, or `None` when no photo can be added.
-    fn register_next(&mut self) -> Option<usize> {
+    /// its pose; which one and how, or `None` when no photo can be added.
+    fn register_next(&mut self) -> Option<Placement> {
         let mut candidates: Vec<(usize, Vec<Observation>, BundleCamera)> = (0..self.photos.len())
             .filter(|&i| self.cameras[i].is_none() && !self.refused[i])
             .map(|photo| {
@@ -730,14 +730,12 @@ impl Builder<'_> {
                     camera_from_world,
                     ..start
                 });
-                self.steps.push(Step::Placed {
+                return Some(Placement {
                     photo,
                     known: observations.len(),
                     agreeing,
                     through,
-                    rms_px: f64::NAN,
                 });
-                return Some(photo);
             }
         }
         None
@@ -813,6 +811,17 @@ impl Builder<'_> {
         }
         best
     }
+}
+
+/// A photo registered, before the adjustment that keeps or undoes it.
+struct Placement {
+    photo: usize,
+    /// Known points it sees.
+    known: usize,
+    /// Of those, how many agree with its pose.
+    agreeing: usize,
+    /// The neighbour it was placed through, if not by PnP.
+    through: Option<usize>,
 }
 
 /// The best starting pair: its photos, relative pose, inliers and parallax.
@@ -1442,13 +1451,7 @@ mod tests {
                 focal: 700.0,
                 principal: Point2::new(399.5, 299.5),
             };
-            let mut steps = vec![Step::Placed {
-                photo: 1,
-                known: 20,
-                agreeing: 20,
-                through: Some(0),
-                rms_px: 0.5,
-            }];
+            let mut steps = Vec::new();
             let pair = [(
                 (0, 1),
                 Isometry3::rotation(Vector3::y() * 20f64.to_radians()),
@@ -1464,7 +1467,7 @@ mod tests {
                 refused: vec![false; 2],
                 steps: &mut steps,
             };
-            builder.turned_from_neighbour(1)
+            builder.turned_from_neighbour(1, 0)
         };
         assert_eq!(turned(&from_files, 0.0), None);
         assert_eq!(turned(&from_files, 2.5), None);
