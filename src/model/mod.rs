@@ -521,6 +521,24 @@ impl Tack {
         self
     }
 
+    /// The model with a longer embedding ([`Pretrained::with_embedding_size`]): `config` is the
+    /// model's own with `embedding_size` raised, and it detects exactly as before until training
+    /// gives the new numbers weight. Only a pretrained-trunk decoder grows its embedding this way
+    /// (the shared trunk's widens with [`widen::widen`]).
+    pub fn with_embedding_size(
+        mut self,
+        config: &TackConfig,
+        device: &Device,
+    ) -> Result<Self, widen::WidenError> {
+        let Some(net) = self.pretrained.take() else {
+            return Err(widen::WidenError::new(
+                "only the pretrained trunk's decoder grows its embedding".into(),
+            ));
+        };
+        self.pretrained = Some(net.with_embedding_size(&config.pretrained_config(), device)?);
+        Ok(self)
+    }
+
     /// The cost volume, if the model has one (a training run steps it at its own rate).
     pub fn cost_volume(&self) -> Option<&cost_volume::CostVolume> {
         self.pretrained.as_ref().and_then(Pretrained::cost_volume)

@@ -21,11 +21,12 @@ use burn::tensor::ops::{InterpolateMode, InterpolateOptions};
 use burn::tensor::{Device, Tensor};
 
 use super::blocks::{Norm, he_normal};
-use super::condition::{Conditioning, concat_embedding};
+use super::condition::{ConditionConfig, Conditioning, concat_embedding};
 use super::cost_volume::{CostVolume, CostVolumeConfig};
 use super::decoder::{BlockConfig, DecoderBlock, DecoderOutput, head_output};
 use super::objectron::{FEATURE_CHANNELS, ObjectronTrunk, STRIDE32_CHANNELS, TrunkFeatures};
 use super::visibility::VisibilityHead;
+use super::widen::{self, Layout, WidenError};
 
 /// Channels of the trunk's stride-16 features, which the visibility head also pools.
 const TRUNK_CHANNELS: usize = FEATURE_CHANNELS[2];
@@ -259,6 +260,77 @@ impl Pretrained {
                 .or_else(|| config.cost_volume_config().map(|cv| cv.init(device))),
             ..self
         }
+    }
+
+    /// The network with a longer embedding: `config.embedding_size` numbers where it had K (the
+    /// paper's appendix finds training stable up to K = 32). The encoder's new outputs start
+    /// from `config`'s initialisation and every weight that reads them (each level's FiLM, the
+    /// visibility head) starts at zero, so the network detects exactly as before and training
+    /// decides what the new numbers carry ([`super::widen`]'s zero-padding). A cost volume's
+    /// query moves along, after the longer embedding.
+    pub fn with_embedding_size(
+        self,
+        config: &PretrainedConfig,
+        device: &Device,
+    ) -> Result<Self, WidenError> {
+        let (k, grown) = (self.embedding_size, config.embedding_size);
+        if grown < k {
+            return Err(WidenError::new(format!(
+                "an embedding of {k} numbers cannot shrink to {grown}"
+            )));
+        }
+        if self.concat {
+            return Err(WidenError::new(
+                "concat conditioning reads the embedding as image channels; only FiLM and gate \
+                 conditioning grow it"
+                    .into(),
+            ));
+        }
+        let embedding = Layout::of(k, grown);
+        let channels = Layout::same(config.channels);
+        let grow = |block: DecoderBlock| -> Result<DecoderBlock, WidenError> {
+            let Some(narrow) = &block.condition else {
+                return Ok(block);
+            };
+            let wide = ConditionConfig::new(config.conditioning, grown, config.channels)
+                .init(device)
+                .ok_or_else(|| WidenError::new("the config's conditioning has no layer".into()))?;
+            let condition = widen::condition(narrow, wide, &embedding, &channels)?;
+            Ok(DecoderBlock {
+                condition: Some(condition),
+                ..block
+            })
+        };
+        let [hidden, _] = self.mlp_out.weight.dims();
+        let mlp_out = widen::linear(
+            &self.mlp_out,
+            LinearConfig::new(hidden, grown).init(device),
+            &Layout::same(hidden),
+            &embedding,
+        )?;
+        Ok(Self {
+            mlp_out,
+            levels: self
+                .levels
+                .into_iter()
+                .map(grow)
+                .collect::<Result<_, _>>()?,
+            stride32: self
+                .stride32
+                .map(|level| -> Result<_, WidenError> {
+                    Ok(Stride32Level {
+                        block: grow(level.block)?,
+                        ..level
+                    })
+                })
+                .transpose()?,
+            visibility: self
+                .visibility
+                .map(|head| head.with_embedding(&embedding, device))
+                .transpose()?,
+            embedding_size: grown,
+            ..self
+        })
     }
 
     /// The cost volume, if the network has one.

@@ -22,6 +22,7 @@ use burn::tensor::activation::{relu, softmax};
 use burn::tensor::{Device, Tensor};
 
 use super::blocks::he_normal;
+use super::widen::{self, Layout, WidenError};
 use crate::heatmap::weighted_mean;
 
 /// Hidden width of the head's MLP.
@@ -49,6 +50,29 @@ impl VisibilityHead {
                 .init(device),
             out: LinearConfig::new(HIDDEN, 1).init(device),
         }
+    }
+
+    /// The head reading a longer embedding laid out as `embedding` (its K numbers first), the
+    /// new numbers' weights zero so that its logits stay as they were.
+    pub(super) fn with_embedding(
+        self,
+        embedding: &Layout,
+        device: &Device,
+    ) -> Result<Self, WidenError> {
+        let [inputs, _] = self.hidden.weight.dims();
+        let features = Layout::same(inputs - embedding.narrow_len());
+        let wide = LinearConfig::new(features.wide_len() + embedding.wide_len(), HIDDEN)
+            .with_initializer(he_normal())
+            .init(device);
+        Ok(Self {
+            hidden: widen::linear(
+                &self.hidden,
+                wide,
+                &features.then(embedding.clone()),
+                &Layout::same(HIDDEN),
+            )?,
+            ..self
+        })
     }
 
     /// The logit of "the point is visible" for each image.

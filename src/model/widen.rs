@@ -26,6 +26,12 @@ use super::{Tack, TackConfig, Trunk};
 #[error("cannot widen the weights: {0}")]
 pub struct WidenError(String);
 
+impl WidenError {
+    pub(super) fn new(reason: String) -> Self {
+        Self(reason)
+    }
+}
+
 /// Where one dimension's channels sit in the narrow and in the wide layer: consecutive segments
 /// (the parts of a concatenation), each with its narrow and wide length. The narrow segment's
 /// channels are the first ones of the wide segment.
@@ -49,11 +55,11 @@ impl Layout {
         self
     }
 
-    fn narrow_len(&self) -> usize {
+    pub(super) fn narrow_len(&self) -> usize {
         self.0.iter().map(|s| s.0).sum()
     }
 
-    fn wide_len(&self) -> usize {
+    pub(super) fn wide_len(&self) -> usize {
         self.0.iter().map(|s| s.1).sum()
     }
 
@@ -211,7 +217,7 @@ fn conv(
 }
 
 /// A linear layer (weight `[in, out]`) widened.
-fn linear(
+pub(super) fn linear(
     narrow: &Linear,
     mut wide: Linear,
     inputs: &Layout,
@@ -233,21 +239,22 @@ fn residual(
     Ok(wide)
 }
 
-fn condition(
+/// A conditioning layer widened: `embedding` lays out its inputs (the embedding's K numbers, the
+/// same or more), `channels` its outputs.
+pub(super) fn condition(
     narrow: &Condition,
     wide: Condition,
-    k: usize,
+    embedding: &Layout,
     channels: &Layout,
 ) -> Result<Condition, WidenError> {
-    let k = Layout::same(k);
     match (narrow, wide) {
         (Condition::Film(n), Condition::Film(mut w)) => {
-            w.gamma = linear(&n.gamma, w.gamma, &k, channels)?;
-            w.beta = linear(&n.beta, w.beta, &k, channels)?;
+            w.gamma = linear(&n.gamma, w.gamma, embedding, channels)?;
+            w.beta = linear(&n.beta, w.beta, embedding, channels)?;
             Ok(Condition::Film(w))
         }
         (Condition::Gate(n), Condition::Gate(mut w)) => {
-            w.gate = linear(&n.gate, w.gate, &k, channels)?;
+            w.gate = linear(&n.gate, w.gate, embedding, channels)?;
             Ok(Condition::Gate(w))
         }
         _ => Err(WidenError("the conditioning layers differ".into())),
@@ -263,7 +270,7 @@ fn block(
 ) -> Result<DecoderBlock, WidenError> {
     wide.conv = conv(&narrow.conv, wide.conv, inputs, outputs)?;
     wide.condition = match (&narrow.condition, wide.condition) {
-        (Some(n), Some(w)) => Some(condition(n, w, k, outputs)?),
+        (Some(n), Some(w)) => Some(condition(n, w, &Layout::same(k), outputs)?),
         (None, None) => None,
         _ => return Err(WidenError("one block is conditioned, the other not".into())),
     };

@@ -400,6 +400,17 @@ fn initial_weights(
         // A trained detector given the appearance path, its gates shut.
         return Ok(model.with_cost_volume(expected, device));
     }
+    if expected.embedding_size > config.embedding_size
+        && same_layers(
+            &config.clone().with_embedding_size(expected.embedding_size),
+            expected,
+        )
+    {
+        // A trained detector given a longer embedding, the new numbers unheard at first.
+        return model
+            .with_embedding_size(expected, device)
+            .map_err(|e| refuse(e.to_string()));
+    }
     widen(&model, &config, expected, device).map_err(|e| {
         refuse(format!(
             "the weights are for another architecture ({config:?}), the run's model is \
@@ -940,6 +951,80 @@ mod tests {
             trunk_features(&stepped, &image),
             trunk_features(&joined, &image)
         );
+    }
+
+    #[test]
+    fn a_longer_embedding_joins_trained_weights_and_changes_none_of_their_outputs() {
+        // Weights with K = 4, a cost volume and a visibility head start a run with K = 16: the
+        // encoder's first 4 numbers and the query after them are the trained weights' own, and
+        // whatever the 12 new numbers hold the heatmaps and visibility logits stay as they were
+        // until two steps give the new numbers weight.
+        let dir = tempfile::tempdir().unwrap();
+        let (trained, config, _, image) = trained_weights_file(dir.path());
+        let dev = Device::flex();
+        let config = config
+            .with_cost_volume(8)
+            .with_cost_volume_mirror(true)
+            .with_visibility(true);
+        let trained = trained
+            .with_cost_volume(&config, &dev)
+            .with_visibility_head(&config, &dev);
+        let path = dir.path().join("k4.tack");
+        std::fs::write(
+            &path,
+            weights::to_bytes(&trained, &config, &WeightsMeta::default()).unwrap(),
+        )
+        .unwrap();
+        // The file holds the trained weights in half precision: compare with them as read.
+        let trained = initial_weights(&path, &config, &dev).unwrap();
+        let longer = config.clone().with_embedding_size(16);
+        assert_eq!(longer.embedding_len(), 16 + 3 * 8);
+        let grown = initial_weights(&path, &longer, &dev).unwrap();
+
+        let targets = Tensor::<4>::ones([1, 1, 48, 64], &dev).div_scalar(48.0 * 64.0);
+        let old = trained.encode(image.clone(), targets.clone());
+        let new = grown.encode(image.clone(), targets);
+        let values = |t: Tensor<2>| t.into_data().try_to_vec::<f32>().unwrap();
+        let (old_values, new_values) = (values(old.clone()), values(new.clone()));
+        assert_eq!(new_values.len(), 40);
+        assert_eq!(new_values[..4], old_values[..4]);
+        assert_eq!(new_values[16..], old_values[4..]);
+
+        let extra = Tensor::<2>::random([1, 12], Distribution::Normal(0.0, 3.0), &dev);
+        let longer_embedding = Tensor::cat(
+            vec![
+                old.clone().narrow(1, 0, 4),
+                extra,
+                old.clone().narrow(1, 4, 24),
+            ],
+            1,
+        );
+        let outputs = |m: &Tack, e: Tensor<2>| {
+            let out = m.decode(e, image.clone());
+            (out.heatmap.into_data(), out.visibility.unwrap().into_data())
+        };
+        assert_eq!(
+            outputs(&grown, longer_embedding.clone()),
+            outputs(&trained, old)
+        );
+        let stepped = two_steps_from(&path, longer, 0, &dir.path().join("k16"));
+        assert_ne!(
+            outputs(&stepped, longer_embedding.clone()).0,
+            outputs(&grown, longer_embedding).0
+        );
+        // Shrinking is refused.
+        let grown_path = dir.path().join("k16.tack");
+        std::fs::write(
+            &grown_path,
+            weights::to_bytes(
+                &grown,
+                &config.clone().with_embedding_size(16),
+                &WeightsMeta::default(),
+            )
+            .unwrap(),
+        )
+        .unwrap();
+        assert!(initial_weights(&grown_path, &config, &dev).is_err());
     }
 
     #[test]
