@@ -85,6 +85,9 @@ pub enum DetectError {
         "the appearance refinement needs weights with a cost volume (trained with --cost-volume); these have none"
     )]
     NoAppearancePath,
+    /// The mirror search's margin of appearance is not a number.
+    #[error("the mirror search's margin of appearance must be a finite cosine difference, not {0}")]
+    MirrorMargin(f32),
     /// The appearance refinement's settings are out of range.
     #[error(
         "the appearance refinement needs a finite weight ≥ 0, a radius ≥ 0 (σ) and a gate in [−1, 1], not {weight}, {radius} and {gate}"
@@ -252,6 +255,10 @@ pub struct Detector {
     adaptation: (usize, f64),
     /// The appearance refinement ([`Detector::with_appearance`]); `None`: the decoder alone.
     appearance: Option<Appearance>,
+    /// How the mirror search picks between an image and its mirror image
+    /// ([`Detector::with_mirror_by_appearance`]): `None` by the decoder's score, else by
+    /// appearance with this margin.
+    mirror_margin: Option<f32>,
 }
 
 impl Detector {
@@ -281,6 +288,7 @@ impl Detector {
             mirror: false,
             crop: false,
             adaptation: (0, 0.0),
+            mirror_margin: None,
             appearance: meta
                 .appearance
                 .filter(|a| valid(a) && a.weight > 0.0 && config.cost_volume > 0),
@@ -353,6 +361,26 @@ impl Detector {
     pub fn with_mirror(mut self, mirror: bool) -> Self {
         self.mirror = mirror;
         self
+    }
+
+    /// Picks between an image and its mirror image by what the annotation looks like rather
+    /// than by the decoder's score: the mirrored search's detection wins when the cost volume's
+    /// cosine to the annotation near it ([`cost_volume::appearance`], the best within 2 target σ)
+    /// beats the unmirrored one's by more than `margin`. On a shoe's other side the decoder is
+    /// often as sure of the wrong end as of the right one, while the mirrored view's match to
+    /// what was clicked is what nearest-neighbour matching finds the other side by. `None`
+    /// is the score. Needs weights with a cost volume; does nothing without the mirror search.
+    pub fn with_mirror_by_appearance(mut self, margin: Option<f32>) -> Result<Self, DetectError> {
+        if let Some(m) = margin {
+            if !m.is_finite() {
+                return Err(DetectError::MirrorMargin(m));
+            }
+            if self.config.cost_volume == 0 {
+                return Err(DetectError::NoAppearancePath);
+            }
+        }
+        self.mirror_margin = margin;
+        Ok(self)
     }
 
     /// Looks at each image twice: once whole, to find the shoe in the network's own
@@ -746,8 +774,9 @@ impl Detector {
         let c = Tensor::from_data(TensorData::new(embedding.to_vec(), [1, k]), &self.device);
         let out = self.model.decode(c, Tensor::cat(inputs, 0));
         let logits = self.read(out.heatmap).await?;
-        let looks = match (out.cosines, self.appearance) {
-            (Some(cosines), Some(_)) => {
+        let by_appearance = self.mirror && self.mirror_margin.is_some();
+        let looks = match out.cosines {
+            Some(cosines) if self.appearance.is_some() || by_appearance => {
                 Some(self.read(cost_volume::appearance(cosines, [h, w])).await?)
             }
             _ => None,
@@ -764,8 +793,9 @@ impl Detector {
             .zip(letterboxes)
             .enumerate()
         {
-            let mut best: Option<Detection> = None;
-            let mut best_unmirrored: Option<Detection> = None;
+            // The most confident detection of each side of the mirror, with how much it
+            // looks like the annotation (when the mirror search picks by appearance).
+            let mut best: [Option<(Detection, f32)>; 2] = [None, None];
             for (j, (map, &(angle, mirrored))) in
                 maps.chunks_exact(w * h).zip(&searches).enumerate()
             {
@@ -781,32 +811,37 @@ impl Detector {
                 };
                 let low = map.iter().copied().fold(f32::INFINITY, f32::min);
                 let mut candidate = detection(&upright(map, low), letterbox, sigma)?;
-                if let (Some(looks), Some(settings)) = (&looks, self.appearance) {
+                let looks = looks.as_ref().map(|looks| {
                     let k = i * searches.len() + j;
-                    let looks = upright(&looks[k * w * h..(k + 1) * w * h], -1.0);
-                    candidate.refine(&looks, settings, sigma)?;
+                    upright(&looks[k * w * h..(k + 1) * w * h], -1.0)
+                });
+                if let (Some(looks), Some(settings)) = (&looks, self.appearance) {
+                    candidate.refine(looks, settings, sigma)?;
                 }
+                let look = match (&looks, by_appearance) {
+                    (Some(looks), true) => candidate.look(looks, sigma),
+                    _ => 0.0,
+                };
                 candidate.mirrored = mirrored;
                 candidate.visibility = visibility
                     .as_ref()
                     .map(|v| sigmoid(v[i * searches.len() + j]));
                 candidate.found = candidate.visibility.zip(threshold).map(|(v, t)| v >= t);
-                if !mirrored
-                    && best_unmirrored
-                        .as_ref()
-                        .is_none_or(|b| candidate.score > b.score)
-                {
-                    best_unmirrored = Some(candidate.clone());
-                }
-                if best.as_ref().is_none_or(|b| candidate.score > b.score) {
-                    best = Some(candidate);
+                let side = &mut best[usize::from(mirrored)];
+                if side.as_ref().is_none_or(|(b, _)| candidate.score > b.score) {
+                    *side = Some((candidate, look));
                 }
             }
-            let mut best = best.expect("at least one rotation");
-            best.unmirrored = best_unmirrored
-                .expect("at least one unmirrored search")
-                .point;
-            found.push(best);
+            let [plain, flipped] = best;
+            let (plain, plain_look) = plain.expect("at least one unmirrored search");
+            let unmirrored = plain.point;
+            let mut pick = match (flipped, self.mirror_margin.filter(|_| by_appearance)) {
+                (Some((f, look)), Some(margin)) if look > plain_look + margin => f,
+                (Some((f, _)), None) if f.score > plain.score => f,
+                _ => plain,
+            };
+            pick.unmirrored = unmirrored;
+            found.push(pick);
         }
         Ok(found)
     }
@@ -863,6 +898,17 @@ fn valid(a: &Appearance) -> bool {
 }
 
 impl Detection {
+    /// How much this detection looks like the annotation: the best of `looks` (the appearance
+    /// map at the model input, upright like the logits) within 2 target σ of the point.
+    fn look(&self, looks: &[f32], sigma: f32) -> f32 {
+        let (w, h) = self.letterbox.target;
+        let p = self.letterbox.to_model(self.point);
+        crate::heatmap::disc(w, h, p.x, p.y, 2.0 * f64::from(sigma))
+            .into_iter()
+            .map(|k| looks[k])
+            .fold(-1.0, f32::max)
+    }
+
     /// [`Detector::with_appearance`] on this detection: `looks` is the appearance map at the
     /// model input, upright like the logits its heatmap came from.
     fn refine(
@@ -1216,6 +1262,17 @@ mod tests {
         assert!(matches!(err, DetectError::Weights(_)), "{err}");
     }
 
+    /// The smallest network with a cost volume: 64×48 on the Objectron trunk.
+    fn cost_volume_config() -> TackConfig {
+        TackConfig::new()
+            .with_trunk(crate::model::Trunk::Objectron)
+            .with_width(64)
+            .with_height(48)
+            .with_base_channels(8)
+            .with_mlp_hidden(8)
+            .with_cost_volume(6)
+    }
+
     #[test]
     fn the_appearance_refinement_adds_the_weighted_cosine_map_to_the_logits() {
         // A 64×48 network with a cost volume. Over the whole view, the refined point is the
@@ -1224,13 +1281,7 @@ mod tests {
         // weights' own settings are the default, and bad settings are refused.
         let dev = Device::flex();
         dev.seed(11);
-        let config = TackConfig::new()
-            .with_trunk(crate::model::Trunk::Objectron)
-            .with_width(64)
-            .with_height(48)
-            .with_base_channels(8)
-            .with_mlp_hidden(8)
-            .with_cost_volume(6);
+        let config = cost_volume_config();
         let model = config.init(&dev).unwrap();
         let image = gradient(64, 48);
         let with_meta = |appearance| {
@@ -1309,6 +1360,46 @@ mod tests {
                 Err(DetectError::AppearanceSettings { .. })
             ));
         }
+    }
+
+    #[test]
+    fn the_mirror_search_by_appearance_keeps_the_mirrored_view_past_the_margin() {
+        // Cosines lie in [−1, 1], so a margin of −2 always keeps the mirrored detection and one
+        // of +2 never does: then the point is the plain search's. Margins that are not numbers,
+        // and weights without a cost volume, are refused; `None` is the score as before.
+        let dev = Device::flex();
+        dev.seed(5);
+        let config = cost_volume_config();
+        let model = config.init(&dev).unwrap();
+        let bytes = weights::to_bytes(&model, &config, &WeightsMeta::default()).unwrap();
+        let load = || Detector::from_weights(&bytes, dev.clone(), "flex").unwrap();
+        let image = gradient(64, 48);
+        let plain = load();
+        let embedding = embed_one(&plain, &image, 20.0, 30.0);
+        let as_is = block(plain.detect(&embedding, &image)).unwrap();
+        let mirror = || load().with_mirror(true);
+        let pick = |margin| {
+            let det = mirror().with_mirror_by_appearance(margin).unwrap();
+            block(det.detect(&embedding, &image)).unwrap()
+        };
+        let always = pick(Some(-2.0));
+        assert!(always.mirrored);
+        assert_eq!(always.unmirrored, as_is.point);
+        let never = pick(Some(2.0));
+        assert!(!never.mirrored);
+        assert_eq!(never.point, as_is.point);
+        let by_score = pick(None);
+        let flipped = always.score > as_is.score;
+        assert_eq!(by_score.mirrored, flipped);
+        assert!(matches!(
+            mirror().with_mirror_by_appearance(Some(f32::NAN)),
+            Err(DetectError::MirrorMargin(_))
+        ));
+        assert_eq!(
+            detector().with_mirror_by_appearance(Some(0.0)).unwrap_err(),
+            DetectError::NoAppearancePath
+        );
+        assert!(detector().with_mirror_by_appearance(None).is_ok());
     }
 
     fn embed_one(det: &Detector, image: &PlanarRgb, x: f64, y: f64) -> Vec<f32> {

@@ -19,6 +19,11 @@ pub struct SearchArgs {
     /// Search each image only as it is.
     #[arg(long)]
     no_mirror: bool,
+    /// With the mirror search, keep the mirrored detection only where it looks more like the
+    /// annotation than the unmirrored one by more than this cosine (needs weights with a cost
+    /// volume; default: the more confident detection).
+    #[arg(long, value_name = "MARGIN", allow_negative_numbers = true)]
+    mirror_by_appearance: Option<f32>,
     /// Look at each image whole first, then again in a window around the shoe that the
     /// network's segmentation found (for photos where the shoe is small in the frame).
     #[arg(long)]
@@ -59,6 +64,7 @@ impl SearchArgs {
             _ => detector,
         };
         let detector = detector
+            .with_mirror_by_appearance(self.mirror_by_appearance)?
             .with_crop(self.crop)
             .with_adaptation(self.adapt_steps, self.adapt_rate);
         match self.appearance {
