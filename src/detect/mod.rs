@@ -774,9 +774,10 @@ impl Detector {
         let c = Tensor::from_data(TensorData::new(embedding.to_vec(), [1, k]), &self.device);
         let out = self.model.decode(c, Tensor::cat(inputs, 0));
         let logits = self.read(out.heatmap).await?;
-        let by_appearance = self.mirror && self.mirror_margin.is_some();
+        // The mirror search's margin, when it picks by appearance.
+        let margin = self.mirror_margin.filter(|_| self.mirror);
         let looks = match out.cosines {
-            Some(cosines) if self.appearance.is_some() || by_appearance => {
+            Some(cosines) if self.appearance.is_some() || margin.is_some() => {
                 Some(self.read(cost_volume::appearance(cosines, [h, w])).await?)
             }
             _ => None,
@@ -818,8 +819,8 @@ impl Detector {
                 if let (Some(looks), Some(settings)) = (&looks, self.appearance) {
                     candidate.refine(looks, settings, sigma)?;
                 }
-                let look = match (&looks, by_appearance) {
-                    (Some(looks), true) => candidate.look(looks, sigma),
+                let look = match (&looks, margin) {
+                    (Some(looks), Some(_)) => candidate.look(looks, sigma),
                     _ => 0.0,
                 };
                 candidate.mirrored = mirrored;
@@ -835,7 +836,7 @@ impl Detector {
             let [plain, flipped] = best;
             let (plain, plain_look) = plain.expect("at least one unmirrored search");
             let unmirrored = plain.point;
-            let mut pick = match (flipped, self.mirror_margin.filter(|_| by_appearance)) {
+            let mut pick = match (flipped, margin) {
                 (Some((f, look)), Some(margin)) if look > plain_look + margin => f,
                 (Some((f, _)), None) if f.score > plain.score => f,
                 _ => plain,
