@@ -12,6 +12,7 @@ pub mod preview;
 pub mod raster;
 pub mod scene;
 pub mod shoe;
+pub mod skin;
 #[cfg(not(target_arch = "wasm32"))]
 pub mod source;
 pub mod task;

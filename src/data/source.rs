@@ -142,6 +142,14 @@ pub struct DataSource {
     /// near (45° apart) or sides (the shoe's two sides); the `scanned` evaluation's pairs.
     #[arg(long, value_enum)]
     pub pairs: Option<ViewPairs>,
+    /// With --pairs, the share of renders that are pairs; the rest are the paper's (for
+    /// training on both).
+    #[arg(long, default_value_t = DataSource::default().pair_share)]
+    pub pair_share: f64,
+    /// The share of renders whose painted shoe wears a skin: a crop of a --backgrounds photo or
+    /// a pattern, mirror-symmetric across its length as a real shoe's sides nearly are.
+    #[arg(long, default_value_t = DataSource::default().skins)]
+    pub skins: f64,
     /// Size of the rendered views, WxH (paper: 160x120); the target's σ scales with the width.
     #[arg(long, default_value_t = DataSource::default().view_size)]
     pub view_size: ViewSize,
@@ -169,6 +177,8 @@ impl Default for DataSource {
             keypoints_per_render: task.keypoints_per_render,
             correspondences: task.correspondences,
             pairs: task.pairs,
+            pair_share: task.pair_share,
+            skins: task.skins,
             view_size: ViewSize(task.width, task.height),
         }
     }
@@ -224,6 +234,8 @@ impl DataSource {
             orientation_sigma: self.orientation_sigma,
             max_roll_deg: self.max_roll_deg,
             pairs: self.pairs,
+            pair_share: self.pair_share,
+            skins: self.skins,
             width: self.view_size.0,
             height: self.view_size.1,
             sigma: TaskConfig::default().sigma * self.view_size.0 as f32
@@ -254,7 +266,7 @@ impl DataSource {
         };
         let kind = format!("{:?}", self.background).to_lowercase();
         let description = format!(
-            "{from} at {}; background {}; {} lighting{}; shoe width {}; distractors ≤ {}; off-surface σ {}; {}; roll ≤ {}°; {} keypoint(s) per render{}",
+            "{from} at {}; background {}; {} lighting{}; shoe width {}; distractors ≤ {}; off-surface σ {}; {}; roll ≤ {}°; {} keypoint(s) per render{}{}",
             self.view_size,
             match (&self.backgrounds, self.background) {
                 (Some(d), BackgroundKind::Mixed) =>
@@ -272,13 +284,31 @@ impl DataSource {
             self.distractors,
             self.off_surface
                 .map_or("none (on the surface)".to_string(), |s| format!("{s} m")),
-            match self.pairs {
-                None => format!("orientation σ {}", self.orientation_sigma),
-                Some(ViewPairs::Near) => "upright views 45° apart".into(),
-                Some(ViewPairs::Sides) => "upright views of the two sides".into(),
+            match (self.pairs, self.pair_share) {
+                (None, _) => format!("orientation σ {}", self.orientation_sigma),
+                (Some(pairs), share) => {
+                    let pairs = match pairs {
+                        ViewPairs::Near => "upright views 45° apart",
+                        ViewPairs::Sides => "upright views of the two sides",
+                        ViewPairs::Any => "upright views 45° apart or of the two sides",
+                    };
+                    if share >= 1.0 {
+                        pairs.to_string()
+                    } else {
+                        format!(
+                            "{pairs} in {share} of the renders, else orientation σ {}",
+                            self.orientation_sigma
+                        )
+                    }
+                }
             },
             self.max_roll_deg,
             self.keypoints_per_render,
+            if self.skins > 0.0 {
+                format!("; skins on {} of the renders", self.skins)
+            } else {
+                String::new()
+            },
             match self.correspondences {
                 0 => String::new(),
                 n => format!("; {n} correspondence points per render"),

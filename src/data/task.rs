@@ -15,9 +15,10 @@ use nalgebra::{
 use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
 
-use super::mesh::{Appearance, Mesh, MeshError};
+use super::mesh::{Appearance, Mesh, MeshError, Texture};
 use super::photometric::CameraEffects;
 use super::raster::{Frame, Light};
+use super::skin;
 use crate::geometry::{Camera, Intrinsics};
 use crate::heatmap::{TARGET_SIGMA, gaussian_target};
 
@@ -110,6 +111,15 @@ pub struct TaskConfig {
     /// Views a fixed turn apart round an upright shoe instead of the paper's random
     /// orientations, and keypoints seen in every view: the `scanned` evaluation's pairs.
     pub pairs: Option<ViewPairs>,
+    /// With `pairs`, the share of renders that are pairs (the rest are the paper's); 1 (the
+    /// default) makes every render one. Drawn from a stream of its own, so at 1 the renders are
+    /// the same as without the option.
+    pub pair_share: f64,
+    /// The share of renders whose painted shoe wears a skin ([`skin::wear`]): a crop of one of
+    /// the background's photographs, or a pattern, mirror-symmetric across the shoe's length,
+    /// so its parts look like something as a real shoe's do. Drawn from a stream of its own; 0
+    /// (the default) keeps the paint.
+    pub skins: f64,
 }
 
 /// Controlled viewpoints, for measuring what appearance tells apart: the shoe stands upright
@@ -126,6 +136,8 @@ pub enum ViewPairs {
     /// The shoe's two sides: the first view within 30° of square on to one side, each next one
     /// 180° round, where a mirror image of the first side is what a shape prior expects.
     Sides,
+    /// Near or the two sides, a coin toss per render (for training).
+    Any,
 }
 
 impl ViewPairs {
@@ -149,6 +161,14 @@ impl ViewPairs {
                     -FRAC_PI_2
                 };
                 (side + rng.random_range(-PI / 6.0..PI / 6.0), PI)
+            }
+            Self::Any => {
+                let pairs = if rng.random_bool(0.5) {
+                    Self::Near
+                } else {
+                    Self::Sides
+                };
+                pairs.azimuths(rng)
             }
         }
     }
@@ -196,6 +216,8 @@ impl Default for TaskConfig {
             keypoints_per_render: 1,
             correspondences: 0,
             pairs: None,
+            pair_share: 1.0,
+            skins: 0.0,
         }
     }
 }
@@ -321,6 +343,9 @@ impl TaskSampler {
         if config.correspondences > MAX_CORRESPONDENCES {
             return Err(TaskError::Config("correspondences must lie in 0..=256"));
         }
+        if !((0.0..=1.0).contains(&config.pair_share) && (0.0..=1.0).contains(&config.skins)) {
+            return Err(TaskError::Config("pair_share and skins must lie in [0, 1]"));
+        }
         if config.pairs.is_some()
             && (config.off_surface_sigma.is_some() || config.correspondences > 0)
         {
@@ -413,10 +438,17 @@ impl TaskSampler {
     fn render(&self, seed: u64) -> Result<Render, TaskError> {
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
         let mesh = rng.random_range(0..self.shoes.len());
-        if let Some(pairs) = self.config.pairs {
-            return self.render_pairs(mesh, pairs, &mut rng);
+        // Skins and the pair share draw from their own stream, so that without them every
+        // render is what it was before they existed.
+        let mut own = Xoshiro256PlusPlus::seed_from_u64(seed ^ SKIN_STREAM);
+        let skinned = self.skinned(&self.shoes[mesh], &mut own);
+        let shoe = skinned.as_ref().unwrap_or(&self.shoes[mesh]);
+        let share = self.config.pair_share;
+        if let Some(pairs) = self.config.pairs
+            && (share >= 1.0 || (share > 0.0 && own.random_bool(share)))
+        {
+            return self.render_pairs(mesh, shoe, pairs, &mut rng, &mut own);
         }
-        let shoe = &self.shoes[mesh];
         let keypoints: Vec<(Point3<f64>, Point3<f64>)> = (0..self.config.keypoints_per_render)
             .map(|_| {
                 let surface_point = sample_surface(shoe, &mut rng);
@@ -456,12 +488,14 @@ impl TaskSampler {
     fn render_pairs(
         &self,
         mesh: usize,
+        shoe: &Shoe,
         pairs: ViewPairs,
         rng: &mut Xoshiro256PlusPlus,
+        own: &mut Xoshiro256PlusPlus,
     ) -> Result<Render, TaskError> {
         const TRIES: usize = 20;
-        let shoe = &self.shoes[mesh];
         let k = self.config.keypoints_per_render;
+        let annotated = self.config.conditioning_views.max(1);
         let count = self.config.conditioning_views + self.config.validation_views;
         for _ in 0..TRIES {
             let (first, turn) = pairs.azimuths(rng);
@@ -469,8 +503,20 @@ impl TaskSampler {
                 (0..32 * k).map(|_| sample_surface(shoe, rng)).collect();
             let mut views = (0..count)
                 .map(|i| {
+                    // The annotated views look from about the same side (each after the first
+                    // up to 20° off it), and each novel view a turn further round.
+                    let azimuth = if i < annotated {
+                        first
+                            + if i > 0 {
+                                own.random_range(-20f64..20.0).to_radians()
+                            } else {
+                                0.0
+                            }
+                    } else {
+                        first + (i + 1 - annotated) as f64 * turn
+                    };
                     let orientation = Orientation::Upright {
-                        azimuth: first + i as f64 * turn,
+                        azimuth,
                         elevation: rng.random_range(10f64..40.0).to_radians(),
                     };
                     self.view(shoe, &[], &candidates, orientation, rng)
@@ -500,6 +546,36 @@ impl TaskSampler {
             });
         }
         Err(TaskError::NoView { tries: TRIES })
+    }
+
+    /// `shoe` wearing a skin, in [`TaskConfig::skins`] of the renders: a pattern or a crop of
+    /// one of the background's photographs, over the paint at an opacity of 0.5 to 1.
+    fn skinned(&self, shoe: &Shoe, rng: &mut Xoshiro256PlusPlus) -> Option<Shoe> {
+        let share = self.config.skins.min(1.0);
+        if !(share > 0.0 && rng.random_bool(share)) {
+            return None;
+        }
+        let (width, height) = (64, 48);
+        let photos = match &self.config.background {
+            Background::Images(photos) | Background::Mixed(photos) => photos.as_slice(),
+            _ => &[],
+        };
+        let texels = if !photos.is_empty() && rng.random_bool(0.5) {
+            photo_crop(photos, 0.1..0.4, width, height, rng)
+        } else {
+            pattern(1..6, width, height, rng)
+        };
+        let texture = Texture {
+            width,
+            height,
+            texels,
+        };
+        let opacity = rng.random_range(0.5..=1.0f32);
+        Some(Shoe {
+            mesh: skin::wear(&shoe.mesh, &texture, opacity),
+            area_cdf: shoe.area_cdf.clone(),
+            centre: shoe.centre,
+        })
     }
 
     fn view(
@@ -775,6 +851,9 @@ const MAX_CORRESPONDENCES: usize = 256;
 /// Salt of the correspondence points' random stream (any constant: it only has to differ from
 /// the render seeds' own streams).
 const CORRESPONDENCE_STREAM: u64 = 0x9e37_79b9_7f4a_7c15;
+/// The stream of [`TaskConfig::skins`] and [`TaskConfig::pair_share`]'s draws, and the jitter
+/// of a pair's annotated views.
+const SKIN_STREAM: u64 = 0x2545_f491_4f6c_dd1d;
 
 /// A standard normal sample (Box–Muller).
 fn normal(rng: &mut Xoshiro256PlusPlus) -> f64 {
@@ -864,10 +943,10 @@ fn background_pixels(
         Background::Black => vec![[0.0; 3]; w * h],
         Background::White => vec![[1.0; 3]; w * h],
         Background::Random => pattern(0..4, w, h, rng),
-        Background::Images(images) => photo_crop(images, w, h, rng),
+        Background::Images(images) => photo_crop(images, 0.5..1.0, w, h, rng),
         Background::Mixed(images) => {
             if !images.is_empty() && rng.random_bool(0.3) {
-                return photo_crop(images, w, h, rng);
+                return photo_crop(images, 0.5..1.0, w, h, rng);
             }
             match rng.random_range(0..10) {
                 0..=1 => vec![[0.0; 3]; w * h],
@@ -937,15 +1016,17 @@ fn pattern(
         .collect()
 }
 
-/// A random crop of one of `images` at a random scale, resampled to nearest pixels.
+/// A random crop of one of `images`, a random share `scale` of its sides, resampled to
+/// nearest pixels.
 fn photo_crop(
     images: &[BackgroundImage],
+    scale: std::ops::Range<f64>,
     w: usize,
     h: usize,
     rng: &mut Xoshiro256PlusPlus,
 ) -> Vec<[f32; 3]> {
     let img = &images[rng.random_range(0..images.len())];
-    let scale = rng.random_range(0.5..1.0f64);
+    let scale = rng.random_range(scale);
     let cw = (img.width as f64 * scale).max(1.0);
     let ch = (img.height as f64 * scale).max(1.0);
     let x0 = rng.random_range(0.0..=(img.width as f64 - cw));
@@ -1532,9 +1613,122 @@ mod tests {
             ..TaskConfig::default()
         };
         assert!(matches!(
-            TaskSampler::new(config, vec![mesh]),
+            TaskSampler::new(config, vec![mesh.clone()]),
             Err(TaskError::Config(_))
         ));
+        for (pair_share, skins) in [(1.5, 0.0), (-0.1, 0.0), (1.0, 2.0), (1.0, f64::NAN)] {
+            let config = TaskConfig {
+                pair_share,
+                skins,
+                ..TaskConfig::default()
+            };
+            assert!(
+                matches!(
+                    TaskSampler::new(config, vec![mesh.clone()]),
+                    Err(TaskError::Config(_))
+                ),
+                "{pair_share} {skins}"
+            );
+        }
+    }
+
+    #[test]
+    fn skins_change_the_shoes_look_and_nothing_else() {
+        let config = TaskConfig {
+            background: Background::Mixed(vec![BackgroundImage {
+                width: 4,
+                height: 2,
+                pixels: (0..8).map(|i| [i as f32 / 8.0, 0.3, 0.9]).collect(),
+            }]),
+            keypoints_per_render: 2,
+            ..TaskConfig::default()
+        };
+        let plain = sampler(config.clone());
+        let skinned = sampler(TaskConfig {
+            skins: 1.0,
+            ..config.clone()
+        });
+        let (mut changed, mut pixels) = (0, 0);
+        for seed in 0..8 {
+            let (a, b) = (plain.sample(seed).unwrap(), skinned.sample(seed).unwrap());
+            assert_eq!((a.mesh, a.keypoint), (b.mesh, b.keypoint));
+            for (u, v) in a.views.iter().zip(&b.views) {
+                assert_eq!((&u.mask, u.point, u.visible), (&v.mask, v.point, v.visible));
+                assert_eq!(u.world_from_object, v.world_from_object);
+                changed += usize::from(u.image != v.image);
+                // Off the shoe the picture is the same: the skin is on the shoe only.
+                for (i, &m) in u.mask.iter().enumerate() {
+                    if m == 0.0 {
+                        let n = u.mask.len();
+                        for k in 0..3 {
+                            assert_eq!(u.image[k * n + i], v.image[k * n + i]);
+                        }
+                    } else {
+                        pixels += 1;
+                    }
+                }
+            }
+        }
+        assert_eq!(
+            changed,
+            8 * 4,
+            "every view of a skinned shoe looks different"
+        );
+        assert!(pixels > 1000);
+        // A share of 0 is the paint: the same renders to the bit.
+        let none = sampler(TaskConfig {
+            skins: 0.0,
+            pair_share: 0.0,
+            ..config
+        });
+        assert_eq!(none.sample(3).unwrap(), plain.sample(3).unwrap());
+    }
+
+    #[test]
+    fn training_pairs_annotate_one_side_and_mix_with_the_papers_renders() {
+        let base = TaskConfig {
+            keypoints_per_render: 1,
+            max_roll_deg: 10.0,
+            ..TaskConfig::default()
+        };
+        // A pair share of 0 is the paper's renders; of 1 the pairs'.
+        let paper = sampler(base.clone());
+        let never = sampler(TaskConfig {
+            pairs: Some(ViewPairs::Any),
+            pair_share: 0.0,
+            ..base.clone()
+        });
+        assert_eq!(never.sample(5).unwrap(), paper.sample(5).unwrap());
+        let half = sampler(TaskConfig {
+            pairs: Some(ViewPairs::Any),
+            pair_share: 0.5,
+            ..base
+        });
+        let azimuth = |v: &View| {
+            let t = v.world_from_object.rotation.inverse() * -Vector3::z();
+            t.y.atan2(t.x).to_degrees()
+        };
+        let apart = |a: f64, b: f64| (a - b + 540.0).rem_euclid(360.0) - 180.0;
+        let (mut pairs, mut turns) = (0, std::collections::BTreeSet::new());
+        for seed in 0..24 {
+            let task = half.sample(seed).unwrap();
+            let a: Vec<f64> = task.views.iter().map(azimuth).collect();
+            let turn = apart(a[3], a[0]).abs();
+            // A paper's render turns its novel view by exactly 45° or 180° with no chance.
+            if [45.0, 180.0].iter().all(|t| (turn - t).abs() > 1e-6) {
+                continue;
+            }
+            pairs += 1;
+            turns.insert(turn.round() as i64);
+            // The keypoint is in sight in every view, and the annotated views look from within
+            // 20° of the first one's side.
+            assert!(task.views.iter().all(|v| v.visible));
+            for &b in &a[1..3] {
+                assert!(apart(b, a[0]).abs() <= 20.0 + 1e-6, "{a:?}");
+            }
+        }
+        assert!((6..=18).contains(&pairs), "{pairs} pairs in 24 renders");
+        assert_eq!(turns.into_iter().collect::<Vec<_>>(), vec![45, 180]);
     }
 
     #[test]
