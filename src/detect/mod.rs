@@ -237,6 +237,12 @@ pub fn target_sigma(config: &TackConfig) -> f32 {
         .length_to_model(crate::heatmap::TARGET_SIGMA)
 }
 
+/// The mirror search's default margin of appearance for weights with a cost volume
+/// ([`Detector::with_mirror_by_appearance`]): at 0.05 it beat the decoder's score on every row
+/// of the suite it was measured on, the real shoe's other side and the annotated view most
+/// (`weights/README.md`, "The mirror search by appearance").
+pub const MIRROR_MARGIN: f32 = 0.05;
+
 /// A trained model ready to embed annotations and detect points.
 #[derive(Debug)]
 pub struct Detector {
@@ -288,7 +294,7 @@ impl Detector {
             mirror: false,
             crop: false,
             adaptation: (0, 0.0),
-            mirror_margin: None,
+            mirror_margin: (config.cost_volume > 0).then_some(MIRROR_MARGIN),
             appearance: meta
                 .appearance
                 .filter(|a| valid(a) && a.weight > 0.0 && config.cost_volume > 0),
@@ -353,8 +359,10 @@ impl Detector {
         self
     }
 
-    /// Also searches each image mirrored left to right, keeping whichever of the two gives the
-    /// higher [`Detection::score`], mapped back to the image as it is. The far side of a shoe
+    /// Also searches each image mirrored left to right, mapped back to the image as it is. With
+    /// weights that have a cost volume it keeps the mirrored detection where it looks more like
+    /// the annotation by [`MIRROR_MARGIN`] ([`Self::with_mirror_by_appearance`]); without one,
+    /// the one with the higher [`Detection::score`]. The far side of a shoe
     /// seen from the other direction looks close to a mirror image of the near side, so a
     /// network that matches what a part looks like finds the wrong end there; in the mirrored
     /// image the part looks as it did when it was annotated. Twice the decoder's work.
@@ -369,7 +377,8 @@ impl Detector {
     /// beats the unmirrored one's by more than `margin`. On a shoe's other side the decoder is
     /// often as sure of the wrong end as of the right one, while the mirrored view's match to
     /// what was clicked is what nearest-neighbour matching finds the other side by. `None`
-    /// is the score. Needs weights with a cost volume; does nothing without the mirror search.
+    /// is the score (the only rule for weights without a cost volume, which refuse a margin);
+    /// weights with one start at [`MIRROR_MARGIN`]. Does nothing without the mirror search.
     pub fn with_mirror_by_appearance(mut self, margin: Option<f32>) -> Result<Self, DetectError> {
         if let Some(m) = margin {
             if !m.is_finite() {
@@ -1392,6 +1401,9 @@ mod tests {
         let by_score = pick(None);
         let flipped = always.score > as_is.score;
         assert_eq!(by_score.mirrored, flipped);
+        // Weights with a cost volume pick by appearance at the default margin unless told.
+        let default = block(mirror().detect(&embedding, &image)).unwrap();
+        assert_eq!(default, pick(Some(MIRROR_MARGIN)));
         assert!(matches!(
             mirror().with_mirror_by_appearance(Some(f32::NAN)),
             Err(DetectError::MirrorMargin(_))

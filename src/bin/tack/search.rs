@@ -21,9 +21,13 @@ pub struct SearchArgs {
     no_mirror: bool,
     /// With the mirror search, keep the mirrored detection only where it looks more like the
     /// annotation than the unmirrored one by more than this cosine (needs weights with a cost
-    /// volume; default: the more confident detection).
+    /// volume, whose default it is at 0.05).
     #[arg(long, value_name = "MARGIN", allow_negative_numbers = true)]
     mirror_by_appearance: Option<f32>,
+    /// With the mirror search, keep the more confident detection instead (the rule for weights
+    /// without a cost volume).
+    #[arg(long, conflicts_with = "mirror_by_appearance")]
+    mirror_by_score: bool,
     /// Look at each image whole first, then again in a window around the shoe that the
     /// network's segmentation found (for photos where the shoe is small in the frame).
     #[arg(long)]
@@ -63,8 +67,12 @@ impl SearchArgs {
             (_, true) => detector.with_mirror(false),
             _ => detector,
         };
+        let detector = match (self.mirror_by_appearance, self.mirror_by_score) {
+            (_, true) => detector.with_mirror_by_appearance(None)?,
+            (Some(margin), _) => detector.with_mirror_by_appearance(Some(margin))?,
+            (None, false) => detector,
+        };
         let detector = detector
-            .with_mirror_by_appearance(self.mirror_by_appearance)?
             .with_crop(self.crop)
             .with_adaptation(self.adapt_steps, self.adapt_rate);
         match self.appearance {
