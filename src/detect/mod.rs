@@ -265,6 +265,8 @@ pub struct Detector {
     /// ([`Detector::with_mirror_by_appearance`]): `None` by the decoder's score, else by
     /// appearance with this margin.
     mirror_margin: Option<f32>,
+    /// Whether an embedding keeps every annotation's query ([`Detector::with_best_of_annotations`]).
+    best_of_annotations: bool,
 }
 
 impl Detector {
@@ -295,6 +297,7 @@ impl Detector {
             crop: false,
             adaptation: (0, 0.0),
             mirror_margin: (config.cost_volume > 0).then_some(MIRROR_MARGIN),
+            best_of_annotations: false,
             appearance: meta
                 .appearance
                 .filter(|a| valid(a) && a.weight > 0.0 && config.cost_volume > 0),
@@ -336,6 +339,19 @@ impl Detector {
             return Err(DetectError::NoAppearancePath);
         }
         self.appearance = (weight > 0.0).then_some(settings);
+        Ok(self)
+    }
+
+    /// Keeps every annotation's cost-volume query in the embedding instead of their mean, so
+    /// that each position of a view is compared with the annotation it looks most like (views
+    /// of a shoe turned far apart show one point in looks that average to none of them). The
+    /// embedding then has K values and a query per annotation (and per rotation); the
+    /// detector takes any number of queries. Needs weights with a cost volume.
+    pub fn with_best_of_annotations(mut self, best_of: bool) -> Result<Self, DetectError> {
+        if best_of && self.config.cost_volume == 0 {
+            return Err(DetectError::NoAppearancePath);
+        }
+        self.best_of_annotations = best_of;
         Ok(self)
     }
 
@@ -513,7 +529,22 @@ impl Detector {
             }
         }
         let (images, targets) = (Tensor::cat(images, 0), Tensor::cat(targets, 0));
-        let embedding = self.model.task_embedding(images.clone(), targets.clone());
+        let embedding = if self.best_of_annotations {
+            let encodings = self.model.encode(images.clone(), targets.clone());
+            let [rows, len] = encodings.dims();
+            let k = self.config.embedding_size;
+            Tensor::cat(
+                vec![
+                    encodings.clone().narrow(1, 0, k).mean_dim(0),
+                    encodings
+                        .narrow(1, k, len - k)
+                        .reshape([1, rows * (len - k)]),
+                ],
+                1,
+            )
+        } else {
+            self.model.task_embedding(images.clone(), targets.clone())
+        };
         let embedding = match self.adaptation {
             #[cfg(not(target_arch = "wasm32"))]
             (steps @ 1.., rate) => self
@@ -597,6 +628,12 @@ impl Detector {
     ) -> Result<Vec<Detection>, DetectError> {
         for e in embeddings {
             self.check_embedding(e)?;
+            if e.len() != embeddings[0].len() {
+                return Err(DetectError::EmbeddingSize {
+                    expected: embeddings[0].len(),
+                    got: e.len(),
+                });
+            }
         }
         if embeddings.is_empty() {
             return Ok(Vec::new());
@@ -629,7 +666,7 @@ impl Detector {
             }
         };
         let (tw, th) = letterbox.target;
-        let k = self.config.embedding_len();
+        let k = embeddings[0].len();
         let rows = embeddings.len();
         let c = Tensor::from_data(
             TensorData::new(embeddings.concat(), [rows, k]),
@@ -729,10 +766,14 @@ impl Detector {
             .collect())
     }
 
-    /// Refuses an embedding of the wrong size or with a value that is not finite.
+    /// Refuses an embedding of the wrong size or with a value that is not finite. With a cost
+    /// volume it may carry more than one query ([`Self::with_best_of_annotations`]).
     fn check_embedding(&self, embedding: &[f32]) -> Result<(), DetectError> {
         let k = self.config.embedding_len();
-        if embedding.len() != k {
+        let (plain, query) = (self.config.embedding_size, 3 * self.config.cost_volume);
+        let queries =
+            embedding.len() > k && query > 0 && (embedding.len() - plain).is_multiple_of(query);
+        if embedding.len() != k && !queries {
             return Err(DetectError::EmbeddingSize {
                 expected: k,
                 got: embedding.len(),
@@ -751,7 +792,7 @@ impl Detector {
         embedding: &[f32],
         images: &[&PlanarRgb],
     ) -> Result<Vec<Detection>, DetectError> {
-        let k = self.config.embedding_len();
+        let k = embedding.len();
         if images.is_empty() {
             return Ok(Vec::new());
         }
@@ -1413,6 +1454,64 @@ mod tests {
             DetectError::NoAppearancePath
         );
         assert!(detector().with_mirror_by_appearance(None).is_ok());
+    }
+
+    #[test]
+    fn the_best_of_annotations_keeps_each_query_and_one_annotation_is_the_mean() {
+        let dev = Device::flex();
+        dev.seed(6);
+        let config = cost_volume_config();
+        let model = config.init(&dev).unwrap();
+        let bytes = weights::to_bytes(&model, &config, &WeightsMeta::default()).unwrap();
+        let plain = Detector::from_weights(&bytes, dev.clone(), "flex").unwrap();
+        let best = Detector::from_weights(&bytes, dev.clone(), "flex")
+            .unwrap()
+            .with_best_of_annotations(true)
+            .unwrap();
+        let (a, b) = (gradient(64, 48), gradient(48, 64));
+        // One annotation: its mean is itself, so the embedding is the plain one to the bit.
+        assert_eq!(
+            embed_one(&best, &a, 20.0, 30.0),
+            embed_one(&plain, &a, 20.0, 30.0)
+        );
+        let two = [
+            Annotation {
+                image: &a,
+                x: 20.0,
+                y: 30.0,
+            },
+            Annotation {
+                image: &b,
+                x: 10.0,
+                y: 50.0,
+            },
+        ];
+        let kept = block(best.embed(&two)).unwrap();
+        let (k, q) = (config.embedding_size, 3 * config.cost_volume);
+        assert_eq!(kept.len(), k + 2 * q);
+        // Its queries are each annotation's own; its K numbers their mean.
+        let first = embed_one(&plain, &a, 20.0, 30.0);
+        let second = embed_one(&plain, &b, 10.0, 50.0);
+        for i in 0..q {
+            assert!((kept[k + i] - first[k + i]).abs() < 1e-5);
+            assert!((kept[k + q + i] - second[k + i]).abs() < 1e-5);
+        }
+        for i in 0..k {
+            assert!((kept[i] - 0.5 * (first[i] + second[i])).abs() < 1e-5);
+        }
+        // Any detector of these weights takes it; a length that is no whole number of queries
+        // is refused, as are the best of annotations without a cost volume.
+        let d = block(plain.detect(&kept, &a)).unwrap();
+        assert!(d.point.x.is_finite() && d.point.y.is_finite());
+        let odd = vec![0.0; k + q + 1];
+        assert!(matches!(
+            block(plain.detect(&odd, &a)),
+            Err(DetectError::EmbeddingSize { .. })
+        ));
+        assert_eq!(
+            detector().with_best_of_annotations(true).unwrap_err(),
+            DetectError::NoAppearancePath
+        );
     }
 
     fn embed_one(det: &Detector, image: &PlanarRgb, x: f64, y: f64) -> Vec<f32> {

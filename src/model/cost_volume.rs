@@ -17,7 +17,9 @@
 //!
 //! The query travels with TACK's embedding, after its K numbers ([`CostVolume::query_len`]):
 //! several annotations are averaged as the embedding is (Eq. 1), and the front ends carry one
-//! vector as before.
+//! vector as before. An embedding may also carry several queries one after another (the
+//! detector's best-of-annotations search): then each position of a view takes its best match
+//! among them.
 
 use burn::config::Config;
 use burn::module::{Module, Param};
@@ -125,7 +127,8 @@ impl CostVolume {
     /// raw cosine map of the view as it is (what [`appearance`] reads).
     ///
     /// # Shapes
-    /// - `query`: `[n, 3·D]` (a mean of queries is fine: each level is made unit again)
+    /// - `query`: `[n, m·3·D]`, m ≥ 1 queries one after another, each position's best match
+    ///   among them taken (a mean of queries is fine: each level is made unit again)
     /// - `features`, `mirrored`: a batch of `n` (`mirrored`: the flipped images')
     /// - output: `[n, C, h_s, w_s]` and `[n, 1, h_s, w_s]` for s = 4, 8, 16
     pub fn forward(
@@ -134,8 +137,9 @@ impl CostVolume {
         features: &TrunkFeatures,
         mirrored: Option<&TrunkFeatures>,
     ) -> ([Tensor<4>; 3], [Tensor<4>; 3]) {
-        let [n, _] = query.dims();
+        let [n, len] = query.dims();
         let d = self.descriptor;
+        let queries = (len / self.query_len()).max(1);
         let seen = self.descriptors(features);
         let flipped = mirrored
             .filter(|_| self.mirror)
@@ -143,13 +147,18 @@ impl CostVolume {
         let temperature = self.log_temperature.val().exp();
         let mut cosines: [Option<Tensor<4>>; 3] = [None, None, None];
         let added = std::array::from_fn(|l| {
-            let q = unit(query.clone().narrow(1, l * d, d)).reshape([n, d, 1, 1]);
+            let q: Vec<Tensor<4>> = (0..queries)
+                .map(|j| {
+                    let at = j * self.query_len() + l * d;
+                    unit(query.clone().narrow(1, at, d)).reshape([n, d, 1, 1])
+                })
+                .collect();
             let t = temperature.clone().narrow(0, l, 1).reshape([1, 1, 1, 1]);
-            let mut maps = correlation(q.clone(), seen[l].clone(), t.clone());
+            let mut maps = correlation(&q, seen[l].clone(), t.clone());
             cosines[l] = Some(maps[0].clone());
             if let Some(f) = &flipped {
                 maps.extend(
-                    correlation(q, f[l].clone(), t)
+                    correlation(&q, f[l].clone(), t)
                         .into_iter()
                         .map(|m| m.flip([3])),
                 );
@@ -184,14 +193,19 @@ pub fn appearance(cosines: [Tensor<4>; 3], size: [usize; 2]) -> Tensor<4> {
         .div_scalar(levels)
 }
 
-/// The raw cosine map of unit `query` against unit `descriptors` and its sharpened form
-/// `exp(t (cos − max cos))`, 1 at the best match of each image.
+/// The raw cosine map of unit `queries` against unit `descriptors`, each position's best over
+/// the queries, and its sharpened form `exp(t (cos − max cos))`, 1 at the best match of each
+/// image.
 ///
 /// # Shapes
-/// - `query`: `[n, D, 1, 1]`; `descriptors`: `[n, D, h, w]`; `t`: `[1, 1, 1, 1]`
+/// - `queries`: one or more `[n, D, 1, 1]`; `descriptors`: `[n, D, h, w]`; `t`: `[1, 1, 1, 1]`
 /// - output: two `[n, 1, h, w]` maps
-fn correlation(query: Tensor<4>, descriptors: Tensor<4>, t: Tensor<4>) -> Vec<Tensor<4>> {
-    let cos = (descriptors * query).sum_dim(1);
+fn correlation(queries: &[Tensor<4>], descriptors: Tensor<4>, t: Tensor<4>) -> Vec<Tensor<4>> {
+    let cos = queries
+        .iter()
+        .map(|q| (descriptors.clone() * q.clone()).sum_dim(1))
+        .reduce(|a, b| a.max_pair(b))
+        .expect("at least one query");
     let best = cos.clone().max_dims(&[2, 3]);
     let sharp = ((cos.clone() - best) * t).exp();
     vec![cos, sharp]
@@ -287,7 +301,7 @@ mod tests {
         let query =
             Tensor::<4>::from_data(TensorData::new(vec![1.0f32, 0.0], [1, 2, 1, 1]), &device);
         let t = Tensor::<4>::from_data(TensorData::new(vec![2.0f32], [1, 1, 1, 1]), &device);
-        let maps = correlation(query, view, t);
+        let maps = correlation(std::slice::from_ref(&query), view.clone(), t.clone());
         let cos: Vec<f32> = maps[0].clone().into_data().try_to_vec().unwrap();
         let sharp: Vec<f32> = maps[1].clone().into_data().try_to_vec().unwrap();
         for i in 0..h * w {
@@ -300,6 +314,33 @@ mod tests {
                 (cos[i] - c).abs() < 1e-6 && (sharp[i] - s).abs() < 1e-6,
                 "{i}"
             );
+        }
+        // A second query, channel 1, matches every other pixel: with both, each position takes
+        // its best, so the cosine is 1 everywhere and so is the sharpened map.
+        let other =
+            Tensor::<4>::from_data(TensorData::new(vec![0.0f32, 1.0], [1, 2, 1, 1]), &device);
+        let both = correlation(&[query, other], view, t);
+        for map in both {
+            let v: Vec<f32> = map.into_data().try_to_vec().unwrap();
+            assert!(v.iter().all(|x| (x - 1.0).abs() < 1e-6), "{v:?}");
+        }
+    }
+
+    #[test]
+    fn several_queries_take_each_positions_best_and_one_is_the_plain_query() {
+        let device = Device::flex();
+        let cv = CostVolumeConfig::new(8, 16).with_mirror(true).init(&device);
+        let f = features(1, &device);
+        let m = features(1, &device);
+        let targets = Tensor::random([2, 1, 32, 48], Distribution::Uniform(0.0, 1.0), &device);
+        let q = cv.query(&features(2, &device), targets);
+        let (a, b) = (q.clone().narrow(0, 0, 1), q.narrow(0, 1, 1));
+        let (_, alone) = cv.forward(a.clone(), &f, Some(&m));
+        let (_, other) = cv.forward(b.clone(), &f, Some(&m));
+        let (_, both) = cv.forward(Tensor::cat(vec![a, b], 1), &f, Some(&m));
+        for ((x, y), z) in alone.into_iter().zip(other).zip(both) {
+            z.into_data()
+                .assert_approx_eq::<f32>(&x.max_pair(y).into_data(), Default::default());
         }
     }
 }

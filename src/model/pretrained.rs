@@ -441,9 +441,12 @@ impl Pretrained {
         let [s4, s8, s16] = self.lateral(features);
         let (embedding, [s4, s8, s16], cosines) = match &self.cost_volume {
             Some(cv) => {
-                let query = embedding
-                    .clone()
-                    .narrow(1, self.embedding_size, cv.query_len());
+                // One query or several (the detector's best of annotations), after K.
+                let [_, len] = embedding.dims();
+                let query =
+                    embedding
+                        .clone()
+                        .narrow(1, self.embedding_size, len - self.embedding_size);
                 let ([a4, a8, a16], cosines) = cv.forward(query, features, mirrored);
                 (
                     embedding.narrow(1, 0, self.embedding_size),

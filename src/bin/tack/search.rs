@@ -28,6 +28,11 @@ pub struct SearchArgs {
     /// without a cost volume).
     #[arg(long, conflicts_with = "mirror_by_appearance")]
     mirror_by_score: bool,
+    /// With several annotations, keep each one's cost-volume query instead of their mean, so
+    /// that each position of a view is compared with the annotation it looks most like (needs
+    /// weights with a cost volume).
+    #[arg(long)]
+    best_of_annotations: bool,
     /// Look at each image whole first, then again in a window around the shoe that the
     /// network's segmentation found (for photos where the shoe is small in the frame).
     #[arg(long)]
@@ -73,6 +78,7 @@ impl SearchArgs {
             (None, false) => detector,
         };
         let detector = detector
+            .with_best_of_annotations(self.best_of_annotations)?
             .with_crop(self.crop)
             .with_adaptation(self.adapt_steps, self.adapt_rate);
         match self.appearance {
