@@ -1324,6 +1324,16 @@ mod tests {
             .with_cost_volume(6)
     }
 
+    /// A seeded random network of [`cost_volume_config`], as weights-file bytes to load.
+    fn cost_volume_weights(seed: u64) -> (Device, Vec<u8>) {
+        let dev = Device::flex();
+        dev.seed(seed);
+        let config = cost_volume_config();
+        let model = config.init(&dev).unwrap();
+        let bytes = weights::to_bytes(&model, &config, &WeightsMeta::default()).unwrap();
+        (dev, bytes)
+    }
+
     #[test]
     fn the_appearance_refinement_adds_the_weighted_cosine_map_to_the_logits() {
         // A 64×48 network with a cost volume. Over the whole view, the refined point is the
@@ -1418,11 +1428,7 @@ mod tests {
         // Cosines lie in [−1, 1], so a margin of −2 always keeps the mirrored detection and one
         // of +2 never does: then the point is the plain search's. Margins that are not numbers,
         // and weights without a cost volume, are refused; `None` is the score as before.
-        let dev = Device::flex();
-        dev.seed(5);
-        let config = cost_volume_config();
-        let model = config.init(&dev).unwrap();
-        let bytes = weights::to_bytes(&model, &config, &WeightsMeta::default()).unwrap();
+        let (dev, bytes) = cost_volume_weights(5);
         let load = || Detector::from_weights(&bytes, dev.clone(), "flex").unwrap();
         let image = gradient(64, 48);
         let plain = load();
@@ -1458,16 +1464,11 @@ mod tests {
 
     #[test]
     fn the_best_of_annotations_keeps_each_query_and_one_annotation_is_the_mean() {
-        let dev = Device::flex();
-        dev.seed(6);
+        let (dev, bytes) = cost_volume_weights(6);
         let config = cost_volume_config();
-        let model = config.init(&dev).unwrap();
-        let bytes = weights::to_bytes(&model, &config, &WeightsMeta::default()).unwrap();
-        let plain = Detector::from_weights(&bytes, dev.clone(), "flex").unwrap();
-        let best = Detector::from_weights(&bytes, dev.clone(), "flex")
-            .unwrap()
-            .with_best_of_annotations(true)
-            .unwrap();
+        let load = || Detector::from_weights(&bytes, dev.clone(), "flex").unwrap();
+        let plain = load();
+        let best = load().with_best_of_annotations(true).unwrap();
         let (a, b) = (gradient(64, 48), gradient(48, 64));
         // One annotation: its mean is itself, so the embedding is the plain one to the bit.
         assert_eq!(
