@@ -505,15 +505,10 @@ impl TaskSampler {
                 .map(|i| {
                     // The annotated views look from about the same side (each after the first
                     // up to 20° off it), and each novel view a turn further round.
-                    let azimuth = if i < annotated {
-                        first
-                            + if i > 0 {
-                                own.random_range(-20f64..20.0).to_radians()
-                            } else {
-                                0.0
-                            }
-                    } else {
-                        first + (i + 1 - annotated) as f64 * turn
+                    let azimuth = match i {
+                        0 => first,
+                        i if i < annotated => first + own.random_range(-20f64..20.0).to_radians(),
+                        i => first + (i + 1 - annotated) as f64 * turn,
                     };
                     let orientation = Orientation::Upright {
                         azimuth,
@@ -551,7 +546,7 @@ impl TaskSampler {
     /// `shoe` wearing a skin, in [`TaskConfig::skins`] of the renders: a pattern or a crop of
     /// one of the background's photographs, over the paint at an opacity of 0.5 to 1.
     fn skinned(&self, shoe: &Shoe, rng: &mut Xoshiro256PlusPlus) -> Option<Shoe> {
-        let share = self.config.skins.min(1.0);
+        let share = self.config.skins;
         if !(share > 0.0 && rng.random_bool(share)) {
             return None;
         }

@@ -530,17 +530,9 @@ impl Detector {
         }
         let (images, targets) = (Tensor::cat(images, 0), Tensor::cat(targets, 0));
         let embedding = if self.best_of_annotations {
-            let encodings = self.model.encode(images.clone(), targets.clone());
-            let [rows, len] = encodings.dims();
-            let k = self.config.embedding_size;
-            Tensor::cat(
-                vec![
-                    encodings.clone().narrow(1, 0, k).mean_dim(0),
-                    encodings
-                        .narrow(1, k, len - k)
-                        .reshape([1, rows * (len - k)]),
-                ],
-                1,
+            cost_volume::keeping_queries(
+                self.model.encode(images.clone(), targets.clone()),
+                self.config.embedding_size,
             )
         } else {
             self.model.task_embedding(images.clone(), targets.clone())

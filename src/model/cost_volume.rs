@@ -169,6 +169,25 @@ impl CostVolume {
     }
 }
 
+/// One embedding of several annotations' encodings that keeps each one's query: the mean of
+/// their first `k` numbers (TACK's embedding, Eq. 1), then every row's query one after another,
+/// which [`CostVolume::forward`] takes each position's best match among.
+///
+/// # Shapes
+/// - `encodings`: `[L, k + 3·D]`; output: `[1, k + L·3·D]`
+pub fn keeping_queries(encodings: Tensor<2>, k: usize) -> Tensor<2> {
+    let [rows, len] = encodings.dims();
+    Tensor::cat(
+        vec![
+            encodings.clone().narrow(1, 0, k).mean_dim(0),
+            encodings
+                .narrow(1, k, len - k)
+                .reshape([1, rows * (len - k)]),
+        ],
+        1,
+    )
+}
+
 /// How much a view looks like the annotation at each pixel: the mean over the levels of their
 /// cosine maps, bilinearly upsampled to the input's `size`, in `[−1, 1]`. The detector's
 /// appearance refinement ([`crate::detect::Detector::with_appearance`]) adds it to the
