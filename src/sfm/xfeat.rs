@@ -133,7 +133,7 @@ pub struct Keypoint {
     /// Keypoint probability × reliability.
     pub score: f32,
     /// L2-normalised descriptor.
-    pub descriptor: [f32; DESCRIPTOR_SIZE],
+    pub descriptor: Descriptor,
 }
 
 fn bilinear_up(x: Tensor<4>, like: &Tensor<4>) -> Tensor<4> {
@@ -218,10 +218,62 @@ impl XFeat {
     /// image resized to sides that are multiples of [`STRIDE`] and the keypoints are scaled
     /// back; an image under 32 pixels a side has none.
     pub fn detect(&self, image: &PlanarRgb, top_k: usize, threshold: f32) -> Vec<Keypoint> {
+        let Some(dense) = self.dense(image) else {
+            return Vec::new();
+        };
+        let (w, h) = (dense.width, dense.height);
+        let (hc, wc) = (h / 8, w / 8);
+        // The full-resolution keypoint heatmap: cell (cy, cx), position k = 8·row + column.
+        let heat = |x: usize, y: usize| {
+            dense.probabilities[((y % 8) * 8 + x % 8) * hc * wc + (y / 8) * wc + x / 8]
+        };
+        let mut found = Vec::new();
+        for y in 0..h {
+            for x in 0..w {
+                let v = heat(x, y);
+                if v <= threshold {
+                    continue;
+                }
+                let is_max = (y.saturating_sub(2)..(y + 3).min(h))
+                    .all(|yy| (x.saturating_sub(2)..(x + 3).min(w)).all(|xx| heat(xx, yy) <= v));
+                if is_max {
+                    let r = sample(&dense.reliability, 1, hc, wc, x as f32, y as f32, w, h);
+                    found.push((v * r[0], x, y));
+                }
+            }
+        }
+        found.sort_by(|a, b| b.0.total_cmp(&a.0));
+        found.truncate(top_k);
+        found
+            .into_iter()
+            .map(|(score, x, y)| Keypoint {
+                x: x as f32 * dense.scale.0,
+                y: y as f32 * dense.scale.1,
+                score,
+                descriptor: dense.descriptor_at(x as f32, y as f32),
+            })
+            .collect()
+    }
+
+    /// The unit descriptors of `image` at `points` (its pixels, as [`Keypoint`]'s), each
+    /// sampled as [`Self::detect`] samples a keypoint's; an image under 32 pixels a side gives
+    /// zeros, which match nothing.
+    pub fn describe(&self, image: &PlanarRgb, points: &[(f32, f32)]) -> Vec<Descriptor> {
+        let Some(dense) = self.dense(image) else {
+            return vec![[0.0; DESCRIPTOR_SIZE]; points.len()];
+        };
+        points
+            .iter()
+            .map(|&(x, y)| dense.descriptor_at(x / dense.scale.0, y / dense.scale.1))
+            .collect()
+    }
+
+    /// The network's outputs on `image` resized to multiples of [`STRIDE`], read back.
+    fn dense(&self, image: &PlanarRgb) -> Option<Dense> {
         let (w0, h0) = (image.width(), image.height());
         let (w, h) = (w0 / STRIDE * STRIDE, h0 / STRIDE * STRIDE);
         if w == 0 || h == 0 {
-            return Vec::new();
+            return None;
         }
         let device = self.skip.weight.device();
         let tensor = Tensor::from_data(
@@ -238,65 +290,49 @@ impl XFeat {
                     .with_output_size([h, w]),
             )
         };
-        let (sx, sy) = (w0 as f32 / w as f32, h0 as f32 / h as f32);
         let maps = self.forward(tensor);
-        let (hc, wc) = (h / 8, w / 8);
         let to_vec = |t: Tensor<4>| -> Vec<f32> {
             t.into_data()
                 .convert::<f32>()
                 .try_into_vec::<f32>()
                 .unwrap_or_else(|_| unreachable!("converted to f32"))
         };
-        let probabilities = to_vec(softmax(maps.keypoint_logits, 1));
-        let reliability = to_vec(maps.reliability);
-        let descriptors = to_vec(maps.descriptors);
-        // The full-resolution keypoint heatmap: cell (cy, cx), position k = 8·row + column.
-        let heat = |x: usize, y: usize| {
-            probabilities[((y % 8) * 8 + x % 8) * hc * wc + (y / 8) * wc + x / 8]
-        };
-        let mut found = Vec::new();
-        for y in 0..h {
-            for x in 0..w {
-                let v = heat(x, y);
-                if v <= threshold {
-                    continue;
-                }
-                let is_max = (y.saturating_sub(2)..(y + 3).min(h))
-                    .all(|yy| (x.saturating_sub(2)..(x + 3).min(w)).all(|xx| heat(xx, yy) <= v));
-                if is_max {
-                    let r = sample(&reliability, 1, hc, wc, x as f32, y as f32, w, h);
-                    found.push((v * r[0], x, y));
-                }
-            }
+        Some(Dense {
+            width: w,
+            height: h,
+            scale: (w0 as f32 / w as f32, h0 as f32 / h as f32),
+            probabilities: to_vec(softmax(maps.keypoint_logits, 1)),
+            reliability: to_vec(maps.reliability),
+            descriptors: to_vec(maps.descriptors),
+        })
+    }
+}
+
+/// A unit descriptor.
+pub type Descriptor = [f32; DESCRIPTOR_SIZE];
+
+/// [`XFeatMaps`] read back for one image, at the network's input size.
+struct Dense {
+    width: usize,
+    height: usize,
+    /// The image's pixels per input pixel, x and y.
+    scale: (f32, f32),
+    probabilities: Vec<f32>,
+    reliability: Vec<f32>,
+    descriptors: Vec<f32>,
+}
+
+impl Dense {
+    /// The unit descriptor at pixel `(x, y)` of the network's input.
+    fn descriptor_at(&self, x: f32, y: f32) -> Descriptor {
+        let (w, h) = (self.width, self.height);
+        let d = sample(&self.descriptors, DESCRIPTOR_SIZE, h / 8, w / 8, x, y, w, h);
+        let norm = d.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-12);
+        let mut descriptor = [0.0; DESCRIPTOR_SIZE];
+        for (out, v) in descriptor.iter_mut().zip(&d) {
+            *out = v / norm;
         }
-        found.sort_by(|a, b| b.0.total_cmp(&a.0));
-        found.truncate(top_k);
-        found
-            .into_iter()
-            .map(|(score, x, y)| {
-                let d = sample(
-                    &descriptors,
-                    DESCRIPTOR_SIZE,
-                    hc,
-                    wc,
-                    x as f32,
-                    y as f32,
-                    w,
-                    h,
-                );
-                let norm = d.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-12);
-                let mut descriptor = [0.0; DESCRIPTOR_SIZE];
-                for (out, v) in descriptor.iter_mut().zip(&d) {
-                    *out = v / norm;
-                }
-                Keypoint {
-                    x: x as f32 * sx,
-                    y: y as f32 * sy,
-                    score,
-                    descriptor,
-                }
-            })
-            .collect()
+        descriptor
     }
 }
 
@@ -352,23 +388,22 @@ impl Default for MatchConfig {
     }
 }
 
-/// Mutual nearest neighbours of two keypoint sets by descriptor cosine that pass `config`'s
+/// Mutual nearest neighbours of two sets of unit descriptors by cosine that pass `config`'s
 /// cosine and ratio tests: pairs of indices into `a` and `b`.
-pub fn match_mutual(a: &[Keypoint], b: &[Keypoint], config: &MatchConfig) -> Vec<(usize, usize)> {
+pub fn match_mutual(
+    a: &[Descriptor],
+    b: &[Descriptor],
+    config: &MatchConfig,
+) -> Vec<(usize, usize)> {
     if a.is_empty() || b.is_empty() {
         return Vec::new();
     }
-    // Row i of the similarity matrix: keypoint i of `a` against every keypoint of `b`.
+    // Row i of the similarity matrix: descriptor i of `a` against every one of `b`.
     let similarity: Vec<f32> = a
         .iter()
         .flat_map(|p| {
-            b.iter().map(move |q| {
-                p.descriptor
-                    .iter()
-                    .zip(&q.descriptor)
-                    .map(|(x, y)| x * y)
-                    .sum::<f32>()
-            })
+            b.iter()
+                .map(move |q| p.iter().zip(q).map(|(x, y)| x * y).sum::<f32>())
         })
         .collect();
     let m = b.len();
@@ -465,7 +500,8 @@ mod tests {
             0.05,
         );
         assert!(a.len() >= 10, "{} keypoints", a.len());
-        let matches = match_mutual(&a, &b, &MatchConfig::default());
+        let descriptors = |k: &[Keypoint]| k.iter().map(|k| k.descriptor).collect::<Vec<_>>();
+        let matches = match_mutual(&descriptors(&a), &descriptors(&b), &MatchConfig::default());
         let inner: Vec<_> = matches
             .iter()
             .filter(|&&(i, _)| a[i].x > 8.0 && a[i].x < 96.0 && a[i].y > 8.0 && a[i].y < 88.0)
