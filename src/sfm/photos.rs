@@ -6,8 +6,9 @@
 //! turned by about 40° (rendered wide set 2's photos 3 and 4: 22 of 209 matches fit a
 //! fundamental matrix, no more than photos of opposite sides share by chance; with the second
 //! photo turned 40° first, 354 of 424). So each photo's keypoints are also described in the
-//! photo turned both ways ([`FeatureConfig::turn_deg`]), and each pair is matched the way that
-//! matches the most.
+//! photo turned ([`FeatureConfig::turn_deg`]), and each pair is matched the way that matches
+//! the most: one photo's turned descriptors against the other's own, either way round, which
+//! covers a turn of the floor either way at one turned description per photo.
 //!
 //! A photo is reduced to its keypoints as soon as it is read ([`photo_features`]), so a set of
 //! phone photos (144 MB each as planar floats at 4000×3000) never has to be held at once.
@@ -36,8 +37,9 @@ pub struct FeatureConfig {
     pub threshold: f32,
     /// Matching between photos.
     pub matching: MatchConfig,
-    /// Each photo's keypoints are also described in the photo turned this many degrees each
-    /// way (0: only as it is), and each pair matched at the turn that matches the most.
+    /// Each photo's keypoints are also described in the photo turned this many degrees (0:
+    /// only as it is), and each pair matched either photo turned, or neither, whichever matches
+    /// the most.
     pub turn_deg: f32,
 }
 
@@ -64,9 +66,9 @@ pub struct PhotoFeatures {
     pub focal_px: Option<f64>,
     /// Keypoints in the photo's pixels.
     pub keypoints: Vec<Keypoint>,
-    /// Each keypoint's descriptor in the photo turned by each of the config's turns (none, or
-    /// `−turn_deg` then `+turn_deg`).
-    pub turned: Vec<Vec<Descriptor>>,
+    /// Each keypoint's descriptor in the photo turned by the config's `turn_deg` (empty when
+    /// it is 0).
+    pub turned: Vec<Descriptor>,
 }
 
 /// The keypoints of `image`, found at the working size of `config` and given in the image's
@@ -93,25 +95,19 @@ pub fn photo_features(
         &resized
     };
     let mut keypoints = xfeat.detect(seen, config.top_k, config.threshold);
-    let turns: &[f32] = if config.turn_deg == 0.0 {
-        &[]
+    let turned = if config.turn_deg == 0.0 {
+        Vec::new()
     } else {
-        &[-config.turn_deg, config.turn_deg]
+        let (canvas, turn) = turned(seen, f64::from(config.turn_deg));
+        let points: Vec<(f32, f32)> = keypoints
+            .iter()
+            .map(|k| {
+                let (x, y) = turn.forward(f64::from(k.x), f64::from(k.y));
+                (x as f32, y as f32)
+            })
+            .collect();
+        xfeat.describe(&canvas, &points)
     };
-    let turned = turns
-        .iter()
-        .map(|&degrees| {
-            let (canvas, turn) = turned(seen, f64::from(degrees));
-            let points: Vec<(f32, f32)> = keypoints
-                .iter()
-                .map(|k| {
-                    let (x, y) = turn.forward(f64::from(k.x), f64::from(k.y));
-                    (x as f32, y as f32)
-                })
-                .collect();
-            xfeat.describe(&canvas, &points)
-        })
-        .collect();
     if working != (w, h) {
         for k in &mut keypoints {
             let p = fit.to_source(Point2::new(f64::from(k.x), f64::from(k.y)));
@@ -223,9 +219,10 @@ fn bilinear(plane: &[f32], (width, height): (usize, usize), x: f64, y: f64) -> O
     )
 }
 
-/// The matches between every pair of photos (pairs with none are left out): the first photo's
-/// descriptors against the second's as it is or turned ([`PhotoFeatures::turned`]), whichever
-/// gives the most matches among the best [`TURN_CHOICE_KEYPOINTS`] keypoints of each.
+/// The matches between every pair of photos (pairs with none are left out): each photo's own
+/// descriptors against the other's, or either photo's turned ones ([`PhotoFeatures::turned`])
+/// against the other's own, whichever gives the most matches among the best
+/// [`TURN_CHOICE_KEYPOINTS`] keypoints of each.
 pub fn match_photos(photos: &[PhotoFeatures], config: &MatchConfig) -> Vec<Matches> {
     let own: Vec<Vec<Descriptor>> = photos
         .iter()
@@ -237,18 +234,18 @@ pub fn match_photos(photos: &[PhotoFeatures], config: &MatchConfig) -> Vec<Match
     pairs
         .into_par_iter()
         .map(|(a, b)| {
-            let ways: Vec<&[Descriptor]> = std::iter::once(own[b].as_slice())
-                .chain(photos[b].turned.iter().map(Vec::as_slice))
-                .collect();
-            let way = if ways.len() == 1 {
+            let mut ways = vec![(own[a].as_slice(), own[b].as_slice())];
+            if !photos[a].turned.is_empty() && !photos[b].turned.is_empty() {
+                ways.push((&own[a], &photos[b].turned));
+                ways.push((&photos[a].turned, &own[b]));
+            }
+            let (da, db) = if ways.len() == 1 {
                 ways[0]
             } else {
                 ways.iter()
-                    .min_by_key(|d| {
-                        // The first of the most: as it is, where a turn matches no more.
-                        std::cmp::Reverse(
-                            match_mutual(strongest(&own[a]), strongest(d), config).len(),
-                        )
+                    .min_by_key(|(da, db)| {
+                        // The first of the most: as they are, where a turn matches no more.
+                        std::cmp::Reverse(match_mutual(strongest(da), strongest(db), config).len())
                     })
                     .copied()
                     .unwrap_or(ways[0])
@@ -256,7 +253,7 @@ pub fn match_photos(photos: &[PhotoFeatures], config: &MatchConfig) -> Vec<Match
             Matches {
                 a,
                 b,
-                pairs: match_mutual(&own[a], way, config),
+                pairs: match_mutual(da, db, config),
             }
         })
         .filter(|m| !m.pairs.is_empty())

@@ -55,6 +55,11 @@ pub struct EstimateArgs {
     /// Lowe's ratio test on matches (1: off).
     #[arg(long, default_value_t = MatchConfig::default().max_ratio)]
     ratio: f32,
+    /// Also describe each photo's keypoints in the photo turned this many degrees each way, and
+    /// match each pair at the turn that matches the most (0: as they are only). Walking round
+    /// a shoe turns the floor in the frame, and XFeat's descriptors do not turn with it.
+    #[arg(long, default_value_t = FeatureConfig::default().turn_deg)]
+    turn_deg: f32,
     /// Compute backend of the feature network.
     #[arg(long, value_enum, default_value = "flex")]
     backend: BackendArg,
@@ -75,9 +80,13 @@ impl EstimateArgs {
         if self.side < 64 || self.keypoints == 0 || !(self.ratio > 0.0 && self.ratio <= 1.0) {
             bail!("--side at least 64, --keypoints positive, --ratio within (0, 1]");
         }
+        if !(0.0..180.0).contains(&self.turn_deg) {
+            bail!("--turn-deg must lie within [0, 180)");
+        }
         let features = FeatureConfig {
             side: self.side,
             top_k: self.keypoints,
+            turn_deg: self.turn_deg,
             matching: MatchConfig {
                 max_ratio: self.ratio,
                 ..MatchConfig::default()
