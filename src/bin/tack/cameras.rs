@@ -461,6 +461,8 @@ struct SetResult {
     #[serde(skip_serializing_if = "Option::is_none")]
     refused: Option<String>,
     rotation_deg: Option<f64>,
+    /// The worst pair's rotation error: a photo placed wrong shows here, not in the median.
+    worst_rotation_deg: Option<f64>,
     direction_deg: Option<f64>,
     keypoint_mm: Option<f64>,
     rms_px: Option<f64>,
@@ -473,6 +475,10 @@ struct Summary {
     refused: usize,
     /// Medians over the sets that were not refused, of each set's median.
     rotation_deg: Option<f64>,
+    /// The worst pair's rotation error over all the sets.
+    worst_rotation_deg: Option<f64>,
+    /// Sets with a pair more than [`WRONG_DEG`] off: a confident wrong answer.
+    wrong_sets: usize,
     direction_deg: Option<f64>,
     keypoint_mm: Option<f64>,
     /// Photos placed, of those in sets that were not refused.
@@ -480,6 +486,9 @@ struct Summary {
     photos: usize,
     seconds_per_set: f64,
 }
+
+/// A pair's rotation error above which a reconstruction is wrong, degrees (issue 41's bar).
+const WRONG_DEG: f64 = 5.0;
 
 /// Runs `tack eval-cameras`.
 pub fn run_eval(args: &EvalCamerasArgs) -> Result<()> {
@@ -522,6 +531,7 @@ pub fn run_eval(args: &EvalCamerasArgs) -> Result<()> {
                 registered: 0,
                 refused: Some(e.to_string()),
                 rotation_deg: None,
+                worst_rotation_deg: None,
                 direction_deg: None,
                 keypoint_mm: None,
                 rms_px: None,
@@ -542,6 +552,7 @@ pub fn run_eval(args: &EvalCamerasArgs) -> Result<()> {
                     registered: r.cameras.iter().flatten().count(),
                     refused: None,
                     rotation_deg: median(&errors.rotation_deg),
+                    worst_rotation_deg: errors.rotation_deg.iter().copied().reduce(f64::max),
                     direction_deg: median(&errors.direction_deg),
                     keypoint_mm: keypoints.and_then(|k| median(&k)).map(|m| m * 1e3),
                     rms_px: Some(r.rms_px),
@@ -570,6 +581,14 @@ pub fn run_eval(args: &EvalCamerasArgs) -> Result<()> {
         sets: results.len(),
         refused: results.len() - accepted.len(),
         rotation_deg: of(|r| r.rotation_deg),
+        worst_rotation_deg: accepted
+            .iter()
+            .filter_map(|r| r.worst_rotation_deg)
+            .reduce(f64::max),
+        wrong_sets: accepted
+            .iter()
+            .filter(|r| r.worst_rotation_deg.is_some_and(|d| d > WRONG_DEG))
+            .count(),
         direction_deg: of(|r| r.direction_deg),
         keypoint_mm: of(|r| r.keypoint_mm),
         registered: accepted.iter().map(|r| r.registered).sum(),
