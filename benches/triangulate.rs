@@ -50,7 +50,11 @@ fn triangulate(c: &mut Criterion) {
         let views: Vec<HeatmapView> = cameras
             .iter()
             .zip(&maps)
-            .map(|(camera, heatmap)| HeatmapView { camera, heatmap })
+            .map(|(camera, heatmap)| HeatmapView {
+                camera,
+                heatmap,
+                weight: 1.0,
+            })
             .collect();
         c.bench_function(&format!("triangulate_heatmaps/{n}_cameras"), |b| {
             b.iter(|| triangulate_heatmaps(&views, &config).expect("solvable"))

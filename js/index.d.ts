@@ -21,10 +21,12 @@ export interface Detection {
   height: number;
   imageWidth: number;
   imageHeight: number;
-  /** Probability that the point is in sight here (weights with a visibility head; else null). */
-  visibility?: number | null;
+  /** Probability that the point is here at all: in the frame, on the shoe (weights with a presence head; else null). */
+  presence?: number | null;
+  /** Probability that the point, if here, is hidden behind the shoe (drawn hollow; else null). */
+  hidden?: number | null;
   /**
-   * `false` is "not found": the visibility is below the threshold chosen for the weights, so
+   * `false` is "not found": the presence is below the threshold chosen for the weights, so
    * show no point (`x, y` and `score` are the detector's guess all the same). Absent when the
    * weights cannot tell (null).
    */
@@ -42,7 +44,8 @@ export interface TrackPoint {
   rawX: number;
   rawY: number;
   score: number;
-  visibility: number | null;
+  presence: number | null;
+  hidden: number | null;
   /** `false`: not in sight (draw no point); the next frame is then searched whole. */
   found: boolean;
   /** Whether the whole frame was searched (else a window around the last points). */

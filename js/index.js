@@ -302,7 +302,7 @@ export class Tack {
 
   /**
    * Finds the embedded keypoint in `image`: `{x, y, score, heatmap, width, height, imageWidth,
-   * imageHeight, visibility?, found?}`; `x, y` in the image's pixels, `heatmap` (peak 1, width ×
+   * imageHeight, presence?, hidden?, found?}`; `x, y` in the image's pixels, `heatmap` (peak 1, width ×
    * height) covering it; `found: false` is "not found" (show no point there).
    */
   detect(embedding, image) { return this.model.detect(embedding, image); }
@@ -315,7 +315,7 @@ export class Tack {
 
   /**
    * Finds the tracked keypoints in the next video frame (an ImageData or `{width, height,
-   * data}` RGBA), seen at `timeMs`: one `{t, x, y, rawX, rawY, score, visibility, found,
+   * data}` RGBA), seen at `timeMs`: one `{t, x, y, rawX, rawY, score, presence, hidden, found,
    * wholeFrame, heatmap, width, height}` per keypoint, `x, y` smoothed (One-Euro). One frame at
    * a time: a frame sent while another is tracked is refused, so drop it instead.
    */

@@ -37,7 +37,7 @@ const live = {
   paused: null, // the frozen frame (ImageData) while paused
   t0: 0,
   points: [], // the last frame's TrackPoints
-  rows: [], // the recorded track: {t, keypoint, x, y, score, found, visibility, rawX, rawY, wholeFrame}
+  rows: [], // the recorded track: {t, keypoint, x, y, score, found, presence, hidden, rawX, rawY, wholeFrame}
   frames: 0, // frames tracked
   dropped: 0, // camera frames that arrived while the worker was busy
   answered: [], // when each tracked frame's answer came (ms), for the fps
@@ -453,6 +453,20 @@ function cross(ctx, x, y, size, colour, width = 2) {
   }
 }
 
+// A point the detector says is hidden behind the shoe: located all the same, drawn hollow.
+function ring(ctx, x, y, size, colour, width = 2) {
+  for (const [c, w] of [['#000', width + 2], [colour, width]]) {
+    ctx.strokeStyle = c;
+    ctx.lineWidth = w;
+    ctx.beginPath();
+    ctx.arc(x, y, size, 0, 2 * Math.PI);
+    ctx.stroke();
+  }
+}
+
+// Weights with a presence head say how likely the point is hidden; at even odds or more it is.
+const isHidden = (d) => d.hidden != null && d.hidden >= 0.5;
+
 function overlayCanvas(detection, colour) {
   const { width, height, heatmap } = detection;
   const c = new OffscreenCanvas(width, height);
@@ -500,12 +514,14 @@ function drawCard(card, index) {
   state.keypoints.forEach((k, ki) => {
     const d = k.detections[index];
     if (d && d.found === false) {
-      // Below the weights' visibility threshold: no point is drawn for the user to trust.
-      lines.push(`<span style="color:${k.colour}">●</span> <span data-testid="not-found">not found</span> (visibility ${d.visibility.toFixed(2)}, score ${d.score.toFixed(2)})`);
+      // Below the weights' presence threshold: no point is drawn for the user to trust.
+      lines.push(`<span style="color:${k.colour}">●</span> <span data-testid="not-found">not found</span> (presence ${d.presence.toFixed(2)}, score ${d.score.toFixed(2)})`);
     } else if (d) {
       ctx.drawImage(overlayCanvas(d, k.colour), 0, 0, canvas.width, canvas.height);
-      cross(ctx, px(d.x), px(d.y), 7, DETECTION);
-      const seen = d.visibility == null ? '' : ` visibility ${d.visibility.toFixed(2)}`;
+      if (isHidden(d)) ring(ctx, px(d.x), px(d.y), 6, DETECTION);
+      else cross(ctx, px(d.x), px(d.y), 7, DETECTION);
+      const seen = d.presence == null ? ''
+        : ` presence ${d.presence.toFixed(2)}, ${isHidden(d) ? '<span data-testid="hidden">hidden</span>' : 'hidden'} ${d.hidden.toFixed(2)}`;
       lines.push(`<span style="color:${k.colour}">●</span> (${d.x.toFixed(1)}, ${d.y.toFixed(1)}) score ${d.score.toFixed(2)}${seen}`);
     }
     const r = k.triangulation?.reprojected?.[img.camera];
@@ -680,7 +696,7 @@ async function trackFrame(frame, meta) {
     live.frames++;
     live.points = points;
     points.forEach((p, keypoint) => live.rows.push({
-      t: p.t, keypoint, x: p.x, y: p.y, score: p.score, found: p.found, visibility: p.visibility ?? null,
+      t: p.t, keypoint, x: p.x, y: p.y, score: p.score, found: p.found, presence: p.presence ?? null, hidden: p.hidden ?? null,
       rawX: p.rawX, rawY: p.rawY, wholeFrame: p.wholeFrame,
     }));
   } catch (e) {
@@ -739,7 +755,8 @@ function renderLive() {
     const colour = live.tracked[i] ?? COLOURS[0];
     if (!p.found) return lost.push(i + 1);
     ctx.drawImage(overlayCanvas(p, colour), 0, 0, canvas.width, canvas.height);
-    cross(ctx, p.x + 0.5, p.y + 0.5, 8, colour);
+    if (isHidden(p)) ring(ctx, p.x + 0.5, p.y + 0.5, 7, colour);
+    else cross(ctx, p.x + 0.5, p.y + 0.5, 8, colour);
   });
   const now = performance.now();
   const fps = live.answered.filter((t) => now - t < 1000).length;
@@ -755,9 +772,9 @@ function exportTrack(format) {
   if (format === 'json') {
     download(name, JSON.stringify({ keypoints: live.tracked, rows: live.rows }, null, 2), 'application/json');
   } else {
-    const lines = ['time_s,keypoint,x,y,score,found,visibility'];
+    const lines = ['time_s,keypoint,x,y,score,found,presence,hidden'];
     for (const r of live.rows) {
-      lines.push([r.t, r.keypoint + 1, r.x.toFixed(2), r.y.toFixed(2), r.score.toFixed(4), r.found, r.visibility ?? ''].join(','));
+      lines.push([r.t, r.keypoint + 1, r.x.toFixed(2), r.y.toFixed(2), r.score.toFixed(4), r.found, r.presence ?? '', r.hidden ?? ''].join(','));
     }
     download(name, `${lines.join('\n')}\n`, 'text/csv');
   }
@@ -774,7 +791,7 @@ function exportJson() {
       name: `keypoint ${i + 1}`,
       annotations: k.annotations.map((a) => ({ image: state.images[a.image].name, x: a.x, y: a.y })),
       detections: k.detections.map((d, j) => ({
-        image: state.images[j].name, x: d.x, y: d.y, score: d.score, visibility: d.visibility, found: d.found,
+        image: state.images[j].name, x: d.x, y: d.y, score: d.score, presence: d.presence, hidden: d.hidden, found: d.found,
       })),
       point3d: k.triangulation?.point ?? null,
       camerasUsed: k.triangulation?.camerasUsed.map((c) => state.cameras.cameras[c].name) ?? [],

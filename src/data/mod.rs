@@ -3,6 +3,7 @@
 //! Colours are display RGB in `[0, 1]` throughout (as an sRGB photo would give), so rendered
 //! images and user photos reach the model in the same encoding.
 
+pub mod absent;
 pub mod clip;
 pub mod load;
 pub mod mesh;

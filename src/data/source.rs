@@ -122,8 +122,9 @@ pub struct DataSource {
     /// Conditioning views per task (paper: 3); `tack eval --annotations` sets it.
     #[arg(skip = DataSource::default().conditioning_views)]
     pub conditioning_views: usize,
-    /// Validation views per task (paper: 1).
-    #[arg(skip = DataSource::default().validation_views)]
+    /// Novel views per task, each decoded with the annotations' embedding (paper: 1; more give
+    /// the presence head more views to learn from per step).
+    #[arg(long = "novel-views", default_value_t = DataSource::default().validation_views)]
     pub validation_views: usize,
     /// σ of each view's orientation noise around the task's (paper: 0.2); smaller is easier.
     #[arg(long, default_value_t = DataSource::default().orientation_sigma)]
@@ -150,6 +151,10 @@ pub struct DataSource {
     /// a pattern, mirror-symmetric across its length as a real shoe's sides nearly are.
     #[arg(long, default_value_t = DataSource::default().skins)]
     pub skins: f64,
+    /// The share of novel views that do not show the point: half without a shoe, half the shoe
+    /// zoomed in with the point outside the frame (for the presence head, `--visibility`).
+    #[arg(long, default_value_t = DataSource::default().absent_share)]
+    pub absent_share: f64,
     /// Size of the rendered views, WxH (paper: 160x120); the target's σ scales with the width.
     #[arg(long, default_value_t = DataSource::default().view_size)]
     pub view_size: ViewSize,
@@ -179,6 +184,7 @@ impl Default for DataSource {
             pairs: task.pairs,
             pair_share: task.pair_share,
             skins: task.skins,
+            absent_share: task.absent_share,
             view_size: ViewSize(task.width, task.height),
         }
     }
@@ -236,6 +242,7 @@ impl DataSource {
             pairs: self.pairs,
             pair_share: self.pair_share,
             skins: self.skins,
+            absent_share: self.absent_share,
             width: self.view_size.0,
             height: self.view_size.1,
             sigma: TaskConfig::default().sigma * self.view_size.0 as f32
@@ -266,7 +273,7 @@ impl DataSource {
         };
         let kind = format!("{:?}", self.background).to_lowercase();
         let description = format!(
-            "{from} at {}; background {}; {} lighting{}; shoe width {}; distractors ≤ {}; off-surface σ {}; {}; roll ≤ {}°; {} keypoint(s) per render{}{}",
+            "{from} at {}; background {}; {} lighting{}; shoe width {}; distractors ≤ {}; off-surface σ {}; {}; roll ≤ {}°; {} keypoint(s) per render{}{}{}",
             self.view_size,
             match (&self.backgrounds, self.background) {
                 (Some(d), BackgroundKind::Mixed) =>
@@ -306,6 +313,14 @@ impl DataSource {
             self.keypoints_per_render,
             if self.skins > 0.0 {
                 format!("; skins on {} of the renders", self.skins)
+            } else {
+                String::new()
+            },
+            if self.absent_share > 0.0 {
+                format!(
+                    "; the point absent from {} of the novel views",
+                    self.absent_share
+                )
             } else {
                 String::new()
             },

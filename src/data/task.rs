@@ -15,6 +15,7 @@ use nalgebra::{
 use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
 
+use super::absent;
 use super::mesh::{Appearance, Mesh, MeshError, Texture};
 use super::photometric::CameraEffects;
 use super::raster::{Frame, Light};
@@ -120,6 +121,11 @@ pub struct TaskConfig {
     /// so its parts look like something as a real shoe's do. Drawn from a stream of its own; 0
     /// (the default) keeps the paint.
     pub skins: f64,
+    /// The share of novel views in which the point cannot be found ([`super::absent`]): half
+    /// show no shoe at all (the background, maybe a few distractor boxes), half the shoe zoomed
+    /// in with the point outside the frame. Drawn per task from a stream of its own; 0 (the
+    /// default) keeps every view. They teach and measure the presence head.
+    pub absent_share: f64,
 }
 
 /// Controlled viewpoints, for measuring what appearance tells apart: the shoe stands upright
@@ -218,6 +224,7 @@ impl Default for TaskConfig {
             pairs: None,
             pair_share: 1.0,
             skins: 0.0,
+            absent_share: 0.0,
         }
     }
 }
@@ -268,8 +275,12 @@ pub struct View {
     pub mask: Vec<f32>,
     /// The keypoint's projection, pixels.
     pub point: Point2<f64>,
-    /// Whether the keypoint is unoccluded in this view.
+    /// Whether the keypoint is unoccluded in this view (never in a view without it).
     pub visible: bool,
+    /// Whether the keypoint is in this view at all: in the frame, on this shoe
+    /// ([`TaskConfig::absent_share`]). Without it, `heatmap` is zero and `point` is where the
+    /// point would be (outside the frame, or where the shoe stood), not a target.
+    pub present: bool,
     /// The camera of this (cropped) image; its pose is the world frame's identity.
     pub camera: Camera,
     /// Where the shoe is: object to world (= camera) coordinates.
@@ -343,8 +354,13 @@ impl TaskSampler {
         if config.correspondences > MAX_CORRESPONDENCES {
             return Err(TaskError::Config("correspondences must lie in 0..=256"));
         }
-        if !((0.0..=1.0).contains(&config.pair_share) && (0.0..=1.0).contains(&config.skins)) {
-            return Err(TaskError::Config("pair_share and skins must lie in [0, 1]"));
+        if ![config.pair_share, config.skins, config.absent_share]
+            .iter()
+            .all(|share| (0.0..=1.0).contains(share))
+        {
+            return Err(TaskError::Config(
+                "pair_share, skins and absent_share must lie in [0, 1]",
+            ));
         }
         if config.pairs.is_some()
             && (config.off_surface_sigma.is_some() || config.correspondences > 0)
@@ -422,16 +438,107 @@ impl TaskSampler {
             .map(|r| self.render(r))
             .collect::<Result<Vec<_>, _>>()?;
         Ok(seeds
-            .map(|s| renders[(s / k - first) as usize].task((s % k) as usize, self.config.sigma))
+            .map(|s| {
+                let task =
+                    renders[(s / k - first) as usize].task((s % k) as usize, self.config.sigma);
+                self.with_absent_views(task, s)
+            })
             .collect())
     }
 
     /// Draws task number `seed`.
     pub fn sample(&self, seed: u64) -> Result<Task, TaskError> {
         let k = self.config.keypoints_per_render as u64;
-        Ok(self
+        let task = self
             .render(seed / k)?
-            .task((seed % k) as usize, self.config.sigma))
+            .task((seed % k) as usize, self.config.sigma);
+        Ok(self.with_absent_views(task, seed))
+    }
+
+    /// Task `seed` with [`TaskConfig::absent_share`] of its novel views replaced by views that
+    /// do not show its point. A view too small to zoom away from its point shows no shoe instead.
+    fn with_absent_views(&self, mut task: Task, seed: u64) -> Task {
+        let share = self.config.absent_share;
+        if share <= 0.0 {
+            return task;
+        }
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed ^ ABSENT_STREAM);
+        let first_novel = self.config.conditioning_views.min(task.views.len());
+        for view in &mut task.views[first_novel..] {
+            if !rng.random_bool(share) {
+                continue;
+            }
+            let zoomed = if rng.random_bool(0.5) {
+                self.out_of_frame(view, &mut rng)
+            } else {
+                None
+            };
+            *view = zoomed.unwrap_or_else(|| self.no_shoe(view, &mut rng));
+        }
+        task
+    }
+
+    /// `view` zoomed in so that its point is out of the frame by at least two target σ.
+    fn out_of_frame(&self, view: &View, rng: &mut Xoshiro256PlusPlus) -> Option<View> {
+        let (w, h) = (view.camera.width as usize, view.camera.height as usize);
+        let margin = 2.0 * f64::from(self.config.sigma);
+        let window = absent::out_of_frame_window(&view.mask, w, h, view.point, margin, rng)?;
+        let s = window.width / w as f64;
+        let k = view.camera.intrinsics;
+        // Zooming is a new principal point and focal length: the camera of the zoomed image.
+        let zoomed = Intrinsics {
+            fx: k.fx / s,
+            fy: k.fy / s,
+            cx: (k.cx - window.x + 0.5) / s - 0.5,
+            cy: (k.cy - window.y + 0.5) / s - 0.5,
+        };
+        let camera = Camera::new(zoomed, w as u32, h as u32, Isometry3::identity())
+            .expect("a positive focal length");
+        Some(View {
+            image: absent::zoom(&view.image, 3, w, h, &window),
+            heatmap: vec![0.0; w * h],
+            mask: absent::zoom(&view.mask, 1, w, h, &window),
+            point: window.to_zoomed(view.point, w),
+            visible: false,
+            present: false,
+            camera,
+            world_from_object: view.world_from_object,
+            correspondences: vec![None; view.correspondences.len()],
+        })
+    }
+
+    /// A view of the same camera showing no shoe: the configured background, up to three
+    /// distractor boxes where the shoe was, lit and processed as a shoe's view is.
+    fn no_shoe(&self, view: &View, rng: &mut Xoshiro256PlusPlus) -> View {
+        let (w, h) = (view.camera.width as usize, view.camera.height as usize);
+        let background = match &self.config.background {
+            Background::Black => vec![[0.0; 3]; w * h],
+            background => background_pixels(background, w, h, rng),
+        };
+        let mut frame = Frame::with_background(w, h, background).expect("w · h pixels");
+        let light = random_light(self.config.lighting, rng);
+        let depth = view.world_from_object.translation.vector.z;
+        for d in 0..rng.random_range(0..=3u8) {
+            let (mesh, at) = distractor(&view.camera, depth, rng);
+            frame
+                .draw(&mesh, &at, &view.camera, &light, 2 + d)
+                .expect("generated mesh, matching camera");
+        }
+        let (mut image, _) = shift(&frame.rgb, &frame.object, w, h, 0, 0);
+        if self.config.camera_effects {
+            CameraEffects::random(rng).apply(&mut image, w, h, rng);
+        }
+        View {
+            image,
+            heatmap: vec![0.0; w * h],
+            mask: vec![0.0; w * h],
+            point: view.point,
+            visible: false,
+            present: false,
+            camera: view.camera.clone(),
+            world_from_object: view.world_from_object,
+            correspondences: vec![None; view.correspondences.len()],
+        }
     }
 
     /// Render number `seed`: a shoe, its keypoints, and views that show all of them.
@@ -784,6 +891,7 @@ impl Render {
                     mask: v.mask.clone(),
                     point,
                     visible,
+                    present: true,
                     camera: v.camera.clone(),
                     world_from_object: v.world_from_object,
                     correspondences: v.correspondences.clone(),
@@ -849,6 +957,8 @@ const CORRESPONDENCE_STREAM: u64 = 0x9e37_79b9_7f4a_7c15;
 /// The stream of [`TaskConfig::skins`] and [`TaskConfig::pair_share`]'s draws, and the jitter
 /// of a pair's annotated views.
 const SKIN_STREAM: u64 = 0x2545_f491_4f6c_dd1d;
+/// The stream of [`TaskConfig::absent_share`]'s views.
+const ABSENT_STREAM: u64 = 0x6a09_e667_f3bc_c909;
 
 /// A standard normal sample (Box–Muller).
 fn normal(rng: &mut Xoshiro256PlusPlus) -> f64 {
@@ -1412,6 +1522,54 @@ mod tests {
             let non_black = t.views[0].image.iter().filter(|&&v| v > 0.0).count();
             assert!(non_black > 3 * 160 * 120 / 2, "{non_black}");
         }
+    }
+
+    #[test]
+    fn absent_views_replace_novel_views_only_and_say_where_the_point_went() {
+        let config = TaskConfig {
+            validation_views: 3,
+            ..TaskConfig::default()
+        };
+        let plain = sampler(config.clone());
+        let all = sampler(TaskConfig {
+            absent_share: 1.0,
+            ..config
+        });
+        let (mut zoomed, mut empty) = (0, 0);
+        for seed in 0..8 {
+            let (a, b) = (plain.sample(seed).unwrap(), all.sample(seed).unwrap());
+            // The annotated views are the plain task's, and show their point.
+            assert_eq!(a.views[..3], b.views[..3]);
+            assert!(a.views.iter().all(|v| v.present));
+            for (u, v) in a.views[3..].iter().zip(&b.views[3..]) {
+                assert!(!v.present && !v.visible);
+                assert!(v.heatmap.iter().all(|&t| t == 0.0));
+                if v.mask.iter().all(|&m| m == 0.0) {
+                    empty += 1;
+                    continue;
+                }
+                zoomed += 1;
+                // Zoomed in: the point is out of the frame by at least 2σ, and the zoomed
+                // camera projects the keypoint where the view says it went.
+                assert!(!v.camera.contains(&v.point));
+                let (w, h) = (f64::from(v.camera.width), f64::from(v.camera.height));
+                let margin = 2.0 * f64::from(TaskConfig::default().sigma);
+                let p = v.point;
+                assert!(p.x < -margin || p.y < -margin || p.x > w + margin || p.y > h + margin);
+                let world = u.world_from_object * b.keypoint;
+                let projected = v.camera.project(&world).unwrap().pixel;
+                assert!((projected - p).norm() < 1e-6, "{projected} vs {p}");
+            }
+        }
+        // Both kinds are drawn.
+        assert!(zoomed > 0 && empty > 0, "{zoomed} zoomed, {empty} empty");
+        // A share of 0 changes nothing.
+        let none = sampler(TaskConfig {
+            absent_share: 0.0,
+            validation_views: 3,
+            ..TaskConfig::default()
+        });
+        assert_eq!(none.sample(5).unwrap(), plain.sample(5).unwrap());
     }
 
     #[test]

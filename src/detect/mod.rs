@@ -26,7 +26,7 @@ pub use image::{MAX_IMAGE_SIDE, PlanarRgb};
 pub use letterbox::Letterbox;
 pub use triangulation::{
     CameraDetection, PointsError, Triangulation, read_points, triangulate_detections,
-    triangulate_observations,
+    triangulate_observations, vote_weight,
 };
 
 use burn::tensor::{Device, Tensor, TensorData};
@@ -143,10 +143,13 @@ pub struct Detection {
     /// The point that searching the image only as it is would have given (the same as
     /// `point` without the mirror search): what the evaluation compares the search against.
     pub unmirrored: Point2<f64>,
-    /// The probability that the point is in sight here, from weights with a visibility head
-    /// ([`crate::model::visibility`]).
-    pub visibility: Option<f64>,
-    /// Whether the point counts as found: its visibility at or above the weights'
+    /// The probability that the point is here at all (in the frame, on the shoe), from weights
+    /// with a presence head ([`crate::model::visibility`]).
+    pub presence: Option<f64>,
+    /// The probability that the point, if here, is hidden behind the shoe (it is still
+    /// located: the front ends draw it hollow, and triangulation weighs it less).
+    pub hidden: Option<f64>,
+    /// Whether the point counts as found: its presence at or above the weights'
     /// [`WeightsMeta::found_threshold`]. `None` when the weights cannot tell (no head, or no
     /// threshold chosen for them), and the point is then shown as it is.
     pub found: Option<bool>,
@@ -169,7 +172,8 @@ impl Detection {
             height: self.heatmap.height(),
             image_width: self.letterbox.source.0,
             image_height: self.letterbox.source.1,
-            visibility: self.visibility,
+            presence: self.presence,
+            hidden: self.hidden,
             found: self.found,
         }
     }
@@ -198,9 +202,12 @@ pub struct DetectionRecord {
     pub image_width: usize,
     /// Height of the image it was found in.
     pub image_height: usize,
-    /// [`Detection::visibility`].
+    /// [`Detection::presence`].
     #[serde(default)]
-    pub visibility: Option<f64>,
+    pub presence: Option<f64>,
+    /// [`Detection::hidden`].
+    #[serde(default)]
+    pub hidden: Option<f64>,
     /// [`Detection::found`]: `false` is "not found", to be said instead of drawing the point.
     #[serde(default)]
     pub found: Option<bool>,
@@ -680,9 +687,9 @@ impl Detector {
             .enumerate()
             .map(|(i, map)| {
                 let mut d = detection(map, letterbox, sigma)?;
-                d.visibility = visibility.as_ref().map(|v| sigmoid(v[i]));
+                (d.presence, d.hidden) = presence_of(visibility.as_deref(), i);
                 d.found = d
-                    .visibility
+                    .presence
                     .zip(self.meta.found_threshold)
                     .map(|(v, t)| v >= t);
                 let Some(region) = region else {
@@ -866,10 +873,9 @@ impl Detector {
                     _ => 0.0,
                 };
                 candidate.mirrored = mirrored;
-                candidate.visibility = visibility
-                    .as_ref()
-                    .map(|v| sigmoid(v[i * searches.len() + j]));
-                candidate.found = candidate.visibility.zip(threshold).map(|(v, t)| v >= t);
+                (candidate.presence, candidate.hidden) =
+                    presence_of(visibility.as_deref(), i * searches.len() + j);
+                candidate.found = candidate.presence.zip(threshold).map(|(v, t)| v >= t);
                 let side = &mut best[usize::from(mirrored)];
                 if side.as_ref().is_none_or(|(b, _)| candidate.score > b.score) {
                     *side = Some((candidate, look));
@@ -929,9 +935,23 @@ fn detection(logits: &[f32], letterbox: Letterbox, sigma: f32) -> Result<Detecti
         letterbox,
         mirrored: false,
         unmirrored: point,
-        visibility: None,
+        presence: None,
+        hidden: None,
         found: None,
     })
+}
+
+/// Image `i`'s presence and hidden probabilities from the presence head's logits, two per image
+/// ([`crate::model::visibility::FOUND`], [`crate::model::visibility::HIDDEN`]).
+fn presence_of(logits: Option<&[f32]>, i: usize) -> (Option<f64>, Option<f64>) {
+    use crate::model::visibility::{FOUND, HIDDEN};
+    match logits {
+        Some(v) => (
+            Some(sigmoid(v[2 * i + FOUND])),
+            Some(sigmoid(v[2 * i + HIDDEN])),
+        ),
+        None => (None, None),
+    }
 }
 
 /// Whether appearance settings are usable: a finite weight ≥ 0, a radius ≥ 0 (infinite: the
@@ -1031,8 +1051,8 @@ mod tests {
     }
 
     #[test]
-    fn found_is_the_visibility_against_the_weights_threshold() {
-        // The same weights with a visibility head: no threshold says nothing, a threshold of 0
+    fn found_is_the_presence_against_the_weights_threshold() {
+        // The same weights with a presence head: no threshold says nothing, a threshold of 0
         // finds every point, one above 1 none; the point and score do not depend on it.
         let dev = Device::flex();
         let config = TackConfig::new()
@@ -1060,8 +1080,9 @@ mod tests {
             block(det.detect(&embedding, &image)).unwrap()
         };
         let (none, all, nothing) = (detect(None), detect(Some(0.0)), detect(Some(1.01)));
-        let p = none.visibility.unwrap();
-        assert!((0.0..=1.0).contains(&p), "{p}");
+        for p in [none.presence.unwrap(), none.hidden.unwrap()] {
+            assert!((0.0..=1.0).contains(&p), "{p}");
+        }
         assert_eq!(
             (none.found, all.found, nothing.found),
             (None, Some(true), Some(false))
@@ -1082,7 +1103,7 @@ mod tests {
         }]))
         .unwrap();
         let d = block(det.detect(&embedding, &image)).unwrap();
-        (d.visibility, d.found)
+        (d.presence, d.found)
     }
 
     #[test]

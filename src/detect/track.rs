@@ -167,8 +167,10 @@ pub struct TrackPoint {
     pub raw_y: f64,
     /// [`super::Detection::score`].
     pub score: f64,
-    /// [`super::Detection::visibility`].
-    pub visibility: Option<f64>,
+    /// [`super::Detection::presence`].
+    pub presence: Option<f64>,
+    /// [`super::Detection::hidden`].
+    pub hidden: Option<f64>,
     /// `false` where the detector says the point is not in sight ([`super::Detection::found`]);
     /// then no point should be drawn, and the next frame is searched whole.
     pub found: bool,
@@ -264,7 +266,8 @@ impl Tracker {
                     raw_x: d.point.x,
                     raw_y: d.point.y,
                     score: d.score,
-                    visibility: d.visibility,
+                    presence: d.presence,
+                    hidden: d.hidden,
                     found,
                     whole_frame: region.is_none(),
                 };

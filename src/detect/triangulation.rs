@@ -21,6 +21,19 @@ pub struct CameraDetection<'a> {
     pub heatmap: &'a Heatmap,
     /// The detection in the image's pixels ([`super::Detection::point`]).
     pub point: Point2<f64>,
+    /// How much its vote counts: [`vote_weight`] of the detection's hidden probability.
+    pub weight: f64,
+}
+
+/// How much less a point the detector says is hidden counts in the vote: at a hidden
+/// probability of 1 its view counts half. A hidden point is still located (the paper detects
+/// occluded points on purpose), but from less evidence than one in sight.
+pub const HIDDEN_DISCOUNT: f64 = 0.5;
+
+/// A view's vote weight given its detection's hidden probability ([`super::Detection::hidden`];
+/// `None`, weights without a presence head, counts fully).
+pub fn vote_weight(hidden: Option<f64>) -> f64 {
+    1.0 - HIDDEN_DISCOUNT * hidden.unwrap_or(0.0).clamp(0.0, 1.0)
 }
 
 /// A triangulated keypoint, per view in the order given. `Id` is how views are named in
@@ -85,6 +98,7 @@ pub fn triangulate_detections(
         .map(|((_, v), camera)| HeatmapView {
             camera,
             heatmap: v.heatmap,
+            weight: v.weight,
         })
         .collect();
     let robust =
@@ -314,10 +328,7 @@ mod tests {
     fn votes_out_a_wrong_camera_and_reports_in_image_pixels() {
         let truth = Point3::new(0.05, -0.02, 0.1);
         let cameras = rig();
-        let mut heatmaps: Vec<Heatmap> = cameras
-            .iter()
-            .map(|c| heatmap_at(c, &truth, 80, 60))
-            .collect();
+        let mut heatmaps = heatmaps_of(&cameras, &truth);
         // Camera 2 detects something else, 0.3 m away.
         heatmaps[2] = heatmap_at(&cameras[2], &Point3::new(0.3, 0.2, 0.0), 80, 60);
         let views: Vec<Option<CameraDetection<'_>>> = (0..4)
@@ -326,6 +337,7 @@ mod tests {
                     camera: &cameras[i],
                     heatmap: &heatmaps[i],
                     point: image_point(&heatmaps[i]),
+                    weight: 1.0,
                 })
             })
             .collect();
@@ -343,19 +355,59 @@ mod tests {
         assert!(t.reprojection_px[2].unwrap() > 50.0);
     }
 
+    /// Each camera's 80×60 heatmap of `truth`.
+    fn heatmaps_of(cameras: &[Camera], truth: &Point3<f64>) -> Vec<Heatmap> {
+        cameras
+            .iter()
+            .map(|c| heatmap_at(c, truth, 80, 60))
+            .collect()
+    }
+
+    #[test]
+    fn a_hidden_point_counts_less_in_the_vote() {
+        assert_eq!(
+            [None, Some(0.0), Some(0.5), Some(1.0), Some(2.0)].map(vote_weight),
+            [1.0, 1.0, 0.75, 0.5, 0.5]
+        );
+        // Four cameras that agree: S is the sum of the four weights, each view's peak-relative
+        // heatmap being 1 at the point (within the heatmaps' sampling).
+        let truth = Point3::new(0.02, 0.01, 0.08);
+        let cameras = rig();
+        let heatmaps = heatmaps_of(&cameras, &truth);
+        let score = |weights: [f64; 4]| {
+            let views: Vec<Option<CameraDetection<'_>>> = (0..4)
+                .map(|i| {
+                    Some(CameraDetection {
+                        camera: &cameras[i],
+                        heatmap: &heatmaps[i],
+                        point: image_point(&heatmaps[i]),
+                        weight: weights[i],
+                    })
+                })
+                .collect();
+            triangulate_detections(&views, &TriangulationConfig::default())
+                .unwrap()
+                .score
+        };
+        // Each view's vote is its heatmap's peak-relative value at the point's reprojection,
+        // a little under 1 where the heatmap's grid misses the point's exact pixel.
+        let (full, discounted) = (score([1.0; 4]), score([1.0, 1.0, 1.0, 0.5]));
+        assert!(full > 3.6 && full <= 4.0, "{full}");
+        let lost = full - discounted;
+        assert!(lost > 0.45 && lost <= 0.5, "{full} vs {discounted}");
+    }
+
     #[test]
     fn views_without_a_detection_keep_their_place() {
         let truth = Point3::new(0.0, 0.03, 0.05);
         let cameras = rig();
-        let heatmaps: Vec<Heatmap> = cameras
-            .iter()
-            .map(|c| heatmap_at(c, &truth, 80, 60))
-            .collect();
+        let heatmaps = heatmaps_of(&cameras, &truth);
         let view = |i: usize| {
             Some(CameraDetection {
                 camera: &cameras[i],
                 heatmap: &heatmaps[i],
                 point: image_point(&heatmaps[i]),
+                weight: 1.0,
             })
         };
         let t = triangulate_detections(

@@ -1,35 +1,36 @@
-//! Whether a detection's score says "the point is in sight": the precision and recall of
-//! `score ≥ t` as a test of visibility, over the novel views of an evaluation, where the
-//! renderer knows whether the point is visible or hidden (behind the shoe, or an occluder).
-//! A threshold with high precision lets a front end say "not found" instead of drawing a point
-//! the user would take for the answer (issue 28).
+//! Whether a detection's presence (or score) says "the point is here": the precision and
+//! recall of `p ≥ t` as a test of a yes-or-no label over the novel views of an evaluation,
+//! where the sampler knows the truth: whether the point is in the view at all
+//! ([`crate::data::task::View::present`]), or, among the views that show it, whether it is in
+//! sight ([`crate::data::task::View::visible`]). A threshold with high precision lets a front
+//! end say "not found" instead of drawing a point the user would take for the answer (issue 42).
 
 use serde::Serialize;
 
-/// The precision a "found" must have (the issue's bar); [`FoundCurve::threshold`] is the
-/// lowest threshold that reaches it.
-pub const MIN_PRECISION: f64 = 0.9;
+/// The precision a "found" must have (issue 42's bar); [`FoundCurve::threshold`] is the
+/// highest-recall threshold that reaches it.
+pub const MIN_PRECISION: f64 = 0.95;
 
 /// One threshold's outcome.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Operating {
     /// Views whose score is at least this are "found".
     pub threshold: f64,
-    /// Of the views called found, the fraction where the point is visible (1 when none is).
+    /// Of the views called found, the fraction whose label is yes.
     pub precision: f64,
-    /// Of the views where the point is visible, the fraction called found.
+    /// Of the views whose label is yes, the fraction called found.
     pub recall: f64,
 }
 
-/// Score against visibility over a set of views.
+/// Score against a label over a set of views.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct FoundCurve {
-    /// Views where the point is visible.
-    pub visible: usize,
-    /// Views where it is hidden.
-    pub hidden: usize,
-    /// Area under the ROC curve: the chance that a random visible view scores above a random
-    /// hidden one (ties count half); 0.5 is a score that knows nothing of visibility.
+    /// Views whose label is yes.
+    pub positive: usize,
+    /// Views whose label is no.
+    pub negative: usize,
+    /// Area under the ROC curve: the chance that a random yes view scores above a random no
+    /// one (ties count half); 0.5 is a score that knows nothing of the label.
     pub auc: f64,
     /// The highest-recall threshold whose precision is at least [`MIN_PRECISION`], if any.
     pub threshold: Option<Operating>,
@@ -37,7 +38,7 @@ pub struct FoundCurve {
     pub curve: Vec<Operating>,
 }
 
-/// The curve of `views` (score, visible), e.g. one per novel view of an evaluation.
+/// The curve of `views` (score, label), e.g. one per novel view of an evaluation.
 pub fn found_curve(views: &[(f64, bool)]) -> FoundCurve {
     let visible = views.iter().filter(|v| v.1).count();
     let hidden = views.len() - visible;
@@ -67,8 +68,8 @@ pub fn found_curve(views: &[(f64, bool)]) -> FoundCurve {
         .max_by(|a, b| a.recall.total_cmp(&b.recall))
         .copied();
     FoundCurve {
-        visible,
-        hidden,
+        positive: visible,
+        negative: hidden,
         auc: auc(&groups),
         threshold,
         curve,
@@ -127,7 +128,7 @@ mod tests {
             (0.7, true),
         ];
         let c = found_curve(&views);
-        assert_eq!((c.visible, c.hidden), (3, 2));
+        assert_eq!((c.positive, c.negative), (3, 2));
         assert_eq!(c.auc, 1.0);
         let t = c.threshold.unwrap();
         assert_eq!((t.threshold, t.precision, t.recall), (0.6, 1.0, 1.0));
@@ -155,7 +156,7 @@ mod tests {
         assert_eq!((at(0.8).precision, at(0.8).recall), (1.0, 1.0 / 3.0));
         assert_eq!((at(0.5).precision, at(0.5).recall), (2.0 / 3.0, 2.0 / 3.0));
         assert_eq!((at(0.2).precision, at(0.2).recall), (0.6, 1.0));
-        // Only 0.8 reaches a precision of 0.9.
+        // Only 0.8 reaches a precision of 0.95.
         assert_eq!(c.threshold.unwrap().threshold, 0.8);
     }
 

@@ -149,11 +149,17 @@ pub struct Report {
     /// Fraction of the novel views' detections that the mirrored search gave
     /// ([`Detector::with_mirror`]; 0 without it).
     pub mirror_wins: f64,
-    /// The novel views' visibility probabilities (weights with a visibility head) or else
-    /// their scores, as a test of whether the point is visible in them.
+    /// The novel views' presence (weights with a presence head) or else their scores, as a
+    /// test of whether the point is in them at all ([`View::present`]).
     pub found: FoundCurve,
-    /// Which of the two `found` tests: `"visibility"` or `"score"`.
+    /// Among the novel views that show the point, one minus its hidden probability (or the
+    /// score), as a test of whether it is in sight there.
+    pub in_sight: FoundCurve,
+    /// Which score both tests use: `"presence"` or `"score"`.
     pub found_from: &'static str,
+    /// Novel views that do not show the point ([`crate::data::task::TaskConfig::absent_share`]):
+    /// only the two tests count them, not the errors.
+    pub absent: usize,
 }
 
 /// A task's views as the detector takes them.
@@ -228,7 +234,8 @@ pub fn evaluate(
     let mut other = Vec::new();
     let mut mirrored = 0usize;
     let mut unmirrored = Vec::new();
-    let mut scores = Vec::new();
+    let (mut scores, mut sight) = (Vec::new(), Vec::new());
+    let mut absent = 0usize;
     let mut previous: Option<Vec<f32>> = None;
     // Render in parallel chunks while the model runs on one task at a time.
     const CHUNK: usize = 16;
@@ -242,6 +249,13 @@ pub fn evaluate(
             let detections = detect_all(detector, &embedding, &images)?;
             let mesh = sampler.mesh(task.mesh).expect("the sampler's own task");
             for (v, (view, d)) in task.views.iter().zip(&detections).enumerate() {
+                if v >= annotations {
+                    scores.push((d.presence.unwrap_or(d.score), view.present));
+                }
+                if !view.present {
+                    absent += 1;
+                    continue;
+                }
                 let dist = (d.point - view.point).norm();
                 let share = dist / length_px(view, mesh);
                 if v < annotations {
@@ -252,7 +266,7 @@ pub fn evaluate(
                     adapt_length.push(share);
                     mirrored += usize::from(d.mirrored);
                     unmirrored.push((d.unmirrored - view.point).norm());
-                    scores.push((d.visibility.unwrap_or(d.score), view.visible));
+                    sight.push((d.hidden.map_or(d.score, |h| 1.0 - h), view.visible));
                     if view.visible {
                         visible.push(dist)
                     } else {
@@ -265,7 +279,9 @@ pub fn evaluate(
             if let Some(prev) = previous.replace(embedding) {
                 let wrong = detect_all(detector, &prev, &images[annotations..])?;
                 for (view, d) in task.views[annotations..].iter().zip(&wrong) {
-                    other.push((d.point - view.point).norm());
+                    if view.present {
+                        other.push((d.point - view.point).norm());
+                    }
                 }
             }
             on_task(done, &task, &detections);
@@ -291,11 +307,13 @@ pub fn evaluate(
         adapt_unmirrored: ErrorStats::of(unmirrored),
         mirror_wins,
         found: found_curve(&scores),
+        in_sight: found_curve(&sight),
         found_from: if detector.config().visibility {
-            "visibility"
+            "presence"
         } else {
             "score"
         },
+        absent,
     })
 }
 

@@ -172,6 +172,9 @@ pub struct HeatmapView<'a> {
     pub camera: &'a Camera,
     /// Decoder logits `p_i` for this view.
     pub heatmap: &'a Heatmap,
+    /// How much this view's vote counts in the score S (1 in the paper; less for a point the
+    /// detector says is hidden, [`crate::detect::triangulation::vote_weight`]).
+    pub weight: f64,
 }
 
 /// The outcome of a robust triangulation.
@@ -223,7 +226,9 @@ pub fn triangulate_heatmaps(
         views
             .iter()
             .map(|v| match v.camera.project(point) {
-                Some(p) if !p.is_behind() => v.heatmap.peak_relative_at(p.pixel.x, p.pixel.y),
+                Some(p) if !p.is_behind() => {
+                    v.weight * v.heatmap.peak_relative_at(p.pixel.x, p.pixel.y)
+                }
                 _ => 0.0,
             })
             .sum()
@@ -521,7 +526,11 @@ mod tests {
         let views: Vec<HeatmapView> = cams
             .iter()
             .zip(&maps)
-            .map(|(camera, heatmap)| HeatmapView { camera, heatmap })
+            .map(|(camera, heatmap)| HeatmapView {
+                camera,
+                heatmap,
+                weight: 1.0,
+            })
             .collect();
         let r = triangulate_heatmaps(&views, &cfg()).unwrap();
         assert!((r.point - truth).norm() < 1e-3, "{:?}", r.point);
@@ -542,7 +551,11 @@ mod tests {
         let views: Vec<HeatmapView> = cams
             .iter()
             .zip(&maps)
-            .map(|(camera, heatmap)| HeatmapView { camera, heatmap })
+            .map(|(camera, heatmap)| HeatmapView {
+                camera,
+                heatmap,
+                weight: 1.0,
+            })
             .collect();
         let r = triangulate_heatmaps(&views, &cfg()).unwrap();
         assert_eq!(r.cameras_used, vec![0, 1, 3]);
@@ -553,6 +566,7 @@ mod tests {
             HeatmapView {
                 camera: &cams[0],
                 heatmap: &small,
+                weight: 1.0,
             },
             views[1],
         ];
@@ -667,7 +681,11 @@ mod tests {
             prop_assume!((wrong - pixels[bad]).norm() > 25.0);
             pixels[bad] = wrong;
             let maps: Vec<Heatmap> = cams.iter().zip(&pixels).map(|(c, p)| gaussian_heatmap(c, *p)).collect();
-            let views: Vec<HeatmapView> = cams.iter().zip(&maps).map(|(camera, heatmap)| HeatmapView { camera, heatmap }).collect();
+            let views: Vec<HeatmapView> = cams.iter().zip(&maps).map(|(camera, heatmap)| HeatmapView {
+                camera,
+                heatmap,
+                weight: 1.0,
+            }).collect();
             let r = triangulate_heatmaps(&views, &cfg()).unwrap();
             let good: Vec<usize> = (0..4).filter(|&i| i != bad).collect();
             prop_assert_eq!(&r.cameras_used, &good);

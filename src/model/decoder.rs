@@ -190,8 +190,8 @@ pub struct DecoderOutput {
     pub heatmap: Tensor<4>,
     /// Object segmentation logits, `[batch, 1, H, W]`.
     pub segmentation: Tensor<4>,
-    /// Logits of "the point is in sight", `[batch, 1]`, from a decoder with a
-    /// [`super::visibility::VisibilityHead`].
+    /// Logits of "the point is found here" and "it is hidden", `[batch, 2]`, from a decoder
+    /// with a [`super::visibility::VisibilityHead`].
     pub visibility: Option<Tensor<2>>,
     /// A cost volume's cosine maps of each view as it is, `[batch, 1, h_s, w_s]` for s = 4, 8,
     /// 16, from which the detector's refinement makes its appearance map

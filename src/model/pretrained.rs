@@ -456,7 +456,7 @@ impl Pretrained {
     /// - `embedding`: `[n, K]`, or `[n, K + 3·D]` with a cost volume; `features`: a batch of `n`
     /// - `size`: the input's `[H, W]`
     /// - output: heatmap and segmentation logits, each `[n, 1, H, W]`, and with a visibility
-    ///   head its logits, `[n, 1]`
+    ///   head its logits, `[n, 2]` ([`super::visibility::FOUND`], [`super::visibility::HIDDEN`])
     pub fn decode_features(
         &self,
         embedding: Tensor<2>,
@@ -508,8 +508,9 @@ impl Pretrained {
         let visibility = self.visibility.as_ref().map(|head| {
             head.forward(
                 x,
-                out.clone().narrow(1, 0, 1),
+                out.clone(),
                 features.stride16.clone(),
+                cosines.as_ref(),
                 embedding,
             )
         });

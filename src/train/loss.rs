@@ -21,7 +21,7 @@ use burn::tensor::{Device, Int, Tensor, TensorData};
 use crate::data::task::Task;
 use crate::detect::Letterbox;
 use crate::heatmap::{gaussian_target, kl_divergence, soft_argmax};
-use crate::model::Tack;
+use crate::model::{Tack, visibility};
 
 /// Which terms the loss includes, with their weights.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -122,6 +122,10 @@ pub struct Batch {
     pub masks: Tensor<4>,
     /// `[tasks, views]`: 1 where the keypoint is unoccluded in the view, else 0.
     pub visible: Tensor<2>,
+    /// `[tasks, views]`: 1 where the keypoint is in the view at all
+    /// ([`crate::data::task::View::present`]), else 0. The heatmap terms skip the others; the
+    /// presence head learns from them.
+    pub present: Tensor<2>,
     /// The tasks' correspondence points ([`crate::data::task::View::correspondences`]), if
     /// they have any.
     pub correspondences: Option<Correspondences>,
@@ -167,6 +171,7 @@ impl Batch {
             Vec::with_capacity(n * w * h),
         );
         let mut visible = Vec::with_capacity(n);
+        let mut present = Vec::with_capacity(n);
         let mut keypoints = Vec::with_capacity(n * 2);
         // A view of task t is the previous task's same view when both come from one render.
         let mut rows: Vec<i64> = Vec::with_capacity(n);
@@ -195,9 +200,13 @@ impl Batch {
                 images.extend(letterbox.rgb(&v.image));
                 masks.extend(letterbox.gray(&v.mask));
                 visible.push(f32::from(u8::from(v.visible)));
+                present.push(f32::from(u8::from(v.present)));
                 let p = letterbox.to_model(v.point);
                 keypoints.extend([p.x as f32, p.y as f32]);
-                if source == input {
+                if !v.present {
+                    // No point to find: a flat target keeps the (skipped) KL finite.
+                    targets.extend(std::iter::repeat_n(1.0, w * h));
+                } else if source == input {
                     targets.extend_from_slice(&v.heatmap);
                 } else {
                     targets.extend(gaussian_target(w, h, p.x as f32, p.y as f32, model_sigma));
@@ -252,6 +261,7 @@ impl Batch {
             sigma: model_sigma,
             masks: Tensor::from_data(TensorData::new(masks, [n, 1, h, w]), device),
             visible: Tensor::from_data(TensorData::new(visible, [tasks.len(), views]), device),
+            present: Tensor::from_data(TensorData::new(present, [tasks.len(), views]), device),
             correspondences,
         }
     }
@@ -306,12 +316,7 @@ pub fn losses(model: &Tack, batch: &Batch, weights: &LossWeights) -> Losses {
         .mean()
         .reshape([1]);
     let visibility = match out.visibility {
-        Some(logits) => {
-            let [rows, _] = logits.dims();
-            binary_cross_entropy_with_logits(logits, batch.visible.clone().reshape([rows, 1]))
-                .mean()
-                .reshape([1])
-        }
+        Some(logits) => presence_terms(batch, logits),
         None => Tensor::zeros([1], &batch.images.device()),
     };
     // Only the terms that are on: a term times zero would still send its gradient back
@@ -338,6 +343,35 @@ pub fn losses(model: &Tack, batch: &Batch, weights: &LossWeights) -> Losses {
     }
 }
 
+/// The presence head's loss over the novel views (the annotated ones show their point by
+/// construction, and would swamp the views without it): the cross-entropy of `found`, plus
+/// that of `hidden` over the views that show the point (`found` labels [`Batch::present`],
+/// `hidden` one minus [`Batch::visible`]).
+///
+/// # Shapes
+/// - `logits`: `[tasks · views, 2]`, columns [`visibility::FOUND`] and [`visibility::HIDDEN`]
+pub(super) fn presence_terms(batch: &Batch, logits: Tensor<2>) -> Tensor<1> {
+    let (first, novel) = (batch.conditioning, batch.validation);
+    let rows = batch.tasks * novel;
+    let novel_of = |t: Tensor<2>| t.narrow(1, first, novel).reshape([rows, 1]);
+    let logits = logits
+        .reshape([batch.tasks, first + novel, 2])
+        .narrow(1, first, novel)
+        .reshape([rows, 2]);
+    let present = novel_of(batch.present.clone());
+    let found = binary_cross_entropy_with_logits(
+        logits.clone().narrow(1, visibility::FOUND, 1),
+        present.clone(),
+    )
+    .mean();
+    let hidden = binary_cross_entropy_with_logits(
+        logits.narrow(1, visibility::HIDDEN, 1),
+        novel_of(batch.visible.clone()).neg().add_scalar(1.0),
+    );
+    let shown = present.clone().sum().clamp_min(1.0);
+    (found + (hidden * present).sum() / shown).reshape([1])
+}
+
 /// `L_loc` under both norms, `[distance, squared]`: each view's soft-argmax distance `d` from
 /// its keypoint in units of the targets' σ, or `d²`, summed over a task's views and averaged
 /// over the tasks. The distance is `√(|Δ|² + (σ/100)²)/σ`, smooth where the detection is exact.
@@ -346,8 +380,7 @@ pub(super) fn location_terms(batch: &Batch, heatmap_logits: Tensor<4>) -> [Tenso
     let offset = (soft_argmax(heatmap_logits) - batch.points.clone()) / batch.sigma;
     let squared = offset.powi_scalar(2).sum_dim(1);
     let per_task = |per_view: Tensor<2>| {
-        per_view
-            .reshape([batch.tasks, views])
+        (per_view.reshape([batch.tasks, views]) * batch.present.clone())
             .sum_dim(1)
             .mean()
             .reshape([1])
@@ -359,10 +392,11 @@ pub(super) fn location_terms(batch: &Batch, heatmap_logits: Tensor<4>) -> [Tenso
 }
 
 /// `(L_adapt, L_auto-enc)`: the validation views' and the conditioning views' KL, each summed
-/// over its views and averaged over the tasks.
+/// over its views that show the point and averaged over the tasks.
 pub(super) fn kl_terms(batch: &Batch, heatmap_logits: Tensor<4>) -> (Tensor<1>, Tensor<1>) {
     let views = batch.conditioning + batch.validation;
-    let kl = kl_divergence(batch.targets.clone(), heatmap_logits).reshape([batch.tasks, views]);
+    let kl = kl_divergence(batch.targets.clone(), heatmap_logits).reshape([batch.tasks, views])
+        * batch.present.clone();
     let device = batch.images.device();
     let sum_views = |start: usize, len: usize| {
         if len == 0 {
@@ -410,6 +444,7 @@ mod tests {
             sigma: 2.0,
             masks: Tensor::zeros([2, 1, 1, 5], &dev),
             visible: Tensor::ones([1, 2], &dev),
+            present: Tensor::ones([1, 2], &dev),
             correspondences: None,
         };
         let logits = Tensor::<4>::from_data(TensorData::new(logits, [2, 1, 1, 5]), &dev);
@@ -612,6 +647,38 @@ mod tests {
         );
         assert!((scalar(only_adapt.total) - scalar(l.adapt)).abs() < 1e-5);
     }
+
+    #[test]
+    fn presence_terms_by_hand() {
+        // One annotated view (its logits, −9 and 9, count for nothing), then two novel ones.
+        // Novel view 1 shows its point in sight: logits (2, −1) give ln(1 + e⁻²) for found and
+        // ln(1 + e⁻¹) for "not hidden". Novel view 2 shows no point: (0.5, 3) give
+        // ln(1 + e^0.5) for "not found", and its hidden logit counts for nothing.
+        let dev = Device::flex();
+        let labels = || Tensor::from_data(TensorData::new(vec![1.0f32, 1.0, 0.0], [1, 3]), &dev);
+        let batch = Batch {
+            tasks: 1,
+            conditioning: 1,
+            validation: 2,
+            images: Tensor::zeros([3, 3, 1, 5], &dev),
+            distinct: None,
+            targets: Tensor::zeros([3, 1, 1, 5], &dev),
+            points: Tensor::zeros([3, 2], &dev),
+            sigma: 1.0,
+            masks: Tensor::zeros([3, 1, 1, 5], &dev),
+            visible: labels(),
+            present: labels(),
+            correspondences: None,
+        };
+        let logits = Tensor::<2>::from_data(
+            TensorData::new(vec![-9.0f32, 9.0, 2.0, -1.0, 0.5, 3.0], [3, 2]),
+            &dev,
+        );
+        let got = scalar(presence_terms(&batch, logits));
+        let ln1p = |x: f32| x.exp().ln_1p();
+        let want = (ln1p(-2.0) + ln1p(0.5)) / 2.0 + ln1p(-1.0);
+        assert!((got - want).abs() < 1e-5, "{got} vs {want}");
+    }
 }
 
 #[cfg(test)]
@@ -758,6 +825,7 @@ mod gradient_tests {
                 sigma: 1.5,
                 masks: Tensor::zeros([n, 1, h, w], &dev),
                 visible: Tensor::ones([tasks, views], &dev),
+                present: Tensor::ones([tasks, views], &dev),
                 correspondences: None,
                 distinct: None,
             };
@@ -856,6 +924,7 @@ mod gradient_tests {
             sigma: 1.0,
             masks: Tensor::zeros([n, 1, h, w], &dev),
             visible: Tensor::from_data(TensorData::new(labels, [tasks, views]), &dev),
+            present: Tensor::ones([tasks, views], &dev),
             correspondences: None,
             distinct: None,
         };

@@ -29,6 +29,7 @@ pub fn mirrored(view: &View) -> View {
         mask: mirror_planes(&view.mask, w),
         point: flip(view.point),
         visible: view.visible,
+        present: view.present,
         camera: view.camera.clone(),
         world_from_object: view.world_from_object,
         correspondences: view.correspondences.iter().map(|c| c.map(flip)).collect(),

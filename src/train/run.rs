@@ -865,7 +865,7 @@ mod tests {
         let new = with_head.decode(embedding, image);
         assert_eq!(new.heatmap.into_data(), old.heatmap.into_data());
         assert!(old.visibility.is_none());
-        assert_eq!(new.visibility.unwrap().dims(), [1, 1]);
+        assert_eq!(new.visibility.unwrap().dims(), [1, 2]);
         // The other way round is another architecture.
         let head_path = dir.path().join("head.tack");
         let head_config = config.clone().with_visibility(true);

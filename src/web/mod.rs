@@ -17,8 +17,8 @@ use wasm_bindgen::prelude::*;
 use crate::calibration::{Calibration, CalibrationFormat, CalibrationRecord, CameraRecord};
 use crate::detect::track::{TrackConfig, Tracker};
 use crate::detect::{
-    Annotation, CameraDetection, DetectionRecord, Detector, ImageInfo, PlanarRgb, match_cameras,
-    triangulate_detections,
+    Annotation, CameraDetection, DetectError, DetectionRecord, Detector, ImageInfo, PlanarRgb,
+    match_cameras, triangulate_detections, vote_weight,
 };
 use crate::geometry::{Camera, TriangulationConfig};
 
@@ -230,7 +230,7 @@ impl Model {
     }
 
     /// Finds the tracked keypoints in the next video frame `image` (an `ImageData`-like),
-    /// seen at `timeMs`: one `{t, x, y, rawX, rawY, score, visibility, found, wholeFrame,
+    /// seen at `timeMs`: one `{t, x, y, rawX, rawY, score, presence, hidden, found, wholeFrame,
     /// heatmap, width, height}` per keypoint, `x, y` smoothed, `found: false` for a point not
     /// in sight (draw none). One frame at a time: drop frames that arrive meanwhile.
     #[wasm_bindgen(js_name = trackFrame)]
@@ -285,9 +285,9 @@ impl Model {
     }
 
     /// Finds the embedded keypoint in `image`: `{x, y, score, heatmap, width, height,
-    /// imageWidth, imageHeight, visibility?, found?}` with `x, y` in the image's pixels and
+    /// imageWidth, imageHeight, presence?, hidden?, found?}` with `x, y` in the image's pixels and
     /// `heatmap` (a `Float32Array`, peak 1, `width × height`, row-major) covering the whole
-    /// image. `found: false` is "not found" (weights with a visibility head and a threshold);
+    /// image. `found: false` is "not found" (weights with a presence head and a threshold);
     /// `x, y` and `score` are still given.
     pub async fn detect(
         &self,
@@ -337,7 +337,9 @@ struct DetectionJs {
     image_width: usize,
     image_height: usize,
     #[serde(default)]
-    visibility: Option<f64>,
+    presence: Option<f64>,
+    #[serde(default)]
+    hidden: Option<f64>,
     #[serde(default)]
     found: Option<bool>,
 }
@@ -361,7 +363,8 @@ impl DetectionJs {
             height: self.height,
             image_width: self.image_width,
             image_height: self.image_height,
-            visibility: self.visibility,
+            presence: self.presence,
+            hidden: self.hidden,
             found: self.found,
         })
     }
@@ -444,8 +447,10 @@ pub fn triangulate(detections: JsValue, cameras: JsValue) -> Result<JsValue, JsE
         .zip(&cameras)
         .enumerate()
         .map(|(i, (d, camera))| {
+            // A point not found there has no vote.
             d.as_ref()
-                .map(|d| d.parts_in(camera))
+                .filter(|d| d.found != Some(false))
+                .map(|d| Ok::<_, DetectError>((d.parts_in(camera)?, vote_weight(d.hidden))))
                 .transpose()
                 .map_err(|e| error(format!("detection {i}: {e}")))
         })
@@ -454,11 +459,13 @@ pub fn triangulate(detections: JsValue, cameras: JsValue) -> Result<JsValue, JsE
         .iter()
         .zip(&cameras)
         .map(|(p, camera)| {
-            p.as_ref().map(|(point, heatmap)| CameraDetection {
-                camera,
-                heatmap,
-                point: *point,
-            })
+            p.as_ref()
+                .map(|((point, heatmap), weight)| CameraDetection {
+                    camera,
+                    heatmap,
+                    point: *point,
+                    weight: *weight,
+                })
         })
         .collect();
     let t = triangulate_detections(&views, &TriangulationConfig::default()).map_err(error)?;

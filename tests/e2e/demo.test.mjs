@@ -456,7 +456,7 @@ describe('webcam tracking (cpu)', () => {
     // The track exports as CSV (and JSON): a header and a line per tracked point.
     const [download] = await Promise.all([page.waitForEvent('download'), page.click('[data-testid="export-track-csv"]')]);
     const csv = readFileSync(await download.path(), 'utf8').trim().split('\n');
-    assert.equal(csv[0], 'time_s,keypoint,x,y,score,found,visibility');
+    assert.equal(csv[0], 'time_s,keypoint,x,y,score,found,presence,hidden');
     assert.ok(csv.length - 1 >= rows.length, `${csv.length - 1} CSV rows for ${rows.length} tracked`);
     const [json] = await Promise.all([page.waitForEvent('download'), page.click('[data-testid="export-track-json"]')]);
     const exported = JSON.parse(readFileSync(await json.path(), 'utf8'));

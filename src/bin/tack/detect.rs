@@ -13,7 +13,7 @@ use serde::Serialize;
 use tack::calibration::Calibration;
 use tack::detect::{
     Annotation, CameraDetection, CameraMatch, Detection, Detector, ImageInfo, PlanarRgb,
-    Triangulation, match_cameras, triangulate_detections,
+    Triangulation, match_cameras, triangulate_detections, vote_weight,
 };
 use tack::figure::{
     PREDICTION, PREDICTION_MARK, REPROJECTION_MARK, TARGET_MARK, blend_heatmap, draw_cross, picture,
@@ -100,10 +100,13 @@ struct DetectionOut {
     y: f64,
     /// Heatmap mass within 2σ of the point: near 1 sharp, low unsure.
     score: f64,
-    /// Probability that the point is in sight (weights with a visibility head).
+    /// Probability that the point is here at all (weights with a presence head).
     #[serde(skip_serializing_if = "Option::is_none")]
-    visibility: Option<f64>,
-    /// `false`: "not found" (the visibility is below the weights' threshold); `x, y` are the
+    presence: Option<f64>,
+    /// Probability that the point, if here, is hidden behind the shoe.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    hidden: Option<f64>,
+    /// `false`: "not found" (the presence is below the weights' threshold); `x, y` are the
     /// detector's guess all the same. Absent when the weights cannot tell.
     #[serde(skip_serializing_if = "Option::is_none")]
     found: Option<bool>,
@@ -227,11 +230,14 @@ pub fn run(args: &DetectArgs) -> Result<()> {
                 .iter()
                 .zip(&detections)
                 .map(|(c, d)| {
-                    c.map(|c| CameraDetection {
-                        camera: &calibration.cameras[c].camera,
-                        heatmap: &d.heatmap,
-                        point: d.point,
-                    })
+                    // A point not found there has no vote.
+                    c.filter(|_| d.found != Some(false))
+                        .map(|c| CameraDetection {
+                            camera: &calibration.cameras[c].camera,
+                            heatmap: &d.heatmap,
+                            point: d.point,
+                            weight: vote_weight(d.hidden),
+                        })
                 })
                 .collect();
             let t = triangulate_detections(&views, &config).context("cannot triangulate")?;
@@ -253,7 +259,8 @@ pub fn run(args: &DetectArgs) -> Result<()> {
                 x: d.point.x,
                 y: d.point.y,
                 score: d.score,
-                visibility: d.visibility,
+                presence: d.presence,
+                hidden: d.hidden,
                 found: d.found,
                 width: sizes[i].0,
                 height: sizes[i].1,

@@ -184,8 +184,8 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         );
         let found = &report.found;
         print!(
-            "{} as \"point visible\" ({} visible, {} hidden novel views): ROC AUC {:.3}; ",
-            report.found_from, found.visible, found.hidden, found.auc
+            "{} as \"point here\" ({} novel views with it, {} without): ROC AUC {:.3}; ",
+            report.found_from, found.positive, found.negative, found.auc
         );
         match found.threshold {
             Some(o) => println!(
@@ -194,6 +194,18 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             ),
             None => println!("no threshold reaches precision {}", found::MIN_PRECISION),
         }
+        let sight = &report.in_sight;
+        println!(
+            "{} as \"point in sight\" ({} in sight, {} hidden): ROC AUC {:.3}",
+            if report.found_from == "presence" {
+                "1 − hidden"
+            } else {
+                "score"
+            },
+            sight.positive,
+            sight.negative,
+            sight.auc
+        );
         if mirrored {
             row("  without the mirror search", &report.adapt_unmirrored);
             println!(
@@ -211,14 +223,14 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         let path = args.weights.as_ref().expect("clap requires --weights");
         let Some(chosen) = report.found.threshold else {
             bail!(
-                "no visibility threshold reaches precision {} on these tasks; {} is unchanged",
+                "no presence threshold reaches precision {} on these tasks; {} is unchanged",
                 found::MIN_PRECISION,
                 path.display()
             );
         };
         meta.found_threshold = Some(chosen.threshold);
         eprintln!(
-            "tack: {}: \"found\" at visibility ≥ {:.3} (precision {:.3}, recall {:.3} here)",
+            "tack: {}: \"found\" at presence ≥ {:.3} (precision {:.3}, recall {:.3} here)",
             path.display(),
             chosen.threshold,
             chosen.precision,

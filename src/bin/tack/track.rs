@@ -34,7 +34,7 @@ pub struct TrackArgs {
     /// yuv420p OUT.y4m` converts any video).
     video: PathBuf,
     /// Write the track here: `.json` (every point's fields), otherwise CSV with the page's
-    /// columns (time_s, keypoint, x, y, score, found, visibility).
+    /// columns (time_s, keypoint, x, y, score, found, presence, hidden).
     #[arg(long)]
     out: Option<PathBuf>,
     /// `tack clip`'s truth.json for this video: report the first keypoint's distance from the
@@ -200,15 +200,16 @@ fn rows(track: &[Vec<TrackPoint>]) -> impl Iterator<Item = Row<'_>> {
     })
 }
 
-/// The page's CSV export: keypoints numbered from 1, an empty visibility where the weights
-/// have no visibility head.
+/// The page's CSV export: keypoints numbered from 1, an empty presence and hidden where the
+/// weights have no presence head.
 fn csv(track: &[Vec<TrackPoint>]) -> String {
-    let mut text = String::from("time_s,keypoint,x,y,score,found,visibility\n");
+    let mut text = String::from("time_s,keypoint,x,y,score,found,presence,hidden\n");
     for r in rows(track) {
         let p = r.point;
-        let visibility = p.visibility.map(|v| format!("{v:.4}")).unwrap_or_default();
+        let [presence, hidden] =
+            [p.presence, p.hidden].map(|v| v.map(|v| format!("{v:.4}")).unwrap_or_default());
         text.push_str(&format!(
-            "{},{},{:.2},{:.2},{:.4},{},{visibility}\n",
+            "{},{},{:.2},{:.2},{:.4},{},{presence},{hidden}\n",
             p.t,
             r.keypoint + 1,
             p.x,
@@ -259,7 +260,8 @@ mod tests {
             raw_x: x + 3.0,
             raw_y: y + 4.0,
             score: 0.5,
-            visibility: None,
+            presence: None,
+            hidden: None,
             found,
             whole_frame: false,
         }
@@ -296,7 +298,7 @@ mod tests {
         let track = vec![vec![point(1.0, 2.0, true), point(3.0, 4.0, false)]];
         let text = csv(&track);
         let lines: Vec<&str> = text.lines().collect();
-        assert_eq!(lines[0], "time_s,keypoint,x,y,score,found,visibility");
+        assert_eq!(lines[0], "time_s,keypoint,x,y,score,found,presence,hidden");
         assert_eq!(lines[1], "0,1,1.00,2.00,0.5000,true,");
         assert_eq!(lines[2], "0,2,3.00,4.00,0.5000,false,");
     }
