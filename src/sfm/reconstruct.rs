@@ -11,7 +11,7 @@
 //! makes it metric from one known length). A photo that cannot be registered is named, not
 //! guessed.
 
-use nalgebra::{Isometry3, Point2, Point3};
+use nalgebra::{Isometry3, Point2, Point3, UnitQuaternion};
 
 use super::bundle::{self, BundleCamera, BundleConfig, BundleObservation};
 use super::homography;
@@ -159,10 +159,11 @@ pub enum Undo {
     /// Adjusted with it, the whole's RMS reprojection error went over twice the threshold
     /// (pixels).
     Rms(f64),
-    /// Placed through its relative pose to `neighbour`, the adjusted whole turned it `deg`
-    /// degrees from that pose.
+    /// The adjusted whole turned it `deg` degrees from its own relative pose to `neighbour`:
+    /// the photo it was placed through, or another whose matches mostly agree with their
+    /// pair's pose ([`MAX_PAIR_TURN_DEG`]).
     Turned {
-        /// The neighbour it was placed through.
+        /// The photo whose pair pose it left.
         neighbour: usize,
         /// How far it turned, degrees.
         deg: f64,
@@ -447,9 +448,8 @@ struct Builder<'a> {
     cameras: Vec<Option<BundleCamera>>,
     /// Per track, its point once triangulated.
     points: Vec<Option<Point3<f64>>>,
-    /// The relative pose of every verified photo pair `(a, b)` seen with parallax enough:
-    /// `b`'s camera from `a`'s, up to the translation's length.
-    pair_poses: Vec<((usize, usize), Isometry3<f64>)>,
+    /// The relative pose of every verified photo pair seen with parallax enough.
+    pair_poses: Vec<PairPose>,
     /// RMS reprojection error after the last adjustment that was kept, pixels.
     rms_px: f64,
     /// Photos whose placement was undone ([`Builder::place_next`]): not tried again until
@@ -640,9 +640,7 @@ impl Builder<'_> {
         let why = if rms_px > MAX_RMS_FACTOR * self.config.threshold_px {
             Some(Undo::Rms(rms_px))
         } else {
-            placement
-                .through
-                .and_then(|neighbour| self.turned_from_neighbour(photo, neighbour))
+            self.turned_from_pairs(photo, placement.through)
         };
         if let Some(why) = why {
             (self.cameras, self.points, self.rms_px) = before;
@@ -656,31 +654,44 @@ impl Builder<'_> {
         true
     }
 
-    /// For `photo`, just placed through its relative pose to `neighbour`: how far the adjusted
-    /// whole turned it from that pose, if more than [`MAX_NEIGHBOUR_TURN_DEG`]. The pose came
-    /// from the pair's own matches; a whole that keeps the photo only by turning it away says
-    /// the few known points it was scaled on are wrong (a rendered wide set: 14 of 32 points
-    /// agreeing, the photo turned 10° and the set 8° off). Only where both photos' files gave
-    /// their focal lengths: the pair's pose was found through the guessed ones otherwise, and
-    /// is itself that far off (the fox photos, a focal length guessed 32 % short: right photos
-    /// turned 10–16° from their pairs' poses).
-    fn turned_from_neighbour(&self, photo: usize, neighbour: usize) -> Option<Undo> {
-        if self.photos[photo].focal_px.is_none() || self.photos[neighbour].focal_px.is_none() {
-            return None;
-        }
-        let own = self.pair_poses.iter().find_map(|&((a, b), b_from_a)| {
-            if (a, b) == (neighbour, photo) {
-                Some(b_from_a.rotation)
-            } else if (a, b) == (photo, neighbour) {
-                Some(b_from_a.rotation.inverse())
-            } else {
-                None
-            }
-        })?;
-        let (this, other) = (self.cameras[photo]?, self.cameras[neighbour]?);
-        let placed = this.camera_from_world.rotation * other.camera_from_world.rotation.inverse();
-        let deg = placed.angle_to(&own).to_degrees();
-        (deg > MAX_NEIGHBOUR_TURN_DEG).then_some(Undo::Turned { neighbour, deg })
+    /// For `photo`, just placed (through its relative pose to `through`, if so): the placed
+    /// photo whose pair pose the adjusted whole turned it furthest from, if past that pair's
+    /// limit. A pair's pose came from its own matches. For the neighbour it was placed
+    /// through, a whole that keeps the photo only by turning it more than
+    /// [`MAX_NEIGHBOUR_TURN_DEG`] away says the few known points it was scaled on are wrong (a
+    /// rendered wide set: 14 of 32 points agreeing, the photo turned 10° and the set 8° off).
+    /// For any other placed photo whose matches with it mostly agree with their pose
+    /// ([`STRONG_PAIR_SHARE`]), more than [`MAX_PAIR_TURN_DEG`] says the same (rendered
+    /// standard set 8 kept a photo 7.2° off without it). Only where both photos' files gave their focal
+    /// lengths: the pair's pose was found through the guessed ones otherwise, and is itself
+    /// that far off (the fox photos, a focal length guessed 32 % short: right photos turned
+    /// 10–16° from their pairs' poses).
+    fn turned_from_pairs(&self, photo: usize, through: Option<usize>) -> Option<Undo> {
+        let this = self.cameras[photo]?;
+        self.pair_poses
+            .iter()
+            .filter_map(|pair| {
+                let (neighbour, own) = pair.rotation_from(photo)?;
+                let other = self.cameras[neighbour]?;
+                let from_files = self.photos[photo].focal_px.is_some()
+                    && self.photos[neighbour].focal_px.is_some();
+                if !from_files {
+                    return None;
+                }
+                let limit = if Some(neighbour) == through {
+                    MAX_NEIGHBOUR_TURN_DEG
+                } else if pair.share >= STRONG_PAIR_SHARE {
+                    MAX_PAIR_TURN_DEG
+                } else {
+                    return None;
+                };
+                let placed =
+                    this.camera_from_world.rotation * other.camera_from_world.rotation.inverse();
+                let deg = placed.angle_to(&own).to_degrees();
+                (deg > limit).then_some((neighbour, deg))
+            })
+            .max_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|(neighbour, deg)| Undo::Turned { neighbour, deg })
     }
 
     /// Registers the unregistered photo that sees the most triangulated points, if PnP finds
@@ -755,11 +766,9 @@ impl Builder<'_> {
         threshold: f64,
     ) -> Option<(usize, usize, Isometry3<f64>)> {
         let mut best: Option<(usize, usize, Isometry3<f64>)> = None;
-        for &((a, b), b_from_a) in &self.pair_poses {
-            let (other, this_from_other) = match (a == photo, b == photo) {
-                (false, true) => (a, b_from_a),
-                (true, false) => (b, b_from_a.inverse()),
-                _ => continue,
+        for pair in &self.pair_poses {
+            let Some((other, this_from_other)) = pair.pose_from(photo) else {
+                continue;
             };
             let Some(other_camera) = self.cameras[other] else {
                 continue;
@@ -813,6 +822,33 @@ impl Builder<'_> {
     }
 }
 
+/// A verified photo pair seen with parallax enough: `b`'s camera from `a`'s, up to the
+/// translation's length, and the share of the pair's matches that agree with it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct PairPose {
+    a: usize,
+    b: usize,
+    b_from_a: Isometry3<f64>,
+    share: f64,
+}
+
+impl PairPose {
+    /// For one of the pair's photos, the other and this photo's camera from the other's.
+    fn pose_from(&self, photo: usize) -> Option<(usize, Isometry3<f64>)> {
+        match (self.a == photo, self.b == photo) {
+            (false, true) => Some((self.a, self.b_from_a)),
+            (true, false) => Some((self.b, self.b_from_a.inverse())),
+            _ => None,
+        }
+    }
+
+    /// [`Self::pose_from`]'s rotation alone.
+    fn rotation_from(&self, photo: usize) -> Option<(usize, UnitQuaternion<f64>)> {
+        self.pose_from(photo)
+            .map(|(other, pose)| (other, pose.rotation))
+    }
+}
+
 /// A photo registered, before the adjustment that keeps or undoes it.
 struct Placement {
     photo: usize,
@@ -844,6 +880,15 @@ const MIN_AGREEING_SHARE: f64 = 0.25;
 /// Largest turn of a photo placed through a neighbour away from its pose to it, once the whole
 /// is adjusted, degrees.
 const MAX_NEIGHBOUR_TURN_DEG: f64 = 3.0;
+
+/// Largest turn of a photo away from its pose to any other placed photo of a strong pair, once
+/// the whole is adjusted, degrees: issue 41's bar for a wrong photo.
+const MAX_PAIR_TURN_DEG: f64 = 5.0;
+
+/// Least share of a pair's matches agreeing with its pose for the pair to check every photo
+/// placed beside it: below it the pose rests on few matches and may itself be a few degrees
+/// off.
+const STRONG_PAIR_SHARE: f64 = 0.5;
 
 /// Largest RMS reprojection error of the adjusted whole after a photo is placed, in multiples
 /// of the inlier threshold; above it the placement is undone.
@@ -1062,7 +1107,12 @@ pub fn reconstruct_explained(
         // pair too few of whose matches agree with its pose lend it (rendered set 8: photos
         // 60° apart, 21 matches, a photo turned 16°).
         if pose.median_parallax_deg >= config.min_parallax_deg {
-            pair_poses.push(((m.a, m.b), pose.b_from_a));
+            pair_poses.push(PairPose {
+                a: m.a,
+                b: m.b,
+                b_from_a: pose.b_from_a,
+                share: agreeing as f64 / pixels.len() as f64,
+            });
         }
         linked.union(m.a, m.b);
         check.verdict = if start.parallax_deg >= config.min_parallax_deg {
@@ -1433,16 +1483,17 @@ mod tests {
     }
 
     #[test]
-    fn a_photo_turned_from_its_neighbours_pose_is_undone() {
-        use nalgebra::{Translation3, UnitQuaternion};
+    fn a_photo_turned_from_its_pairs_poses_is_undone() {
+        use nalgebra::Translation3;
         let (guessed, ..) = scene(2, 0.0, 0.0);
         let mut from_files = guessed.clone();
         for p in &mut from_files {
             p.focal_px = Some(700.0);
         }
-        // Photo 1 placed through photo 0, whose pair pose turns it 20° about y; the whole then
-        // puts it at 20° + `extra`.
-        let turned = |photos: &[Photo], extra_deg: f64| {
+        // Photo 0's pair pose with photo 1, `share` of its matches agreeing, turns 1 by 20°
+        // about y; the whole puts it at 20° + `extra`, having placed it `through` photo 0 or
+        // by PnP.
+        let turned = |photos: &[Photo], extra_deg: f64, through: Option<usize>, share: f64| {
             let at = |deg: f64| BundleCamera {
                 camera_from_world: Isometry3::from_parts(
                     Translation3::new(0.1, 0.0, 0.0),
@@ -1452,10 +1503,12 @@ mod tests {
                 principal: Point2::new(399.5, 299.5),
             };
             let mut steps = Vec::new();
-            let pair = [(
-                (0, 1),
-                Isometry3::rotation(Vector3::y() * 20f64.to_radians()),
-            )];
+            let pair = [PairPose {
+                a: 0,
+                b: 1,
+                b_from_a: Isometry3::rotation(Vector3::y() * 20f64.to_radians()),
+                share,
+            }];
             let builder = Builder {
                 photos,
                 tracks: Vec::new(),
@@ -1467,16 +1520,26 @@ mod tests {
                 refused: vec![false; 2],
                 steps: &mut steps,
             };
-            builder.turned_from_neighbour(1, 0)
+            builder.turned_from_pairs(1, through)
         };
-        assert_eq!(turned(&from_files, 0.0), None);
-        assert_eq!(turned(&from_files, 2.5), None);
-        // With guessed focal lengths the pair's own pose is no better than the whole's.
-        assert_eq!(turned(&guessed, -10.0), None);
-        match turned(&from_files, -10.0) {
-            Some(Undo::Turned { neighbour: 0, deg }) => assert!((deg - 10.0).abs() < 1e-9, "{deg}"),
+        let degrees = |undo: Option<Undo>| match undo {
+            Some(Undo::Turned { neighbour: 0, deg }) => Some(deg),
+            None => None,
             other => panic!("{other:?}"),
-        }
+        };
+        // Through photo 0: more than 3° is too far, whatever the pair's share.
+        assert_eq!(turned(&from_files, 0.0, Some(0), 0.3), None);
+        assert_eq!(turned(&from_files, 2.5, Some(0), 0.3), None);
+        let deg = degrees(turned(&from_files, -10.0, Some(0), 0.3)).unwrap();
+        assert!((deg - 10.0).abs() < 1e-9, "{deg}");
+        // Placed by PnP: a strong pair allows 5°, a weak one says nothing.
+        assert_eq!(turned(&from_files, 4.0, None, 0.6), None);
+        let deg = degrees(turned(&from_files, 6.0, None, 0.6)).unwrap();
+        assert!((deg - 6.0).abs() < 1e-9, "{deg}");
+        assert_eq!(turned(&from_files, 10.0, None, 0.3), None);
+        // With guessed focal lengths the pair's own pose is no better than the whole's.
+        assert_eq!(turned(&guessed, -10.0, Some(0), 0.6), None);
+        assert_eq!(turned(&guessed, -10.0, None, 0.6), None);
     }
 
     #[test]
