@@ -128,9 +128,10 @@ fn train_resume_and_eval() {
 
 #[test]
 fn a_visibility_head_trains_and_eval_writes_its_found_threshold() {
-    // A tiny pretrained-trunk run with a visibility head; `tack eval --set-found-threshold`
-    // then writes into the weights exactly the threshold its report chose, or, when none
-    // reaches the precision, says so and leaves the file as it was.
+    // A tiny pretrained-trunk run with a presence head; `tack eval --set-found-threshold` on
+    // tasks where half the novel views lack the point then writes into the weights exactly
+    // the threshold its report chose, or, when none reaches the precision, says so and leaves
+    // the file as it was.
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
     let (ok, _, err) = tack(&os(&[
@@ -171,9 +172,19 @@ fn a_visibility_head_trains_and_eval_writes_its_found_threshold() {
         a.extend(os(extra));
         tack(&a)
     };
-    let (ok, out, err) = eval(&["--set-found-threshold"]);
+    let (ok, out, err) = eval(&["--set-found-threshold", "--absent-share", "0.5"]);
     let report: Value = serde_json::from_str(&out).unwrap();
-    assert_eq!(report["found_from"], "visibility");
+    assert_eq!(report["found_from"], "presence");
+    // Every novel view is counted by the presence test, once.
+    let found = &report["found"];
+    assert_eq!(
+        found["positive"].as_u64().unwrap() + found["negative"].as_u64().unwrap(),
+        12
+    );
+    assert_eq!(
+        found["negative"].as_u64().unwrap(),
+        report["absent"].as_u64().unwrap()
+    );
     let (config, meta) =
         tack::model::weights::read_header(&std::fs::read(&weights).unwrap()).unwrap();
     assert!(config.visibility);
@@ -183,12 +194,12 @@ fn a_visibility_head_trains_and_eval_writes_its_found_threshold() {
             assert_eq!(meta.found_threshold, Some(t));
         }
         None => {
-            assert!(!ok && err.contains("no visibility threshold"), "{err}");
+            assert!(!ok && err.contains("no presence threshold"), "{err}");
             assert_eq!(std::fs::read(&weights).unwrap(), before);
         }
     }
 
-    // Weights without a head have no visibility to threshold.
+    // Weights without a head have no presence to threshold.
     let plain = dir.path().join("plain");
     let (ok, _, err) = tack(&tiny_run(&plain, 1, 1));
     assert!(ok, "{err}");

@@ -152,6 +152,9 @@ pub struct Report {
     /// The novel views' presence (weights with a presence head) or else their scores, as a
     /// test of whether the point is in them at all ([`View::present`]).
     pub found: FoundCurve,
+    /// The presence test without the views where the point is hidden: in sight against not in
+    /// the view at all, what a front end most needs to tell apart.
+    pub found_in_sight: FoundCurve,
     /// Among the novel views that show the point, one minus its hidden probability (or the
     /// score), as a test of whether it is in sight there.
     pub in_sight: FoundCurve,
@@ -235,6 +238,8 @@ pub fn evaluate(
     let mut mirrored = 0usize;
     let mut unmirrored = Vec::new();
     let (mut scores, mut sight) = (Vec::new(), Vec::new());
+    // Per entry of `scores`: whether the point is there but hidden.
+    let mut hidden_there = Vec::new();
     let mut absent = 0usize;
     let mut previous: Option<Vec<f32>> = None;
     // Render in parallel chunks while the model runs on one task at a time.
@@ -251,6 +256,7 @@ pub fn evaluate(
             for (v, (view, d)) in task.views.iter().zip(&detections).enumerate() {
                 if v >= annotations {
                     scores.push((d.presence.unwrap_or(d.score), view.present));
+                    hidden_there.push(view.present && !view.visible);
                 }
                 if !view.present {
                     absent += 1;
@@ -306,6 +312,14 @@ pub fn evaluate(
         frame: (sampler.config().width, sampler.config().height),
         adapt_unmirrored: ErrorStats::of(unmirrored),
         mirror_wins,
+        found_in_sight: found_curve(
+            &scores
+                .iter()
+                .zip(&hidden_there)
+                .filter(|(_, hidden)| !**hidden)
+                .map(|(s, _)| *s)
+                .collect::<Vec<_>>(),
+        ),
         found: found_curve(&scores),
         in_sight: found_curve(&sight),
         found_from: if detector.config().visibility {

@@ -169,7 +169,7 @@ pub fn triangulates_the_sample_keypoint() {
     let first = detections.get(0);
     let plain = Array::from(&field(&first, "heatmap"));
     set(first.unchecked_ref(), "heatmap", plain.into());
-    let t = triangulate(detections.into(), cameras)
+    let t = triangulate(detections.clone().into(), cameras)
         .map_err(JsValue::from)
         .unwrap();
     let point: Vec<f64> = Array::from(&field(&t, "point"))
@@ -187,6 +187,17 @@ pub fn triangulates_the_sample_keypoint() {
         .map(|v| v.as_f64().unwrap())
         .collect();
     assert!(used.len() >= 2 && !used.contains(&2.0), "{used:?}");
+    // A view whose point was not found has no vote, however right its heatmap; the others
+    // still make the point.
+    set(detections.get(0).unchecked_ref(), "found", false.into());
+    let t = triangulate(detections.into(), sample_cameras(&task))
+        .map_err(JsValue::from)
+        .unwrap();
+    let used: Vec<f64> = Array::from(&field(&t, "camerasUsed"))
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    assert_eq!(used, vec![1.0, 3.0]);
 }
 
 /// The page matches cameras through this call, `tack detect` through the same Rust function:
@@ -494,7 +505,7 @@ pub async fn tracks_keypoints_through_frames_and_refuses_bad_calls() {
         for p in points.iter() {
             assert_eq!(field(&p, "t").as_f64(), Some(t / 1e3));
             assert_in_frame(&p);
-            // Weights without a visibility head find every point.
+            // Weights without a presence head find every point.
             assert_eq!(field(&p, "found").as_bool(), Some(true));
             let heatmap: Float32Array = field(&p, "heatmap").dyn_into().unwrap();
             let (w, h) = (

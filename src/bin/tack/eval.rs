@@ -42,9 +42,10 @@ pub struct EvalArgs {
     /// Tasks shown in the figure.
     #[arg(long, default_value_t = 8)]
     figure_tasks: usize,
-    /// Write the threshold this evaluation chose for "found" (the lowest visibility with a
-    /// precision of 0.9) into the weights file, which every front end then uses to say "not
-    /// found" (needs weights with a visibility head: `tack train --visibility`).
+    /// Write the threshold this evaluation chose for "found" (the highest-recall presence with
+    /// a precision of 0.95; evaluate with --absent-share so that some views lack the point) into
+    /// the weights file, which every front end then uses to say "not found" (needs weights with
+    /// a presence head: `tack train --visibility`).
     #[arg(long, requires = "weights")]
     set_found_threshold: bool,
     /// Write the appearance refinement this evaluation ran with (--appearance,
@@ -109,7 +110,6 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let detector_appearance = detector.appearance();
     let source = DataSource {
         conditioning_views: args.annotations,
-        validation_views: 1,
         ..args.data.clone()
     };
     let (sampler, description) = crate::sampler_of(&source)?;
@@ -188,6 +188,18 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             report.found_from, found.positive, found.negative, found.auc
         );
         match found.threshold {
+            Some(o) => println!(
+                "{} ≥ {:.3} gives precision {:.3} at recall {:.3}",
+                report.found_from, o.threshold, o.precision, o.recall
+            ),
+            None => println!("no threshold reaches precision {}", found::MIN_PRECISION),
+        }
+        let clear = &report.found_in_sight;
+        print!(
+            "  the same, hidden points left out ({} in sight, {} without): ROC AUC {:.3}; ",
+            clear.positive, clear.negative, clear.auc
+        );
+        match clear.threshold {
             Some(o) => println!(
                 "{} ≥ {:.3} gives precision {:.3} at recall {:.3}",
                 report.found_from, o.threshold, o.precision, o.recall

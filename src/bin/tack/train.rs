@@ -35,7 +35,7 @@ enum Losses {
     Adapt,
     /// L_auto-enc only.
     Autoenc,
-    /// Only the visibility head's cross-entropy (with --visibility): the head learns, the
+    /// Only the presence head's cross-entropies (with --visibility): the head learns, the
     /// detector stays exactly as it is, and a step costs about a forward pass.
     Visibility,
 }
@@ -142,10 +142,10 @@ pub struct TrainArgs {
     /// (--init) its output starts at zero, so they detect as before.
     #[arg(long, value_name = "N")]
     refiner: Option<usize>,
-    /// Give the decoder a visibility head (--trunk objectron), which learns whether the point
-    /// is in sight from the renderer's truth; started from weights without one, it is added
-    /// untrained and the detector's heatmaps stay as they were (the head's inputs are
-    /// detached).
+    /// Give the decoder a presence head (--trunk objectron), which learns whether the point is
+    /// in the view at all (train with --absent-share) and whether it is hidden behind the shoe,
+    /// from the sampler's truth; started from weights without one, it is added untrained and
+    /// the detector's heatmaps stay as they were (the head's inputs are detached).
     #[arg(long)]
     visibility: bool,
     /// Mirror-aware training: about half of each render's novel views are shown mirrored left
