@@ -61,13 +61,14 @@ fn train_resume_and_eval() {
     assert!(report["autoenc_rms_px"].as_f64().unwrap() > 0.0);
     assert_eq!(report["adapt"]["count"], 3);
     assert_eq!(report["autoenc"]["count"], 9);
-    // Each novel view's score against its visibility.
-    let found = &report["found"];
-    assert_eq!(
-        found["visible"].as_u64().unwrap() + found["hidden"].as_u64().unwrap(),
-        3
-    );
-    assert!((0.0..=1.0).contains(&found["auc"].as_f64().unwrap()));
+    // Each novel view's score against its presence (every one shows the point here) and
+    // against its visibility.
+    let count =
+        |curve: &Value| curve["positive"].as_u64().unwrap() + curve["negative"].as_u64().unwrap();
+    let (found, sight) = (&report["found"], &report["in_sight"]);
+    assert_eq!((count(found), found["negative"].as_u64()), (3, Some(0)));
+    assert_eq!(count(sight), 3);
+    assert!((0.0..=1.0).contains(&sight["auc"].as_f64().unwrap()));
     // 3 tasks × 4 views of 160×120 with 2 px gaps, scaled 2×.
     assert_eq!(
         image::image_dimensions(&figure).unwrap(),
@@ -99,7 +100,8 @@ fn train_resume_and_eval() {
     assert!(
         out.contains("task adaptation")
             && out.contains("autoencoder")
-            && out.contains("score as \"point visible\""),
+            && out.contains("score as \"point here\"")
+            && out.contains("score as \"point in sight\""),
         "{out}"
     );
 

@@ -299,7 +299,7 @@ mod tests {
         let text = csv(&track);
         let lines: Vec<&str> = text.lines().collect();
         assert_eq!(lines[0], "time_s,keypoint,x,y,score,found,presence,hidden");
-        assert_eq!(lines[1], "0,1,1.00,2.00,0.5000,true,");
-        assert_eq!(lines[2], "0,2,3.00,4.00,0.5000,false,");
+        assert_eq!(lines[1], "0,1,1.00,2.00,0.5000,true,,");
+        assert_eq!(lines[2], "0,2,3.00,4.00,0.5000,false,,");
     }
 }
