@@ -511,10 +511,7 @@ impl TaskSampler {
     /// distractor boxes where the shoe was, lit and processed as a shoe's view is.
     fn no_shoe(&self, view: &View, rng: &mut Xoshiro256PlusPlus) -> View {
         let (w, h) = (view.camera.width as usize, view.camera.height as usize);
-        let background = match &self.config.background {
-            Background::Black => vec![[0.0; 3]; w * h],
-            background => background_pixels(background, w, h, rng),
-        };
+        let background = background_pixels(&self.config.background, w, h, rng);
         let mut frame = Frame::with_background(w, h, background).expect("w · h pixels");
         let light = random_light(self.config.lighting, rng);
         let depth = view.world_from_object.translation.vector.z;

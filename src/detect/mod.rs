@@ -26,7 +26,7 @@ pub use image::{MAX_IMAGE_SIDE, PlanarRgb};
 pub use letterbox::Letterbox;
 pub use triangulation::{
     CameraDetection, PointsError, Triangulation, read_points, triangulate_detections,
-    triangulate_observations, vote_weight,
+    triangulate_observations, vote,
 };
 
 use burn::tensor::{Device, Tensor, TensorData};

@@ -21,7 +21,7 @@ pub struct CameraDetection<'a> {
     pub heatmap: &'a Heatmap,
     /// The detection in the image's pixels ([`super::Detection::point`]).
     pub point: Point2<f64>,
-    /// How much its vote counts: [`vote_weight`] of the detection's hidden probability.
+    /// How much its vote counts ([`vote`]).
     pub weight: f64,
 }
 
@@ -30,10 +30,13 @@ pub struct CameraDetection<'a> {
 /// occluded points on purpose), but from less evidence than one in sight.
 pub const HIDDEN_DISCOUNT: f64 = 0.5;
 
-/// A view's vote weight given its detection's hidden probability ([`super::Detection::hidden`];
-/// `None`, weights without a presence head, counts fully).
-pub fn vote_weight(hidden: Option<f64>) -> f64 {
-    1.0 - HIDDEN_DISCOUNT * hidden.unwrap_or(0.0).clamp(0.0, 1.0)
+/// How much a view's detection counts in the triangulation's vote, given whether it was found
+/// and how likely it is hidden ([`super::Detection::found`], [`super::Detection::hidden`]):
+/// `None` for a point not found there, which has no vote; else fully, less
+/// [`HIDDEN_DISCOUNT`] times the hidden probability (`None`, weights without a presence head,
+/// counts fully).
+pub fn vote(found: Option<bool>, hidden: Option<f64>) -> Option<f64> {
+    (found != Some(false)).then(|| 1.0 - HIDDEN_DISCOUNT * hidden.unwrap_or(0.0).clamp(0.0, 1.0))
 }
 
 /// A triangulated keypoint, per view in the order given. `Id` is how views are named in
@@ -324,6 +327,21 @@ mod tests {
         Point2::new((x + 0.5) * 8.0 - 0.5, (y + 0.5) * 8.0 - 0.5)
     }
 
+    /// Camera `i`'s detection from its heatmap, its vote counting `weight`.
+    fn detection_of<'a>(
+        cameras: &'a [Camera],
+        heatmaps: &'a [Heatmap],
+        i: usize,
+        weight: f64,
+    ) -> Option<CameraDetection<'a>> {
+        Some(CameraDetection {
+            camera: &cameras[i],
+            heatmap: &heatmaps[i],
+            point: image_point(&heatmaps[i]),
+            weight,
+        })
+    }
+
     #[test]
     fn votes_out_a_wrong_camera_and_reports_in_image_pixels() {
         let truth = Point3::new(0.05, -0.02, 0.1);
@@ -332,14 +350,7 @@ mod tests {
         // Camera 2 detects something else, 0.3 m away.
         heatmaps[2] = heatmap_at(&cameras[2], &Point3::new(0.3, 0.2, 0.0), 80, 60);
         let views: Vec<Option<CameraDetection<'_>>> = (0..4)
-            .map(|i| {
-                Some(CameraDetection {
-                    camera: &cameras[i],
-                    heatmap: &heatmaps[i],
-                    point: image_point(&heatmaps[i]),
-                    weight: 1.0,
-                })
-            })
+            .map(|i| detection_of(&cameras, &heatmaps, i, 1.0))
             .collect();
         let t = triangulate_detections(&views, &TriangulationConfig::default()).unwrap();
         assert_eq!(t.cameras_used, vec![0, 1, 3]);
@@ -366,9 +377,11 @@ mod tests {
     #[test]
     fn a_hidden_point_counts_less_in_the_vote() {
         assert_eq!(
-            [None, Some(0.0), Some(0.5), Some(1.0), Some(2.0)].map(vote_weight),
-            [1.0, 1.0, 0.75, 0.5, 0.5]
+            [None, Some(0.0), Some(0.5), Some(1.0), Some(2.0)].map(|h| vote(Some(true), h)),
+            [1.0, 1.0, 0.75, 0.5, 0.5].map(Some)
         );
+        assert_eq!(vote(None, Some(0.5)), Some(0.75));
+        assert_eq!(vote(Some(false), None), None);
         // Four cameras that agree: S is the sum of the four weights, each view's peak-relative
         // heatmap being 1 at the point (within the heatmaps' sampling).
         let truth = Point3::new(0.02, 0.01, 0.08);
@@ -376,14 +389,7 @@ mod tests {
         let heatmaps = heatmaps_of(&cameras, &truth);
         let score = |weights: [f64; 4]| {
             let views: Vec<Option<CameraDetection<'_>>> = (0..4)
-                .map(|i| {
-                    Some(CameraDetection {
-                        camera: &cameras[i],
-                        heatmap: &heatmaps[i],
-                        point: image_point(&heatmaps[i]),
-                        weight: weights[i],
-                    })
-                })
+                .map(|i| detection_of(&cameras, &heatmaps, i, weights[i]))
                 .collect();
             triangulate_detections(&views, &TriangulationConfig::default())
                 .unwrap()
@@ -402,14 +408,7 @@ mod tests {
         let truth = Point3::new(0.0, 0.03, 0.05);
         let cameras = rig();
         let heatmaps = heatmaps_of(&cameras, &truth);
-        let view = |i: usize| {
-            Some(CameraDetection {
-                camera: &cameras[i],
-                heatmap: &heatmaps[i],
-                point: image_point(&heatmaps[i]),
-                weight: 1.0,
-            })
-        };
+        let view = |i: usize| detection_of(&cameras, &heatmaps, i, 1.0);
         let t = triangulate_detections(
             &[None, view(1), None, view(3)],
             &TriangulationConfig::default(),

@@ -173,7 +173,7 @@ pub struct HeatmapView<'a> {
     /// Decoder logits `p_i` for this view.
     pub heatmap: &'a Heatmap,
     /// How much this view's vote counts in the score S (1 in the paper; less for a point the
-    /// detector says is hidden, [`crate::detect::triangulation::vote_weight`]).
+    /// detector says is hidden, [`crate::detect::triangulation::vote`]).
     pub weight: f64,
 }
 

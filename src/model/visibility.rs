@@ -12,7 +12,7 @@
 //! its cost volume: how well the best position of the view matches the annotation, and how much
 //! of the view is shoe. So the head pools the trunk's stride-16 features and the decoder's
 //! finest, conditioned features, each under the predicted heatmap and over the whole image,
-//! adds [`CUES`] scalars (the heatmap's peak and spread, the segmentation's mass over the view
+//! adds [`CUES`] scalars (the heatmap's peak, spread and mass at the border, the segmentation's mass over the view
 //! and under the heatmap, and each cost-volume level's best, mean and under-the-heatmap
 //! cosine), appends the embedding, and maps them through an MLP to the two logits. It trains by
 //! binary cross-entropy on the sampler's labels: `found` on every view
@@ -26,7 +26,7 @@
 
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
-use burn::tensor::activation::{log_softmax, relu, sigmoid, softmax};
+use burn::tensor::activation::{log_softmax, relu, sigmoid};
 use burn::tensor::{Device, Tensor};
 
 use super::blocks::he_normal;
@@ -118,11 +118,7 @@ impl VisibilityHead {
         cosines: Option<&[Tensor<4>; 3]>,
         embedding: Tensor<2>,
     ) -> Tensor<2> {
-        let [n, _, h, w] = features.dims();
-        let logits = logits.detach();
-        let belief =
-            softmax(logits.clone().narrow(1, 0, 1).reshape([n, h * w]), 1).reshape([n, 1, h, w]);
-        let cues = cues(logits, cosines);
+        let (cues, belief) = cues(logits.detach(), cosines);
         let pooled = |f: Tensor<4>| {
             let [n, c, _, _] = f.dims();
             let f = f.detach();
@@ -141,8 +137,9 @@ impl VisibilityHead {
 }
 
 /// The [`CUES`] of each view, `[n, CUES]`, from its heatmap and segmentation logits (`[n, 2,
-/// h, w]`) and the cost volume's cosine maps.
-fn cues(logits: Tensor<4>, cosines: Option<&[Tensor<4>; 3]>) -> Tensor<2> {
+/// h, w]`) and the cost volume's cosine maps, and the heatmap's probabilities they are pooled
+/// under, `[n, 1, h, w]`.
+fn cues(logits: Tensor<4>, cosines: Option<&[Tensor<4>; 3]>) -> (Tensor<2>, Tensor<4>) {
     let [n, _, h, w] = logits.dims();
     let device = logits.device();
     let log_belief = log_softmax(logits.clone().narrow(1, 0, 1).reshape([n, h * w]), 1);
@@ -172,7 +169,7 @@ fn cues(logits: Tensor<4>, cosines: Option<&[Tensor<4>; 3]>) -> Tensor<2> {
         }
         None => cues.push(Tensor::zeros([n, 9], &device)),
     }
-    Tensor::cat(cues, 1)
+    (Tensor::cat(cues, 1), belief)
 }
 
 /// 1 on the cells within [`BORDER`] of an `h × w` map's edges (at least the outermost ring),
@@ -260,6 +257,7 @@ mod tests {
         );
         let levels = [cos.clone(), cos.clone(), cos];
         let got: Vec<f32> = cues(logits.clone(), Some(&levels))
+            .0
             .into_data()
             .try_to_vec()
             .unwrap();
@@ -269,7 +267,7 @@ mod tests {
         for (g, w) in got.iter().zip(&want) {
             assert!((g - w).abs() < 1e-5, "{got:?}");
         }
-        let without: Vec<f32> = cues(logits, None).into_data().try_to_vec().unwrap();
+        let without: Vec<f32> = cues(logits, None).0.into_data().try_to_vec().unwrap();
         assert_eq!(&without[..5], &got[..5]);
         assert!(without[5..].iter().all(|&c| c == 0.0));
     }

@@ -18,7 +18,7 @@ use crate::calibration::{Calibration, CalibrationFormat, CalibrationRecord, Came
 use crate::detect::track::{TrackConfig, Tracker};
 use crate::detect::{
     Annotation, CameraDetection, DetectError, DetectionRecord, Detector, ImageInfo, PlanarRgb,
-    match_cameras, triangulate_detections, vote_weight,
+    match_cameras, triangulate_detections, vote,
 };
 use crate::geometry::{Camera, TriangulationConfig};
 
@@ -447,10 +447,9 @@ pub fn triangulate(detections: JsValue, cameras: JsValue) -> Result<JsValue, JsE
         .zip(&cameras)
         .enumerate()
         .map(|(i, (d, camera))| {
-            // A point not found there has no vote.
             d.as_ref()
-                .filter(|d| d.found != Some(false))
-                .map(|d| Ok::<_, DetectError>((d.parts_in(camera)?, vote_weight(d.hidden))))
+                .and_then(|d| Some((d, vote(d.found, d.hidden)?)))
+                .map(|(d, weight)| Ok::<_, DetectError>((d.parts_in(camera)?, weight)))
                 .transpose()
                 .map_err(|e| error(format!("detection {i}: {e}")))
         })

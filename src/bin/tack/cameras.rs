@@ -16,7 +16,7 @@ use tack::calibration::{Calibration, NamedCamera, load_calibration, to_tack_json
 use tack::data::photo_set::{PhotoSetConfig, photo_set};
 use tack::detect::{
     Annotation, CameraDetection, Detection, Detector, PlanarRgb, Triangulation,
-    triangulate_detections, triangulate_observations, vote_weight,
+    triangulate_detections, triangulate_observations, vote,
 };
 use tack::geometry::{Camera, TriangulationConfig};
 use tack::io::atomic::write_atomically;
@@ -387,11 +387,11 @@ fn locate_point(
         .iter()
         .zip(&detections)
         .map(|(named, d)| {
-            (d.found != Some(false)).then_some(CameraDetection {
+            Some(CameraDetection {
                 camera: &named.camera,
                 heatmap: &d.heatmap,
                 point: d.point,
-                weight: vote_weight(d.hidden),
+                weight: vote(d.found, d.hidden)?,
             })
         })
         .collect();

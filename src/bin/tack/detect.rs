@@ -13,7 +13,7 @@ use serde::Serialize;
 use tack::calibration::Calibration;
 use tack::detect::{
     Annotation, CameraDetection, CameraMatch, Detection, Detector, ImageInfo, PlanarRgb,
-    Triangulation, match_cameras, triangulate_detections, vote_weight,
+    Triangulation, match_cameras, triangulate_detections, vote,
 };
 use tack::figure::{
     PREDICTION, PREDICTION_MARK, REPROJECTION_MARK, TARGET_MARK, blend_heatmap, draw_cross, picture,
@@ -230,14 +230,12 @@ pub fn run(args: &DetectArgs) -> Result<()> {
                 .iter()
                 .zip(&detections)
                 .map(|(c, d)| {
-                    // A point not found there has no vote.
-                    c.filter(|_| d.found != Some(false))
-                        .map(|c| CameraDetection {
-                            camera: &calibration.cameras[c].camera,
-                            heatmap: &d.heatmap,
-                            point: d.point,
-                            weight: vote_weight(d.hidden),
-                        })
+                    Some(CameraDetection {
+                        camera: &calibration.cameras[(*c)?].camera,
+                        heatmap: &d.heatmap,
+                        point: d.point,
+                        weight: vote(d.found, d.hidden)?,
+                    })
                 })
                 .collect();
             let t = triangulate_detections(&views, &config).context("cannot triangulate")?;

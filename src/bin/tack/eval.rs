@@ -62,6 +62,19 @@ pub struct EvalArgs {
     data: DataSource,
 }
 
+/// One line of a "found" test: `label`, the curve's ROC AUC, and its threshold at
+/// [`found::MIN_PRECISION`] (of `from`, the score it thresholds) where one reaches it.
+fn print_found(label: &str, curve: &found::FoundCurve, from: &str) {
+    print!("{label}: ROC AUC {:.3}; ", curve.auc);
+    match curve.threshold {
+        Some(o) => println!(
+            "{from} ≥ {:.3} gives precision {:.3} at recall {:.3}",
+            o.threshold, o.precision, o.recall
+        ),
+        None => println!("no threshold reaches precision {}", found::MIN_PRECISION),
+    }
+}
+
 /// Runs `tack eval`.
 pub fn run(args: &EvalArgs) -> Result<()> {
     if args.tasks == 0 || !(1..=64).contains(&args.annotations) {
@@ -183,29 +196,23 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             share(&report.autoenc_length)
         );
         let found = &report.found;
-        print!(
-            "{} as \"point here\" ({} novel views with it, {} without): ROC AUC {:.3}; ",
-            report.found_from, found.positive, found.negative, found.auc
-        );
-        match found.threshold {
-            Some(o) => println!(
-                "{} ≥ {:.3} gives precision {:.3} at recall {:.3}",
-                report.found_from, o.threshold, o.precision, o.recall
+        print_found(
+            &format!(
+                "{} as \"point here\" ({} novel views with it, {} without)",
+                report.found_from, found.positive, found.negative
             ),
-            None => println!("no threshold reaches precision {}", found::MIN_PRECISION),
-        }
+            found,
+            report.found_from,
+        );
         let clear = &report.found_in_sight;
-        print!(
-            "  the same, hidden points left out ({} in sight, {} without): ROC AUC {:.3}; ",
-            clear.positive, clear.negative, clear.auc
-        );
-        match clear.threshold {
-            Some(o) => println!(
-                "{} ≥ {:.3} gives precision {:.3} at recall {:.3}",
-                report.found_from, o.threshold, o.precision, o.recall
+        print_found(
+            &format!(
+                "  the same, hidden points left out ({} in sight, {} without)",
+                clear.positive, clear.negative
             ),
-            None => println!("no threshold reaches precision {}", found::MIN_PRECISION),
-        }
+            clear,
+            report.found_from,
+        );
         let sight = &report.in_sight;
         println!(
             "{} as \"point in sight\" ({} in sight, {} hidden): ROC AUC {:.3}",
