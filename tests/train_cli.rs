@@ -155,8 +155,16 @@ fn a_visibility_head_trains_and_eval_writes_its_found_threshold() {
         "--split",
         "eval",
         "--visibility",
+        "--novel-views",
+        "2",
+        "--annotate-in-sight",
     ]));
     assert!(ok, "{err}");
+    // The data options reach the run's config, the number of novel views among them.
+    let config: Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("config.json")).unwrap()).unwrap();
+    assert_eq!(config["data"]["validation_views"], 2);
+    assert_eq!(config["data"]["annotate_in_sight"], true);
     let weights = run.join("latest.tack");
     let before = std::fs::read(&weights).unwrap();
     let figure = dir.path().join("eval.png");

@@ -155,6 +155,10 @@ pub struct DataSource {
     /// zoomed in with the point outside the frame (for the presence head, `--visibility`).
     #[arg(long, default_value_t = DataSource::default().absent_share)]
     pub absent_share: f64,
+    /// Annotate only points in sight in the annotated views, as a person clicks what they see
+    /// (the paper annotates hidden ones too); the novel views may show them or not.
+    #[arg(long)]
+    pub annotate_in_sight: bool,
     /// Size of the rendered views, WxH (paper: 160x120); the target's σ scales with the width.
     #[arg(long, default_value_t = DataSource::default().view_size)]
     pub view_size: ViewSize,
@@ -185,6 +189,7 @@ impl Default for DataSource {
             pair_share: task.pair_share,
             skins: task.skins,
             absent_share: task.absent_share,
+            annotate_in_sight: task.annotate_in_sight,
             view_size: ViewSize(task.width, task.height),
         }
     }
@@ -243,6 +248,7 @@ impl DataSource {
             pair_share: self.pair_share,
             skins: self.skins,
             absent_share: self.absent_share,
+            annotate_in_sight: self.annotate_in_sight,
             width: self.view_size.0,
             height: self.view_size.1,
             sigma: TaskConfig::default().sigma * self.view_size.0 as f32
@@ -273,7 +279,7 @@ impl DataSource {
         };
         let kind = format!("{:?}", self.background).to_lowercase();
         let description = format!(
-            "{from} at {}; background {}; {} lighting{}; shoe width {}; distractors ≤ {}; off-surface σ {}; {}; roll ≤ {}°; {} keypoint(s) per render{}{}{}",
+            "{from} at {}; background {}; {} lighting{}; shoe width {}; distractors ≤ {}; off-surface σ {}; {}; roll ≤ {}°; {} keypoint(s) per render{}{}{}{}",
             self.view_size,
             match (&self.backgrounds, self.background) {
                 (Some(d), BackgroundKind::Mixed) =>
@@ -323,6 +329,11 @@ impl DataSource {
                 )
             } else {
                 String::new()
+            },
+            if self.annotate_in_sight {
+                "; annotated points in sight"
+            } else {
+                ""
             },
             match self.correspondences {
                 0 => String::new(),

@@ -126,6 +126,13 @@ pub struct TaskConfig {
     /// in with the point outside the frame. Drawn per task from a stream of its own; 0 (the
     /// default) keeps every view. They teach and measure the presence head.
     pub absent_share: f64,
+    /// Annotate only points the annotated views show, as a person clicks what they see: each
+    /// render's keypoints are drawn among the surface points in sight in all of its annotated
+    /// views (on the surface, whatever [`Self::off_surface_sigma`] says), and the novel views
+    /// may show them or not. The paper annotates hidden points too; then a novel view close
+    /// to the annotated ones hides its point exactly when they do, and whether it is hidden
+    /// there says nothing about the view. False (the default) keeps the paper's draw.
+    pub annotate_in_sight: bool,
 }
 
 /// Controlled viewpoints, for measuring what appearance tells apart: the shoe stands upright
@@ -224,6 +231,7 @@ impl Default for TaskConfig {
             pairs: None,
             pair_share: 1.0,
             skins: 0.0,
+            annotate_in_sight: false,
             absent_share: 0.0,
         }
     }
@@ -362,11 +370,11 @@ impl TaskSampler {
                 "pair_share, skins and absent_share must lie in [0, 1]",
             ));
         }
-        if config.pairs.is_some()
+        if (config.pairs.is_some() || config.annotate_in_sight)
             && (config.off_surface_sigma.is_some() || config.correspondences > 0)
         {
             return Err(TaskError::Config(
-                "view pairs take surface keypoints and no correspondence points",
+                "view pairs and points annotated in sight take surface keypoints and no correspondence points",
             ));
         }
         let shoes = meshes
@@ -553,6 +561,9 @@ impl TaskSampler {
         {
             return self.render_pairs(mesh, shoe, pairs, &mut rng, &mut own);
         }
+        if self.config.annotate_in_sight {
+            return self.render_in_sight(mesh, shoe, &mut rng);
+        }
         let keypoints: Vec<(Point3<f64>, Point3<f64>)> = (0..self.config.keypoints_per_render)
             .map(|_| {
                 let surface_point = sample_surface(shoe, &mut rng);
@@ -584,6 +595,57 @@ impl TaskSampler {
             keypoints,
             views,
         })
+    }
+
+    /// A render of [`TaskConfig::annotate_in_sight`]: the annotated views first, around the
+    /// task's orientation, then the keypoints among surface points that all of them show
+    /// (area-weighted, given that), then the novel views, which show each keypoint's pixel in
+    /// the frame, in sight or not. Annotated views that share too few points are drawn again.
+    fn render_in_sight(
+        &self,
+        mesh: usize,
+        shoe: &Shoe,
+        rng: &mut Xoshiro256PlusPlus,
+    ) -> Result<Render, TaskError> {
+        const TRIES: usize = 20;
+        let k = self.config.keypoints_per_render;
+        let annotated = self.config.conditioning_views.max(1);
+        let count = self.config.conditioning_views + self.config.validation_views;
+        let q_task = random_quaternion(rng);
+        for _ in 0..TRIES {
+            let candidates: Vec<Point3<f64>> =
+                (0..32 * k).map(|_| sample_surface(shoe, rng)).collect();
+            let mut views = (0..annotated.min(count))
+                .map(|_| self.view(shoe, &[], &candidates, Orientation::Around(&q_task), rng))
+                .collect::<Result<Vec<_>, _>>()?;
+            let seen: Vec<usize> = (0..candidates.len())
+                .filter(|&c| views.iter().all(|v| v.correspondences[c].is_some()))
+                .take(k)
+                .collect();
+            if seen.len() < k {
+                continue;
+            }
+            for v in &mut views {
+                v.points = seen
+                    .iter()
+                    .map(|&c| (v.correspondences[c].expect("seen in every view"), true))
+                    .collect();
+                v.correspondences = Vec::new();
+            }
+            let keypoints: Vec<Point3<f64>> = seen.iter().map(|&c| candidates[c]).collect();
+            for _ in views.len()..count {
+                let orientation = Orientation::Around(&q_task);
+                let mut novel = self.view(shoe, &keypoints, &[], orientation, rng)?;
+                novel.correspondences = Vec::new();
+                views.push(novel);
+            }
+            return Ok(Render {
+                mesh,
+                keypoints: keypoints.iter().map(|&p| (p, p)).collect(),
+                views,
+            });
+        }
+        Err(TaskError::NoView { tries: TRIES })
     }
 
     /// A render of [`ViewPairs`]: the views first, then the keypoints among surface points
@@ -1879,6 +1941,70 @@ mod tests {
         }
         assert!((6..=18).contains(&pairs), "{pairs} pairs in 24 renders");
         assert_eq!(turns.into_iter().collect::<Vec<_>>(), vec![45, 180]);
+    }
+
+    #[test]
+    fn points_annotated_in_sight_are_seen_where_annotated_and_may_hide_in_novel_views() {
+        let config = TaskConfig {
+            annotate_in_sight: true,
+            orientation_sigma: 0.6,
+            validation_views: 2,
+            keypoints_per_render: 3,
+            ..TaskConfig::default()
+        };
+        let s = sampler(config.clone());
+        let (mut hidden, mut seen) = (0, 0);
+        for seed in 0..24 {
+            let task = s.sample(seed).unwrap();
+            assert_eq!(task.keypoint, task.surface_point);
+            assert_eq!(task.views.len(), 5);
+            for (i, v) in task.views.iter().enumerate() {
+                // Every view puts the point where its camera projects it, in the frame.
+                let projected = v
+                    .camera
+                    .project(&(v.world_from_object * task.keypoint))
+                    .unwrap()
+                    .pixel;
+                assert!(
+                    (projected - v.point).norm() < 1e-6,
+                    "{projected} vs {}",
+                    v.point
+                );
+                assert!(v.camera.contains(&v.point) && v.present);
+                if i < 3 {
+                    assert!(v.visible, "task {seed}: annotated view {i} hides its point");
+                } else if v.visible {
+                    seen += 1;
+                } else {
+                    hidden += 1;
+                }
+            }
+        }
+        // The paper's draw annotates hidden points; this one's novel views still hide some.
+        assert!(hidden >= 3 && seen >= 3, "{hidden} hidden, {seen} in sight");
+        let paper = sampler(TaskConfig {
+            annotate_in_sight: false,
+            ..config.clone()
+        });
+        let annotated_hidden = (0..24)
+            .filter(|&seed| {
+                paper.sample(seed).unwrap().views[..3]
+                    .iter()
+                    .any(|v| !v.visible)
+            })
+            .count();
+        assert!(annotated_hidden > 0);
+        // Off-surface keypoints cannot be drawn among points in sight.
+        assert!(
+            TaskSampler::new(
+                TaskConfig {
+                    off_surface_sigma: Some(0.01),
+                    ..config
+                },
+                vec![Split::Train.shoe(0).1]
+            )
+            .is_err()
+        );
     }
 
     #[test]

@@ -288,7 +288,6 @@ impl TrainArgs {
         if self.data_given() || self.config.is_none() {
             c.data = DataSource {
                 conditioning_views: c.data.conditioning_views,
-                validation_views: c.data.validation_views,
                 ..self.data.clone()
             };
         }
