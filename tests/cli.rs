@@ -1002,3 +1002,68 @@ fn track_follows_a_clicked_point_through_a_clip() {
     assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
     assert!(stderr.contains("not a YUV4MPEG2"), "{stderr}");
 }
+
+/// `tack clip --away N` films a shoe that leaves the frame for N frames and comes back, and
+/// `tack track --truth` counts those frames and says how the track did there.
+#[test]
+fn track_reports_the_frames_a_leaving_shoe_is_away() {
+    let dir = tempfile::tempdir().unwrap();
+    let os = |s: &str| std::ffi::OsString::from(s);
+    let (ok, err) = tack(&[
+        &os("clip"),
+        &os("--out"),
+        dir.path().as_os_str(),
+        &os("--frames"),
+        &os("24"),
+        &os("--away"),
+        &os("8"),
+        &os("--size"),
+        &os("160x120"),
+    ]);
+    assert!(ok, "{err}");
+    let truth: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("truth.json")).unwrap())
+            .unwrap();
+    let away: Vec<bool> = truth["track"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| !p["shoe_in_frame"].as_bool().unwrap())
+        .collect();
+    // The 8 middle frames look away (the shoe may leave during the pan too), the ends not.
+    let count = away.iter().filter(|&&a| a).count();
+    assert!(away[8..16].iter().all(|&a| a), "{away:?}");
+    assert!(!away[0] && !away[23], "{away:?}");
+    let [x, y] = [0, 1].map(|k| truth["track"][0]["pixel"][k].as_f64().unwrap());
+    let mut keypoint = dir.path().join("frame0.png").into_os_string();
+    keypoint.push(format!("@{x},{y}"));
+    let (ok, stdout, stderr) = outcome(
+        Command::new(env!("CARGO_BIN_EXE_tack"))
+            .arg("track")
+            .arg("--keypoint")
+            .arg(&keypoint)
+            .arg(dir.path().join("clip.y4m"))
+            .arg("--truth")
+            .arg(dir.path().join("truth.json")),
+    );
+    assert!(ok, "{stderr}");
+    let accuracy: Value = serde_json::from_str(stdout.trim().lines().last().unwrap()).unwrap();
+    assert_eq!(accuracy["absent_frames"], count, "{stdout}");
+    assert!(
+        accuracy["not_found_absent"].as_u64().unwrap() <= count as u64,
+        "{stdout}"
+    );
+    assert!(accuracy.get("reacquired_after").is_some(), "{stdout}");
+
+    // Too short a clip for its frames away is refused in one line.
+    let (ok, err) = tack(&[
+        &os("clip"),
+        &os("--out"),
+        dir.path().as_os_str(),
+        &os("--frames"),
+        &os("12"),
+        &os("--away"),
+        &os("8"),
+    ]);
+    assert!(!ok && err.contains("at least 18 frames"), "{err}");
+}

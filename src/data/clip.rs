@@ -26,7 +26,19 @@ pub struct ClipConfig {
     pub turn_deg: f64,
     /// How far its aim sways to each side, metres (the shoe drifts across the frame).
     pub sway_m: f64,
+    /// Frames in the middle of the clip during which the camera looks away and no part of
+    /// the shoe is in the frame ([`AWAY_PAN_M`], reached and left over [`AWAY_RAMP`] frames on
+    /// each side): the tracker should say "not found" there and find the point again after.
+    /// 0: the shoe stays in the frame.
+    pub away_frames: usize,
 }
+
+/// How far the aim pans sideways to look away from the shoe, metres: at 55 cm with a 62° lens
+/// the shoe's nearest end is then some 20° outside the frame.
+pub const AWAY_PAN_M: f64 = 0.9;
+
+/// Frames over which the camera pans away from the shoe, and as many back.
+pub const AWAY_RAMP: usize = 4;
 
 impl Default for ClipConfig {
     fn default() -> Self {
@@ -36,6 +48,7 @@ impl Default for ClipConfig {
             height: 240,
             turn_deg: 50.0,
             sway_m: 0.05,
+            away_frames: 0,
         }
     }
 }
@@ -47,6 +60,34 @@ pub struct ClipPoint {
     pub pixel: [f64; 2],
     /// Whether it is unoccluded and inside the frame.
     pub visible: bool,
+    /// Whether any of the shoe is in the frame (false while the camera looks away,
+    /// [`ClipConfig::away_frames`]). Absent from older truth files, where it always was.
+    #[serde(default = "in_frame")]
+    pub shoe_in_frame: bool,
+}
+
+fn in_frame() -> bool {
+    true
+}
+
+/// How far the camera's aim is panned away from the shoe in frame `f`, metres:
+/// [`AWAY_PAN_M`] over the [`ClipConfig::away_frames`] in the clip's middle, ramping there
+/// and back linearly over [`AWAY_RAMP`] frames on each side, else 0.
+pub fn away_pan_m(f: usize, config: &ClipConfig) -> f64 {
+    if config.away_frames == 0 {
+        return 0.0;
+    }
+    let start = config.frames.saturating_sub(config.away_frames) / 2;
+    let end = start + config.away_frames;
+    let ramp = AWAY_RAMP as f64 + 1.0;
+    let share = if (start..end).contains(&f) {
+        1.0
+    } else if f < start {
+        1.0 - (start - f) as f64 / ramp
+    } else {
+        1.0 - (f + 1 - end) as f64 / ramp
+    };
+    AWAY_PAN_M * share.max(0.0)
 }
 
 /// A rendered clip and its truth.
@@ -68,6 +109,14 @@ pub fn clip(index: u64, config: &ClipConfig) -> Result<Clip, PhotoSetError> {
         return Err(PhotoSetError::Config(format!(
             "a clip needs frames and at least 16×16 pixels, not {} frames of {}×{}",
             config.frames, config.width, config.height
+        )));
+    }
+    if config.away_frames > 0 && config.away_frames + 2 * (AWAY_RAMP + 1) > config.frames {
+        return Err(PhotoSetError::Config(format!(
+            "{} frames away from the shoe need a clip of at least {} frames, not {}",
+            config.away_frames,
+            config.away_frames + 2 * (AWAY_RAMP + 1),
+            config.frames
         )));
     }
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(index ^ 0xc11b_5eed);
@@ -107,7 +156,8 @@ pub fn clip(index: u64, config: &ClipConfig) -> Result<Clip, PhotoSetError> {
             elevation.sin(),
         );
         let side = Vector3::z().cross(&towards).normalize();
-        let aim = centre + config.sway_m * (2.0 * std::f64::consts::PI * s).sin() * side;
+        let sway = config.sway_m * (2.0 * std::f64::consts::PI * s).sin();
+        let aim = centre + (sway + away_pan_m(f, config)) * side;
         cameras.push(Camera::look_at(
             intrinsics,
             config.width,
@@ -131,6 +181,7 @@ pub fn clip(index: u64, config: &ClipConfig) -> Result<Clip, PhotoSetError> {
             ClipPoint {
                 pixel,
                 visible: frame.is_visible(camera, &keypoint, 0.005),
+                shoe_in_frame: frame.object.contains(&1),
             }
         })
         .collect();
@@ -182,5 +233,46 @@ mod tests {
             )
             .is_err()
         );
+    }
+
+    #[test]
+    fn the_camera_looks_away_for_the_middle_frames_and_back() {
+        let config = ClipConfig {
+            frames: 40,
+            width: 160,
+            height: 120,
+            away_frames: 20,
+            ..ClipConfig::default()
+        };
+        // The pan by hand: frames 10..30 away, ramps over 4 frames at each side (a fifth of
+        // the pan a frame), none at the ends.
+        let pan: Vec<f64> = (0..40)
+            .map(|f| away_pan_m(f, &config) / AWAY_PAN_M)
+            .collect();
+        for (f, expected) in [(0, 0.0), (5, 0.0), (6, 0.2), (9, 0.8), (10, 1.0), (29, 1.0)] {
+            assert!((pan[f] - expected).abs() < 1e-12, "frame {f}: {}", pan[f]);
+        }
+        for (f, expected) in [(30, 0.8), (33, 0.2), (34, 0.0), (39, 0.0)] {
+            assert!((pan[f] - expected).abs() < 1e-12, "frame {f}: {}", pan[f]);
+        }
+        let c = clip(0, &config).unwrap();
+        // No shoe in the frame while it looks away, and none of its pixels; the shoe and its
+        // toe in sight at the start and the end.
+        for (f, (p, frame)) in c.track.iter().zip(&c.frames).enumerate() {
+            if (10..30).contains(&f) {
+                assert!(!p.shoe_in_frame && !p.visible, "frame {f}");
+                assert!(!frame.object.contains(&1));
+            }
+        }
+        for f in [0, 1, 38, 39] {
+            assert!(c.track[f].shoe_in_frame && c.track[f].visible, "frame {f}");
+        }
+        // Without away frames the pan is none; too short a clip for them is refused.
+        assert_eq!(away_pan_m(20, &ClipConfig::default()), 0.0);
+        let short = ClipConfig {
+            frames: 25,
+            ..config
+        };
+        assert!(clip(0, &short).is_err());
     }
 }

@@ -28,6 +28,10 @@ pub struct ClipArgs {
     /// Frame size, WIDTHxHEIGHT (even sides).
     #[arg(long, default_value = "320x240")]
     size: String,
+    /// Frames in the clip's middle during which the camera looks away from the shoe (it pans
+    /// there and back over 4 frames on each side): the leave-and-return clip. 0: none.
+    #[arg(long, default_value_t = 0)]
+    away: usize,
 }
 
 /// Runs `tack clip`.
@@ -40,6 +44,7 @@ pub fn run(args: &ClipArgs) -> Result<()> {
         frames: args.frames,
         width: width as u32,
         height: height as u32,
+        away_frames: args.away,
         ..ClipConfig::default()
     };
     let bar = indicatif::ProgressBar::new(1).with_message("rendering");

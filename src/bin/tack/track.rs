@@ -70,7 +70,19 @@ struct Accuracy {
     median_px: Option<f64>,
     /// The same before smoothing.
     median_raw_px: Option<f64>,
+    /// Frames whose truth has no shoe in the frame (`tack clip --away`).
+    absent_frames: usize,
+    /// Of those, the frames in which the track says "not found".
+    not_found_absent: usize,
+    /// Frames from the shoe's return (the first frame after those without it that shows the
+    /// point) to the first in which the point is found within [`REACQUIRED_PX`] of the truth;
+    /// none without absent frames, or if it never is.
+    reacquired_after: Option<usize>,
 }
+
+/// How near the truth a found point must be to count as re-acquired, pixels (issue 28's
+/// tracking bar).
+const REACQUIRED_PX: f64 = 10.0;
 
 /// One row of the track: a keypoint in a frame.
 #[derive(Serialize)]
@@ -233,11 +245,23 @@ fn accuracy(track: &[&TrackPoint], truth: &[ClipPoint]) -> Accuracy {
             raw.push((p.raw_x - tx).hypot(p.raw_y - ty));
         }
     }
+    let truth = &truth[..frames];
+    let absent: Vec<usize> = (0..frames).filter(|&f| !truth[f].shoe_in_frame).collect();
+    let back = absent
+        .last()
+        .and_then(|&last| (last + 1..frames).find(|&f| truth[f].visible));
+    let near = |f: usize| {
+        let [tx, ty] = truth[f].pixel;
+        track[f].found && (track[f].x - tx).hypot(track[f].y - ty) <= REACQUIRED_PX
+    };
     Accuracy {
         frames,
         found: smoothed.len(),
         median_px: median(smoothed),
         median_raw_px: median(raw),
+        absent_frames: absent.len(),
+        not_found_absent: absent.iter().filter(|&&f| !track[f].found).count(),
+        reacquired_after: back.and_then(|back| (back..frames).find(|&f| near(f)).map(|f| f - back)),
     }
 }
 
@@ -274,7 +298,8 @@ mod tests {
         let truth = vec![
             ClipPoint {
                 pixel: [0.0, 0.0],
-                visible: true
+                visible: true,
+                shoe_in_frame: true,
             };
             4
         ];
@@ -287,10 +312,55 @@ mod tests {
         let refs: Vec<&TrackPoint> = track.iter().collect();
         let a = accuracy(&refs, &truth);
         assert_eq!((a.frames, a.found), (4, 3));
+        assert_eq!(
+            (a.absent_frames, a.not_found_absent, a.reacquired_after),
+            (0, 0, None)
+        );
         assert_eq!(a.median_px, Some(2.0));
         // Raw: |(4, 4)| = 5.66, |(3, 6)| = 6.71, |(9, 12)| = 15: the middle one.
         assert!((a.median_raw_px.unwrap() - 45f64.sqrt()).abs() < 1e-12);
         assert_eq!(accuracy(&[], &truth).median_px, None);
+    }
+
+    #[test]
+    fn a_shoe_that_leaves_is_not_found_and_found_again_after_its_return() {
+        // Frames 2–4 show no shoe; it returns in frame 5, where the point is in sight from
+        // frame 6. The track says not found in frames 2 and 4 (found, wrongly, in 3), and is
+        // back within 10 px in frame 8 (frame 7 is found but 12 px off): two frames late.
+        let at = |x: f64, shoe: bool, visible: bool| ClipPoint {
+            pixel: [x, 0.0],
+            visible,
+            shoe_in_frame: shoe,
+        };
+        let truth = vec![
+            at(0.0, true, true),
+            at(0.0, true, true),
+            at(-500.0, false, false),
+            at(-500.0, false, false),
+            at(-500.0, false, false),
+            at(-20.0, true, false),
+            at(0.0, true, true),
+            at(0.0, true, true),
+            at(0.0, true, true),
+        ];
+        let track = [
+            point(0.0, 0.0, true),
+            point(0.0, 0.0, true),
+            point(5.0, 0.0, false),
+            point(5.0, 0.0, true),
+            point(5.0, 0.0, false),
+            point(5.0, 0.0, false),
+            point(40.0, 0.0, false),
+            point(12.0, 0.0, true),
+            point(3.0, 0.0, true),
+        ];
+        let refs: Vec<&TrackPoint> = track.iter().collect();
+        let a = accuracy(&refs, &truth);
+        assert_eq!((a.absent_frames, a.not_found_absent), (3, 2));
+        assert_eq!(a.reacquired_after, Some(2));
+        // Never back within 10 px: none.
+        let lost: Vec<&TrackPoint> = refs[..8].to_vec();
+        assert_eq!(accuracy(&lost, &truth).reacquired_after, None);
     }
 
     #[test]
