@@ -580,6 +580,15 @@ impl Tack {
         self
     }
 
+    /// The model whose visibility head lets `share` of its gradient into the decoder
+    /// ([`Pretrained::with_visibility_gradient`]); a model without one is returned as it is.
+    pub fn with_visibility_gradient(mut self, share: f32) -> Self {
+        self.pretrained = self
+            .pretrained
+            .map(|net| net.with_visibility_gradient(share));
+        self
+    }
+
     /// The visibility head, if the model has one (a training run steps it at its own rate).
     pub fn visibility_head(&self) -> Option<&visibility::VisibilityHead> {
         self.pretrained

@@ -386,6 +386,15 @@ impl Pretrained {
         }
     }
 
+    /// The network whose visibility head lets `share` of its gradient into the decoder
+    /// ([`VisibilityHead::with_gradient`]); one without a head is returned as it is.
+    pub fn with_visibility_gradient(self, share: f32) -> Self {
+        Self {
+            visibility: self.visibility.map(|head| head.with_gradient(share)),
+            ..self
+        }
+    }
+
     /// The visibility head, if the network has one.
     pub fn visibility_head(&self) -> Option<&VisibilityHead> {
         self.visibility.as_ref()

@@ -21,8 +21,10 @@
 //! ([`crate::data::task::View::visible`]). (On the decoder's features alone a visibility head
 //! learnt nothing in 400 steps: its loss stayed at the labels' entropy.)
 //!
-//! Its inputs are detached: the head's loss trains the head only, so adding it to a trained
-//! detector leaves the detector's heatmaps exactly as they were.
+//! Its inputs are detached by default: the head's loss trains the head only, so adding it to a
+//! trained detector leaves the detector's heatmaps exactly as they were. A training run may let
+//! a share of its gradient through ([`VisibilityHead::with_gradient`]), so that the decoder
+//! learns features that say where the point is, beside its own losses.
 
 use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
@@ -51,6 +53,9 @@ const BORDER: f32 = 0.1;
 pub struct VisibilityHead {
     hidden: Linear,
     out: Linear,
+    /// The share of the head's gradient that reaches what it reads (0: none). Not saved:
+    /// a training run sets it.
+    gradient: f32,
 }
 
 /// The column of "found here" in the head's `[n, 2]` logits.
@@ -75,6 +80,16 @@ impl VisibilityHead {
             .with_initializer(he_normal())
             .init(device),
             out: LinearConfig::new(WIDTH, 2).init(device),
+            gradient: 0.0,
+        }
+    }
+
+    /// The head letting `share` (0 to 1) of its gradient back into the features, logits,
+    /// cosines and embedding it reads; 0 detaches them.
+    pub fn with_gradient(self, share: f32) -> Self {
+        Self {
+            gradient: share.clamp(0.0, 1.0),
+            ..self
         }
     }
 
@@ -118,10 +133,12 @@ impl VisibilityHead {
         cosines: Option<&[Tensor<4>; 3]>,
         embedding: Tensor<2>,
     ) -> Tensor<2> {
-        let (cues, belief) = cues(logits.detach(), cosines);
+        let share = self.gradient;
+        let cosines = cosines.map(|levels| levels.clone().map(|c| passed(c, share)));
+        let (cues, belief) = cues(passed(logits, share), cosines.as_ref());
         let pooled = |f: Tensor<4>| {
             let [n, c, _, _] = f.dims();
-            let f = f.detach();
+            let f = passed(f, share);
             [
                 standardised(weighted_mean(f.clone(), belief.clone())),
                 standardised(f.mean_dims(&[2, 3]).reshape([n, c])),
@@ -130,7 +147,7 @@ impl VisibilityHead {
         let mut input: Vec<Tensor<2>> = pooled(features).into_iter().collect();
         input.extend(pooled(trunk));
         input.push(cues);
-        input.push(embedding.detach());
+        input.push(passed(embedding, share));
         self.out
             .forward(relu(self.hidden.forward(Tensor::cat(input, 1))))
     }
@@ -161,7 +178,7 @@ fn cues(logits: Tensor<4>, cosines: Option<&[Tensor<4>; 3]>) -> (Tensor<2>, Tens
     match cosines {
         Some(levels) => {
             for cos in levels {
-                let cos = cos.clone().detach();
+                let cos = cos.clone();
                 cues.push(cos.clone().max_dims(&[2, 3]).reshape([n, 1]));
                 cues.push(cos.clone().mean_dims(&[2, 3]).reshape([n, 1]));
                 cues.push(weighted_mean(cos, belief.clone()));
@@ -188,6 +205,16 @@ fn border_band(h: usize, w: usize, device: &Device) -> Tensor<4> {
         })
         .collect();
     Tensor::from_data(burn::tensor::TensorData::new(band, [1, 1, h, w]), device)
+}
+
+/// `x` as the head reads it: its value, with `share` of the gradient back into it (detached at
+/// 0).
+fn passed<const D: usize>(x: Tensor<D>, share: f32) -> Tensor<D> {
+    if share > 0.0 {
+        x.clone().detach().mul_scalar(1.0 - share) + x.mul_scalar(share)
+    } else {
+        x.detach()
+    }
 }
 
 /// Each row scaled to zero mean and unit variance: the trunk's and the decoder's features differ
@@ -304,6 +331,46 @@ mod tests {
             assert!(logits.grad(&grads).is_none());
             assert!(embedding.grad(&grads).is_none());
             assert!(cosines.iter().all(|c| c.grad(&grads).is_none()));
+        }
+        // A share of the gradient: the inputs get that share of what they get undetached.
+        let grad = |share: f32| -> Vec<f32> {
+            let head = head.clone().with_gradient(share);
+            let out = head.forward(
+                features.clone(),
+                logits.clone(),
+                trunk.clone(),
+                Some(&cosines),
+                embedding.clone(),
+            );
+            let grads = out.sum().backward();
+            let mut all: Vec<f32> = features
+                .grad(&grads)
+                .unwrap()
+                .into_data()
+                .try_to_vec()
+                .unwrap();
+            all.extend(
+                embedding
+                    .grad(&grads)
+                    .unwrap()
+                    .into_data()
+                    .try_to_vec::<f32>()
+                    .unwrap(),
+            );
+            all.extend(
+                cosines[0]
+                    .grad(&grads)
+                    .unwrap()
+                    .into_data()
+                    .try_to_vec::<f32>()
+                    .unwrap(),
+            );
+            all
+        };
+        let (whole, tenth) = (grad(1.0), grad(0.1));
+        assert!(whole.iter().any(|&g| g.abs() > 1e-4));
+        for (w, t) in whole.iter().zip(&tenth) {
+            assert!((0.1 * w - t).abs() <= 1e-5 + 1e-3 * w.abs(), "{w} {t}");
         }
     }
 }

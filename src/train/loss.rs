@@ -34,9 +34,14 @@ pub struct LossWeights {
     /// Weight of the segmentation loss (paper: 0.1).
     pub segmentation: f32,
     /// Weight of the visibility head's cross-entropy (not the paper's; a model without the
-    /// head has no such term). Its inputs are detached, so it trains the head alone.
+    /// head has no such term). Its inputs are detached unless [`Self::visibility_gradient`]
+    /// says otherwise, so it trains the head alone.
     #[serde(default = "unit_weight")]
     pub visibility: f32,
+    /// The share of the visibility head's gradient that reaches the decoder and trunk
+    /// features it reads (0, the default: none, the detector untouched by it).
+    #[serde(default)]
+    pub visibility_gradient: f32,
     /// Weight of `L_loc` (not the paper's: 0, and 0 in configs written before it existed).
     #[serde(default)]
     pub location: f32,
@@ -90,6 +95,7 @@ impl Default for LossWeights {
             autoenc: 1.0,
             segmentation: 0.1,
             visibility: 1.0,
+            visibility_gradient: 0.0,
             location: 0.0,
             location_norm: LocationNorm::Distance,
         }

@@ -242,6 +242,18 @@ impl TrainConfig {
                     .into(),
             );
         }
+        if !(0.0..=1.0).contains(&w.visibility_gradient) {
+            return bad(format!(
+                "visibility_gradient must lie in [0, 1], not {}",
+                w.visibility_gradient
+            ));
+        }
+        if w.visibility_gradient > 0.0 && w.visibility_only() {
+            return bad(
+                "a visibility-only run freezes the detector: its gradient has nowhere to go                  (train the detector's losses too, or drop visibility_gradient)"
+                    .into(),
+            );
+        }
         if self.task_pool == Some(0) {
             return bad("task_pool must be positive".into());
         }

@@ -198,7 +198,9 @@ pub fn train(
             }
         }
     };
-    let mut model = model.with_trained_trunk_blocks(config.trained_trunk_blocks);
+    let mut model = model
+        .with_trained_trunk_blocks(config.trained_trunk_blocks)
+        .with_visibility_gradient(config.loss.visibility_gradient);
     if config.loss.visibility_only() {
         // Nothing else may track gradients: a branch of the graph that the backward pass never
         // reaches is never freed (24 GB after 84 steps, when the rest still required them).

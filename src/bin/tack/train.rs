@@ -163,6 +163,11 @@ pub struct TrainArgs {
     /// What L_loc charges for an offset of d σ: d (default) or d², the RMS error's own loss.
     #[arg(long, value_enum)]
     location_norm: Option<LocationNorm>,
+    /// The share (0 to 1) of the presence head's gradient that reaches the detector's
+    /// features, trained beside the detector's own losses (default 0: the head alone learns
+    /// from it).
+    #[arg(long, value_name = "SHARE")]
+    visibility_gradient: Option<f32>,
     /// Stop after this many steps of the run are done (resume later to finish).
     #[arg(long)]
     stop_at: Option<u64>,
@@ -200,6 +205,7 @@ impl TrainArgs {
             || self.losses.is_some()
             || self.location_weight.is_some()
             || self.location_norm.is_some()
+            || self.visibility_gradient.is_some()
             || self.init.is_some()
             || self.train_trunk_blocks.is_some()
             || self.trunk_stride.is_some()
@@ -285,6 +291,9 @@ impl TrainArgs {
         }
         c.loss.location = self.location_weight.unwrap_or(c.loss.location);
         c.loss.location_norm = self.location_norm.unwrap_or(c.loss.location_norm);
+        c.loss.visibility_gradient = self
+            .visibility_gradient
+            .unwrap_or(c.loss.visibility_gradient);
         if self.data_given() || self.config.is_none() {
             c.data = DataSource {
                 conditioning_views: c.data.conditioning_views,
