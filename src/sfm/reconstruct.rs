@@ -168,6 +168,14 @@ pub enum Undo {
         /// How far it turned, degrees.
         deg: f64,
     },
+    /// The adjusted whole's epipolar geometry between it and `neighbour` keeps only `share`
+    /// of the matches of their strong pair ([`Builder::off_epipolar`]).
+    OffEpipolar {
+        /// The photo whose matches it no longer fits.
+        neighbour: usize,
+        /// The share of the pair's matches still within the limit.
+        share: f64,
+    },
 }
 
 /// What one photo pair's check found.
@@ -272,6 +280,15 @@ impl Step {
             } => format!(
                 "undid photo {}: adjusted, it turned {deg:.1}° from its pose to photo {}",
                 name(*photo),
+                name(*neighbour)
+            ),
+            Step::Undone {
+                photo,
+                why: Undo::OffEpipolar { neighbour, share },
+            } => format!(
+                "undid photo {}: adjusted, it fits only {:.0} % of its matches with photo {}",
+                name(*photo),
+                100.0 * share,
                 name(*neighbour)
             ),
             Step::Unplaced { photo, known } => format!(
@@ -641,6 +658,7 @@ impl Builder<'_> {
             Some(Undo::Rms(rms_px))
         } else {
             self.turned_from_pairs(photo, placement.through)
+                .or_else(|| self.off_epipolar(photo))
         };
         if let Some(why) = why {
             (self.cameras, self.points, self.rms_px) = before;
@@ -692,6 +710,39 @@ impl Builder<'_> {
             })
             .max_by(|a, b| a.1.total_cmp(&b.1))
             .map(|(neighbour, deg)| Undo::Turned { neighbour, deg })
+    }
+
+    /// For `photo`, just placed: the placed photo of a strong pair with it (half its matches
+    /// or more fitting the pair's fundamental matrix, [`STRONG_PAIR_SHARE`]) whose matches the
+    /// adjusted cameras' own epipolar geometry mostly refuses, if any: fewer than
+    /// [`MIN_EPIPOLAR_SHARE`] of them within [`EPIPOLAR_FACTOR`] times the threshold. Unlike
+    /// [`Self::turned_from_pairs`] it needs no pair pose, only the fundamental matrix's
+    /// matches in pixels, so it holds where the focal lengths are guessed: rendered standard
+    /// set 8 placed a photo 8.6° from a neighbour whose 355 matches it shared, on 31 known
+    /// points that all fitted, at RMS 0.6 px.
+    fn off_epipolar(&self, photo: usize) -> Option<Undo> {
+        let this = self.cameras[photo]?;
+        self.pair_poses
+            .iter()
+            .filter(|pair| pair.share >= STRONG_PAIR_SHARE)
+            .filter_map(|pair| {
+                let (neighbour, _) = pair.pose_from(photo)?;
+                let other = self.cameras[neighbour]?;
+                let (a, b) = if pair.a == photo {
+                    (this, other)
+                } else {
+                    (other, this)
+                };
+                let share = epipolar_share(
+                    &a,
+                    &b,
+                    &pair.agreeing,
+                    EPIPOLAR_FACTOR * self.config.threshold_px,
+                )?;
+                (share < MIN_EPIPOLAR_SHARE).then_some((neighbour, share))
+            })
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|(neighbour, share)| Undo::OffEpipolar { neighbour, share })
     }
 
     /// Registers the unregistered photo that sees the most triangulated points, if PnP finds
@@ -822,14 +873,40 @@ impl Builder<'_> {
     }
 }
 
+/// The share of `pairs` (pixels of photos `a` and `b`) within `threshold_px` of the two
+/// cameras' epipolar geometry (Sampson distance); `None` without pairs or with a singular
+/// intrinsics matrix.
+fn epipolar_share(
+    a: &BundleCamera,
+    b: &BundleCamera,
+    pairs: &[Correspondence],
+    threshold_px: f64,
+) -> Option<f64> {
+    if pairs.is_empty() {
+        return None;
+    }
+    let f = two_view::fundamental_from_cameras(
+        &a.intrinsics_matrix(),
+        &b.intrinsics_matrix(),
+        &(b.camera_from_world * a.camera_from_world.inverse()),
+    )?;
+    let within = pairs
+        .iter()
+        .filter(|p| two_view::sampson_distance(&f, p) <= threshold_px)
+        .count();
+    Some(within as f64 / pairs.len() as f64)
+}
+
 /// A verified photo pair seen with parallax enough: `b`'s camera from `a`'s, up to the
-/// translation's length, and the share of the pair's matches that agree with it.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// translation's length, the share of the pair's matches that agree with it, and those
+/// matches (pixels; they fit the pair's fundamental matrix, which needs no focal length).
+#[derive(Debug, Clone, PartialEq)]
 struct PairPose {
     a: usize,
     b: usize,
     b_from_a: Isometry3<f64>,
     share: f64,
+    agreeing: Vec<Correspondence>,
 }
 
 impl PairPose {
@@ -893,6 +970,14 @@ const STRONG_PAIR_SHARE: f64 = 0.5;
 /// Largest RMS reprojection error of the adjusted whole after a photo is placed, in multiples
 /// of the inlier threshold; above it the placement is undone.
 const MAX_RMS_FACTOR: f64 = 2.0;
+
+/// Of a strong pair's matches, the share the adjusted cameras' epipolar geometry must keep
+/// ([`Builder::off_epipolar`]).
+const MIN_EPIPOLAR_SHARE: f64 = 0.5;
+
+/// How far from the adjusted cameras' epipolar lines a strong pair's match may lie, in units
+/// of the inlier threshold ([`Builder::off_epipolar`]).
+const EPIPOLAR_FACTOR: f64 = 2.0;
 
 /// Least median parallax of a preferred starting pair, degrees: depth from less is too
 /// uncertain for the next photos to be placed on it (fox photos 9° apart at 3.6° of parallax
@@ -1112,6 +1197,14 @@ pub fn reconstruct_explained(
                 b: m.b,
                 b_from_a: pose.b_from_a,
                 share: agreeing as f64 / pixels.len() as f64,
+                agreeing: pixels
+                    .iter()
+                    .enumerate()
+                    .filter(|&(i, _)| {
+                        checked.inliers[i] && !plane_mask.as_ref().is_some_and(|m| m[i])
+                    })
+                    .map(|(_, p)| *p)
+                    .collect(),
             });
         }
         linked.union(m.a, m.b);
@@ -1508,6 +1601,7 @@ mod tests {
                 b: 1,
                 b_from_a: Isometry3::rotation(Vector3::y() * 20f64.to_radians()),
                 share,
+                agreeing: Vec::new(),
             }];
             let builder = Builder {
                 photos,
@@ -1540,6 +1634,77 @@ mod tests {
         // With guessed focal lengths the pair's own pose is no better than the whole's.
         assert_eq!(turned(&guessed, -10.0, Some(0), 0.6), None);
         assert_eq!(turned(&guessed, -10.0, None, 0.6), None);
+    }
+
+    #[test]
+    fn a_photo_whose_strong_pairs_matches_leave_its_epipolar_lines_is_undone() {
+        // Two photos of the scene, placed where they are, and their pair's matches in pixels:
+        // every match fits. Photo 1 turned 8° on the spot fits few of them; a pair too few of
+        // whose matches agreed with it (a weak pair) says nothing either way.
+        let (photos, _, cameras, points) = scene(2, 0.0, 0.0);
+        let placed = |c: &Camera| BundleCamera {
+            camera_from_world: c.world_from_camera.inverse(),
+            focal: c.intrinsics.fx,
+            principal: Point2::new(c.intrinsics.cx, c.intrinsics.cy),
+        };
+        let agreeing: Vec<Correspondence> = points
+            .iter()
+            .map(|p| Correspondence {
+                a: cameras[0].project(p).unwrap().pixel,
+                b: cameras[1].project(p).unwrap().pixel,
+            })
+            .collect();
+        let off = |turn_deg: f64, share: f64| {
+            let mut one = placed(&cameras[1]);
+            let turn = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), turn_deg.to_radians());
+            one.camera_from_world = Isometry3::from_parts(
+                (turn * one.camera_from_world.translation.vector).into(),
+                turn * one.camera_from_world.rotation,
+            );
+            let mut steps = Vec::new();
+            let builder = Builder {
+                photos: &photos,
+                tracks: Vec::new(),
+                config: ReconstructConfig::default(),
+                cameras: vec![Some(placed(&cameras[0])), Some(one)],
+                points: Vec::new(),
+                pair_poses: vec![PairPose {
+                    a: 0,
+                    b: 1,
+                    b_from_a: Isometry3::identity(),
+                    share,
+                    agreeing: agreeing.clone(),
+                }],
+                rms_px: 0.5,
+                refused: vec![false; 2],
+                steps: &mut steps,
+            };
+            builder.off_epipolar(1)
+        };
+        assert_eq!(off(0.0, 0.8), None);
+        match off(8.0, 0.8) {
+            Some(Undo::OffEpipolar {
+                neighbour: 0,
+                share,
+            }) => {
+                assert!(share < MIN_EPIPOLAR_SHARE, "{share}");
+            }
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(off(8.0, 0.3), None);
+        // The share itself: half the matches moved 30 px down in photo 1 leave its lines.
+        let moved: Vec<Correspondence> = agreeing
+            .iter()
+            .enumerate()
+            .map(|(i, c)| Correspondence {
+                b: c.b + Vector2::new(0.0, if i % 2 == 0 { 30.0 } else { 0.0 }),
+                ..*c
+            })
+            .collect();
+        let (a, b) = (placed(&cameras[0]), placed(&cameras[1]));
+        assert_eq!(epipolar_share(&a, &b, &agreeing, 1e-6), Some(1.0));
+        assert_eq!(epipolar_share(&a, &b, &moved, 4.0), Some(0.5));
+        assert_eq!(epipolar_share(&a, &b, &[], 4.0), None);
     }
 
     #[test]

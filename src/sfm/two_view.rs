@@ -137,6 +137,18 @@ pub fn eight_point(pairs: &[Correspondence], kind: Epipolar) -> Option<Matrix3<f
     m.iter().all(|v| v.is_finite()).then_some(m)
 }
 
+/// The fundamental matrix of two cameras with intrinsics `ka` and `kb` and `b_from_a`:
+/// `F = K_b⁻ᵀ [t]× R K_a⁻¹`, so that `x_bᵀ F x_a = 0` for the pixels of one point (not
+/// normalised: the translation's length does not change which pixels it relates).
+pub fn fundamental_from_cameras(
+    ka: &Matrix3<f64>,
+    kb: &Matrix3<f64>,
+    b_from_a: &Isometry3<f64>,
+) -> Option<Matrix3<f64>> {
+    let e = b_from_a.translation.vector.cross_matrix() * b_from_a.rotation.to_rotation_matrix();
+    Some(kb.try_inverse()?.transpose() * e * ka.try_inverse()?)
+}
+
 /// The essential matrix of two cameras with intrinsics `ka` and `kb` whose fundamental
 /// matrix is `f`: `E = K_bᵀ F K_a`, made the nearest essential matrix (of unit norm).
 pub fn essential_from_fundamental(
@@ -477,6 +489,51 @@ mod tests {
         let e: Matrix3<f64> = e / e.norm() * expected.norm();
         let err = (e - expected).norm().min((e + expected).norm());
         assert!(err < 1e-9, "{e}");
+    }
+
+    #[test]
+    fn the_fundamental_matrix_of_two_cameras_is_what_their_pixels_fit() {
+        // Pixels of exact correspondences through two intrinsics matrices: the eight-point
+        // fundamental matrix of those pixels is the cameras' own, up to scale and sign, and
+        // every pair lies on its epipolar line.
+        let b_from_a = pose(
+            Vector3::new(0.3, 1.0, -0.2),
+            25.0,
+            Vector3::new(1.0, 0.1, 0.2),
+        );
+        let ka = Matrix3::new(700.0, 0.0, 400.0, 0.0, 700.0, 300.0, 0.0, 0.0, 1.0);
+        let kb = Matrix3::new(520.0, 0.0, 310.0, 0.0, 520.0, 250.0, 0.0, 0.0, 1.0);
+        let pixel = |k: &Matrix3<f64>, p: Point2<f64>| {
+            let h = k * p.to_homogeneous();
+            Point2::new(h.x / h.z, h.y / h.z)
+        };
+        let pairs: Vec<Correspondence> = scene(&b_from_a, 30, 4)
+            .iter()
+            .map(|c| Correspondence {
+                a: pixel(&ka, c.a),
+                b: pixel(&kb, c.b),
+            })
+            .collect();
+        let f = fundamental_from_cameras(&ka, &kb, &b_from_a).unwrap();
+        let fitted = eight_point(&pairs, Epipolar::Fundamental).unwrap();
+        let (f, fitted) = (f / f.norm(), fitted / fitted.norm());
+        assert!(
+            (f - fitted).norm().min((f + fitted).norm()) < 1e-6,
+            "{f} vs {fitted}"
+        );
+        for p in &pairs {
+            assert!(sampson_distance(&f, p) < 1e-9);
+        }
+        // A pixel of b moved 10 px along its epipolar line's normal is off it.
+        let line = f * pairs[0].a.to_homogeneous();
+        let normal = Vector2::new(line.x, line.y).normalize();
+        let moved = Correspondence {
+            b: pairs[0].b + 10.0 * normal,
+            ..pairs[0]
+        };
+        assert!(sampson_distance(&f, &moved) > 5.0);
+        // A singular intrinsics matrix has no fundamental matrix.
+        assert!(fundamental_from_cameras(&Matrix3::zeros(), &kb, &b_from_a).is_none());
     }
 
     #[test]

@@ -435,7 +435,8 @@ pub struct EvalCamerasArgs {
     #[arg(long, value_enum, default_value = "standard")]
     spacing: Spacing,
     /// Write results.json (one record per set and the summary) into this folder, and with
-    /// `--photos` each set's photos and true cameras (setN/viewM.png, setN/cameras.json).
+    /// `--photos` each set's photos, true cameras and estimated ones (setN/viewM.png,
+    /// setN/cameras.json, setN/estimate.json: `tack compare-cameras` reads the two).
     #[arg(long)]
     out: Option<PathBuf>,
     /// Also write the photos, their true cameras, and the shoe's toe and heel (shoe.json: in
@@ -505,9 +506,14 @@ pub fn run_eval(args: &EvalCamerasArgs) -> Result<()> {
             Spacing::Wide => PhotoSetConfig::wide(set, w, h),
         };
         let truth = photo_set(set, &photo_config)?;
-        if let (true, Some(dir)) = (args.photos, &args.out) {
-            save_set(&dir.join(format!("set{set}")), &truth, PhotoFormat::Png)?;
-        }
+        let set_dir = match (args.photos, &args.out) {
+            (true, Some(dir)) => Some(dir.join(format!("set{set}"))),
+            _ => None,
+        };
+        let names = match &set_dir {
+            Some(dir) => save_set(dir, &truth, PhotoFormat::Png)?,
+            None => Vec::new(),
+        };
         let photos: Vec<PhotoFeatures> = truth
             .photos
             .iter()
@@ -520,6 +526,24 @@ pub fn run_eval(args: &EvalCamerasArgs) -> Result<()> {
             .collect();
         let mut steps = Vec::new();
         let estimate = estimate_cameras(&photos, &features_config.matching, &config, &mut steps);
+        if let (Some(dir), Ok(r)) = (&set_dir, &estimate) {
+            let placed = Calibration {
+                cameras: names
+                    .iter()
+                    .zip(&r.cameras)
+                    .filter_map(|(name, camera)| {
+                        Some(NamedCamera {
+                            name: name.clone(),
+                            camera: camera.clone()?,
+                        })
+                    })
+                    .collect(),
+                warnings: Vec::new(),
+            };
+            let path = dir.join("estimate.json");
+            write_atomically(&path, to_tack_json(&placed).as_bytes())
+                .with_context(|| format!("{}: cannot write", path.display()))?;
+        }
         if args.estimate.verbose {
             for step in &steps {
                 eprintln!("tack: set {set}: {step}");
