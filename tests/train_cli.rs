@@ -195,6 +195,15 @@ fn a_visibility_head_trains_and_eval_writes_its_found_threshold() {
         found["negative"].as_u64().unwrap(),
         report["absent"].as_u64().unwrap()
     );
+    // The in-sight test where the detection is right counts a subset of the in-sight test's
+    // views: those that show the point.
+    let views =
+        |curve: &Value| curve["positive"].as_u64().unwrap() + curve["negative"].as_u64().unwrap();
+    assert_eq!(
+        views(&report["in_sight"]),
+        found["positive"].as_u64().unwrap()
+    );
+    assert!(views(&report["in_sight_where_right"]) <= views(&report["in_sight"]));
     let (config, meta) =
         tack::model::weights::read_header(&std::fs::read(&weights).unwrap()).unwrap();
     assert!(config.visibility);

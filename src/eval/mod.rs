@@ -158,12 +158,20 @@ pub struct Report {
     /// Among the novel views that show the point, one minus its hidden probability (or the
     /// score), as a test of whether it is in sight there.
     pub in_sight: FoundCurve,
+    /// [`Self::in_sight`] over the novel views whose detection is within [`RIGHT_SHARE`] of
+    /// the shoe's length of the point: whether the hidden probability knows occlusion where
+    /// the detector found the point (elsewhere it is read at the wrong place).
+    pub in_sight_where_right: FoundCurve,
     /// Which score both tests use: `"presence"` or `"score"`.
     pub found_from: &'static str,
     /// Novel views that do not show the point ([`crate::data::task::TaskConfig::absent_share`]):
     /// only the two tests count them, not the errors.
     pub absent: usize,
 }
+
+/// A detection this near its point, as a share of the shoe's length, is a right one for
+/// [`Report::in_sight_where_right`] (the model card's 10 % column).
+pub const RIGHT_SHARE: f64 = 0.1;
 
 /// A task's views as the detector takes them.
 pub fn task_images(task: &Task) -> Result<Vec<PlanarRgb>, DetectError> {
@@ -238,6 +246,8 @@ pub fn evaluate(
     let mut mirrored = 0usize;
     let mut unmirrored = Vec::new();
     let (mut scores, mut sight) = (Vec::new(), Vec::new());
+    // Per entry of `sight`: whether the detection is right (within RIGHT_SHARE).
+    let mut right = Vec::new();
     // Per entry of `scores`: whether the point is there but hidden.
     let mut hidden_there = Vec::new();
     let mut absent = 0usize;
@@ -273,6 +283,7 @@ pub fn evaluate(
                     mirrored += usize::from(d.mirrored);
                     unmirrored.push((d.unmirrored - view.point).norm());
                     sight.push((d.hidden.map_or(d.score, |h| 1.0 - h), view.visible));
+                    right.push(share <= RIGHT_SHARE);
                     if view.visible {
                         visible.push(dist)
                     } else {
@@ -321,6 +332,14 @@ pub fn evaluate(
                 .collect::<Vec<_>>(),
         ),
         found: found_curve(&scores),
+        in_sight_where_right: found_curve(
+            &sight
+                .iter()
+                .zip(&right)
+                .filter(|(_, right)| **right)
+                .map(|(s, _)| *s)
+                .collect::<Vec<_>>(),
+        ),
         in_sight: found_curve(&sight),
         found_from: if detector.config().visibility {
             "presence"

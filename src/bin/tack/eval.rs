@@ -225,6 +225,14 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             sight.negative,
             sight.auc
         );
+        let right = &report.in_sight_where_right;
+        println!(
+            "  the same where the detection is within {:.0}% of the shoe's length ({} in sight, {} hidden): ROC AUC {:.3}",
+            100.0 * tack::eval::RIGHT_SHARE,
+            right.positive,
+            right.negative,
+            right.auc
+        );
         if mirrored {
             row("  without the mirror search", &report.adapt_unmirrored);
             println!(
