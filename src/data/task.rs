@@ -618,20 +618,9 @@ impl TaskSampler {
             let mut views = (0..annotated.min(count))
                 .map(|_| self.view(shoe, &[], &candidates, Orientation::Around(&q_task), rng))
                 .collect::<Result<Vec<_>, _>>()?;
-            let seen: Vec<usize> = (0..candidates.len())
-                .filter(|&c| views.iter().all(|v| v.correspondences[c].is_some()))
-                .take(k)
-                .collect();
-            if seen.len() < k {
+            let Some(seen) = seen_in_all(&mut views, candidates.len(), k) else {
                 continue;
-            }
-            for v in &mut views {
-                v.points = seen
-                    .iter()
-                    .map(|&c| (v.correspondences[c].expect("seen in every view"), true))
-                    .collect();
-                v.correspondences = Vec::new();
-            }
+            };
             let keypoints: Vec<Point3<f64>> = seen.iter().map(|&c| candidates[c]).collect();
             for _ in views.len()..count {
                 let orientation = Orientation::Around(&q_task);
@@ -683,20 +672,9 @@ impl TaskSampler {
                     self.view(shoe, &[], &candidates, orientation, rng)
                 })
                 .collect::<Result<Vec<_>, _>>()?;
-            let seen: Vec<usize> = (0..candidates.len())
-                .filter(|&c| views.iter().all(|v| v.correspondences[c].is_some()))
-                .take(k)
-                .collect();
-            if seen.len() < k {
+            let Some(seen) = seen_in_all(&mut views, candidates.len(), k) else {
                 continue;
-            }
-            for v in &mut views {
-                v.points = seen
-                    .iter()
-                    .map(|&c| (v.correspondences[c].expect("seen in every view"), true))
-                    .collect();
-                v.correspondences = Vec::new();
-            }
+            };
             return Ok(Render {
                 mesh,
                 keypoints: seen
@@ -912,6 +890,27 @@ impl TaskSampler {
         let measured = (right - left) / w;
         (lo_f..=hi_f).contains(&measured).then_some(pose)
     }
+}
+
+/// The first `k` of `candidates` correspondence points that every one of `views` shows, made
+/// those views' keypoints (each in sight) in place of their correspondences; `None`, the views
+/// untouched, when fewer than `k` are.
+fn seen_in_all(views: &mut [RenderedView], candidates: usize, k: usize) -> Option<Vec<usize>> {
+    let seen: Vec<usize> = (0..candidates)
+        .filter(|&c| views.iter().all(|v| v.correspondences[c].is_some()))
+        .take(k)
+        .collect();
+    if seen.len() < k {
+        return None;
+    }
+    for v in views {
+        v.points = seen
+            .iter()
+            .map(|&c| (v.correspondences[c].expect("seen in every view"), true))
+            .collect();
+        v.correspondences = Vec::new();
+    }
+    Some(seen)
 }
 
 /// One set of rendered views of a shoe with several keypoints: the tasks of one render.
