@@ -11,6 +11,7 @@ pub mod decoder;
 pub mod descriptor;
 pub mod encoder;
 pub mod feature_match;
+pub mod footwear;
 pub mod objectron;
 pub mod pretrained;
 pub mod refiner;

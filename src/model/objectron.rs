@@ -58,7 +58,7 @@ pub struct BlockSpec {
     pub channels_out: usize,
 }
 
-const fn block(
+pub(super) const fn block(
     channels_in: usize,
     expand: Option<usize>,
     kernel: usize,
@@ -112,13 +112,13 @@ pub fn blocks_to_stride(stride: usize) -> usize {
 /// TensorFlow's SAME padding of a `kernel`-wide, `stride` convolution on an even input side:
 /// `Explicit(top, left, bottom, right)`. On an odd side a stride-2 layer needs one pixel more
 /// before ([`pad_odd_sides`]).
-fn same_padding(kernel: usize, stride: usize) -> PaddingConfig2d {
+pub(super) fn same_padding(kernel: usize, stride: usize) -> PaddingConfig2d {
     let total = if stride == 1 { kernel - 1 } else { kernel - 2 };
     let (before, after) = (total / 2, total - total / 2);
     PaddingConfig2d::Explicit(before, before, after, after)
 }
 
-fn conv(
+pub(super) fn conv(
     channels: [usize; 2],
     kernel: usize,
     stride: usize,
@@ -142,7 +142,7 @@ pub struct InvertedResidual {
 }
 
 impl InvertedResidual {
-    fn new(spec: &BlockSpec, device: &Device) -> Self {
+    pub(super) fn new(spec: &BlockSpec, device: &Device) -> Self {
         let hidden = spec.expand.unwrap_or(spec.channels_in);
         Self {
             expand: spec
@@ -154,11 +154,35 @@ impl InvertedResidual {
         }
     }
 
-    fn forward(&self, x: Tensor<4>) -> Tensor<4> {
-        let hidden = match &self.expand {
-            Some(expand) => relu6(expand.forward(x.clone())),
-            None => x.clone(),
-        };
+    /// Sets the block's convolutions to `{prefix}.expand`, `.depthwise` and `.project`.
+    pub(super) fn load(
+        &mut self,
+        tensors: &NamedTensors<'_>,
+        prefix: &str,
+        device: &Device,
+    ) -> Result<(), PretrainedWeightsError> {
+        if let Some(expand) = &mut self.expand {
+            tensors.load_conv(&format!("{prefix}.expand"), expand, device)?;
+        }
+        tensors.load_conv(&format!("{prefix}.depthwise"), &mut self.depthwise, device)?;
+        tensors.load_conv(&format!("{prefix}.project"), &mut self.project, device)
+    }
+
+    pub(super) fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        self.finish(self.expanded(x.clone()), x)
+    }
+
+    /// The block's expansion of `x` (after its ReLU6), or `x` where it has none: SSD's first
+    /// box predictor reads it.
+    pub(super) fn expanded(&self, x: Tensor<4>) -> Tensor<4> {
+        match &self.expand {
+            Some(expand) => relu6(expand.forward(x)),
+            None => x,
+        }
+    }
+
+    /// The block's output from its expansion `hidden` of its input `x`.
+    pub(super) fn finish(&self, hidden: Tensor<4>, x: Tensor<4>) -> Tensor<4> {
         let hidden = if self.depthwise.stride[0] == 2 {
             pad_odd_sides(hidden)
         } else {
@@ -169,14 +193,14 @@ impl InvertedResidual {
     }
 }
 
-fn relu6(x: Tensor<4>) -> Tensor<4> {
+pub(super) fn relu6(x: Tensor<4>) -> Tensor<4> {
     x.clamp(0.0, 6.0)
 }
 
 /// One zero row before an odd number of rows and one zero column before an odd number of
 /// columns: with [`same_padding`]'s even-side padding after it, a stride-2 convolution then
 /// pads an odd side as TensorFlow's SAME does ((k − 1)/2 on both sides).
-fn pad_odd_sides(x: Tensor<4>) -> Tensor<4> {
+pub(super) fn pad_odd_sides(x: Tensor<4>) -> Tensor<4> {
     let [_, _, h, w] = x.dims();
     let (top, left) = (h % 2, w % 2);
     if top + left == 0 {
@@ -238,15 +262,10 @@ impl ObjectronTrunk {
         device: &Device,
     ) -> Result<Self, PretrainedWeightsError> {
         let tensors = NamedTensors::parse(bytes)?;
-        let load = |name: String, conv: &mut Conv2d| tensors.load_conv(&name, conv, device);
         let mut trunk = Self::new(stride, device);
-        load("stem".into(), &mut trunk.stem)?;
+        tensors.load_conv("stem", &mut trunk.stem, device)?;
         for (i, block) in trunk.blocks.iter_mut().enumerate() {
-            if let Some(expand) = &mut block.expand {
-                load(format!("blocks.{i}.expand"), expand)?;
-            }
-            load(format!("blocks.{i}.depthwise"), &mut block.depthwise)?;
-            load(format!("blocks.{i}.project"), &mut block.project)?;
+            block.load(&tensors, &format!("blocks.{i}"), device)?;
         }
         Ok(trunk)
     }
