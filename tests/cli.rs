@@ -1067,3 +1067,78 @@ fn track_reports_the_frames_a_leaving_shoe_is_away() {
     ]);
     assert!(!ok && err.contains("at least 18 frames"), "{err}");
 }
+
+/// `tack shoes` finds a real scanned shoe rendered whole in the frame, where its pixels are
+/// (the render's background is black), finds none in a flat grey photo, and refuses what is
+/// not an image in one line.
+#[test]
+fn shoes_are_found_where_the_scanned_shoe_is_and_nowhere_in_grey() {
+    let dir = tempfile::tempdir().unwrap();
+    let os = |s: &str| std::ffi::OsString::from(s);
+    let shoe = dir.path().join("shoe.png");
+    // Seed 3 shows the whole shoe from the side (seeds 0–7 were tried: the detector's best box
+    // is right in 4 of them; the others cut the shoe at the frame or show its sole).
+    let (ok, err) = tack(&[
+        &os("render"),
+        &os("--mesh"),
+        &os(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/assets/scans/materials-variants-shoe-street"
+        )),
+        &os("--out"),
+        shoe.as_os_str(),
+        &os("--seed"),
+        &os("3"),
+        &os("--width"),
+        &os("640"),
+        &os("--height"),
+        &os("480"),
+    ]);
+    assert!(ok, "{err}");
+    let grey = dir.path().join("grey.png");
+    image::RgbImage::from_pixel(400, 300, image::Rgb([128, 128, 128]))
+        .save(&grey)
+        .unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_tack"))
+        .args([&os("shoes"), &os("--min-score"), &os("0.1")])
+        .args([shoe.as_os_str(), grey.as_os_str()])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let found: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let rgb = image::open(&shoe).unwrap().to_rgb8();
+    let (mut x0, mut y0, mut x1, mut y1) = (u32::MAX, u32::MAX, 0, 0);
+    for (x, y, p) in rgb.enumerate_pixels() {
+        if p.0.iter().map(|&c| u32::from(c)).sum::<u32>() > 30 {
+            (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x + 1), y1.max(y + 1));
+        }
+    }
+    let truth = [x0, y0, x1, y1].map(f64::from);
+    let best: Vec<f64> = found[0]["shoes"][0]["box"]
+        .as_array()
+        .expect("a shoe found")
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let inter = (truth[2].min(best[2]) - truth[0].max(best[0])).max(0.0)
+        * (truth[3].min(best[3]) - truth[1].max(best[1])).max(0.0);
+    let area = |b: &[f64]| (b[2] - b[0]) * (b[3] - b[1]);
+    let iou = inter / (area(&truth) + area(&best) - inter);
+    assert!(
+        iou > 0.8,
+        "box {best:?} against the shoe's {truth:?}: IoU {iou}"
+    );
+    assert_eq!(found[1]["shoes"].as_array().unwrap().len(), 0, "{found}");
+
+    let text = dir.path().join("notes.png");
+    std::fs::write(&text, "not an image").unwrap();
+    let (ok, err) = tack(&[&os("shoes"), text.as_os_str()]);
+    assert!(
+        !ok && err.lines().count() == 1 && err.contains("notes.png"),
+        "{err}"
+    );
+}

@@ -57,11 +57,9 @@ pub const MIN_SIDE_FRACTION: f64 = 0.25;
 /// Windows covering more than this fraction of the image's area are not worth a second pass.
 pub const MAX_AREA_FRACTION: f64 = 0.7;
 
-/// The window to detect in: the box of the cells that `shoe` marks (a `grid`-sized mask laid
-/// over the whole `image`), grown by [`MARGIN`] and to contain `include` (a clicked point),
-/// widened to the model's `aspect` (width / height), at least [`MIN_SIDE_FRACTION`] of the
-/// image, shifted inside it. `None` where the mask has fewer than [`MIN_SHOE_CELLS`] cells or
-/// the window would cover most of the image anyway.
+/// The window to detect in: the box of the cells that `shoe` marks ([`mask_box`]) made a window
+/// by [`window_around`]. `None` where the mask has fewer than [`MIN_SHOE_CELLS`] cells or the
+/// window would cover most of the image anyway.
 pub fn shoe_region(
     shoe: &[bool],
     grid: (usize, usize),
@@ -69,6 +67,13 @@ pub fn shoe_region(
     include: Option<Point2<f64>>,
     aspect: f64,
 ) -> Option<Region> {
+    window_around(mask_box(shoe, grid, image)?, image, include, aspect)
+}
+
+/// The box (`[x0, y0, x1, y1]`, edges in the `image`'s pixels) of the cells that `shoe` marks,
+/// a `grid`-sized mask laid over the whole image; `None` where fewer than [`MIN_SHOE_CELLS`]
+/// are marked.
+pub fn mask_box(shoe: &[bool], grid: (usize, usize), image: (usize, usize)) -> Option<[f64; 4]> {
     let (gw, gh) = grid;
     let (w, h) = (image.0 as f64, image.1 as f64);
     if shoe.iter().filter(|&&s| s).count() < MIN_SHOE_CELLS || gw == 0 || gh == 0 {
@@ -82,6 +87,21 @@ pub fn shoe_region(
         y0 = y0.min(v * h / gh as f64);
         y1 = y1.max((v + 1.0) * h / gh as f64);
     }
+    Some([x0, y0, x1, y1])
+}
+
+/// The window to detect in around a shoe's box (`[x0, y0, x1, y1]`, edges in the `image`'s
+/// pixels): the box grown by [`MARGIN`] and to contain `include` (a clicked point), widened to
+/// the model's `aspect` (width / height), at least [`MIN_SIDE_FRACTION`] of the image, shifted
+/// inside it. `None` where the window would cover most of the image anyway.
+pub fn window_around(
+    shoe: [f64; 4],
+    image: (usize, usize),
+    include: Option<Point2<f64>>,
+    aspect: f64,
+) -> Option<Region> {
+    let (w, h) = (image.0 as f64, image.1 as f64);
+    let [mut x0, mut y0, mut x1, mut y1] = shoe;
     let margin = MARGIN * (x1 - x0).max(y1 - y0);
     (x0, y0, x1, y1) = (x0 - margin, y0 - margin, x1 + margin, y1 + margin);
     if let Some(p) = include {

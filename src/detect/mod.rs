@@ -15,6 +15,7 @@
 
 mod cameras;
 pub mod crop;
+pub mod footwear;
 mod image;
 mod letterbox;
 pub mod rotation;
@@ -103,6 +104,9 @@ pub enum DetectError {
     /// The weights file is unusable.
     #[error(transparent)]
     Weights(#[from] WeightsError),
+    /// The footwear detector's weights are unusable.
+    #[error("the footwear detector's weights are unusable: {0}")]
+    FootwearWeights(String),
     /// The backend failed to compute or read back a result.
     #[error("the {backend} backend failed: {message}")]
     Backend {
@@ -264,6 +268,9 @@ pub struct Detector {
     mirror: bool,
     /// Whether each image is cropped around the shoe first ([`Detector::with_crop`]).
     crop: bool,
+    /// The pretrained footwear detector whose boxes the crop prefers
+    /// ([`Detector::with_footwear`]).
+    footwear: Option<footwear::FootwearDetector>,
     /// Test-time adaptation of each embedding ([`Detector::with_adaptation`]): steps, rate.
     adaptation: (usize, f64),
     /// The appearance refinement ([`Detector::with_appearance`]); `None`: the decoder alone.
@@ -302,6 +309,7 @@ impl Detector {
             rotations: 1,
             mirror: false,
             crop: false,
+            footwear: None,
             adaptation: (0, 0.0),
             mirror_margin: (config.cost_volume > 0).then_some(MIRROR_MARGIN),
             best_of_annotations: false,
@@ -415,8 +423,9 @@ impl Detector {
         Ok(self)
     }
 
-    /// Looks at each image twice: once whole, to find the shoe in the network's own
-    /// segmentation, then in a window around it at the model's aspect ([`crop`]), so a shoe
+    /// Looks at each image twice: once whole, to find the shoe (the footwear detector's box,
+    /// [`Self::with_footwear`], else the network's own segmentation), then in a window around
+    /// it at the model's aspect ([`crop`]), so a shoe
     /// that fills a fifth of a photo fills most of the model's view. An annotation's window
     /// also contains its click. Images where the segmentation finds no shoe, or where it
     /// already fills most of the frame, are looked at whole. Detections and their heatmaps are
@@ -424,6 +433,21 @@ impl Detector {
     pub fn with_crop(mut self, crop: bool) -> Self {
         self.crop = crop;
         self
+    }
+
+    /// Lets the crop ([`Self::with_crop`]) take its window around the footwear detector's best
+    /// box (in an annotated image, the best one holding the click) where it finds one, and
+    /// around the segmentation's shoe only where it finds none. On rendered photo-like views
+    /// the two together find the shoe's box more often than the segmentation alone (`tack
+    /// eval-shoes`, `weights/README.md`).
+    pub fn with_footwear(mut self, footwear: Option<footwear::FootwearDetector>) -> Self {
+        self.footwear = footwear;
+        self
+    }
+
+    /// The device the model runs on.
+    pub fn device(&self) -> &Device {
+        &self.device
     }
 
     /// Whether each image is cropped around the shoe first.
@@ -725,15 +749,48 @@ impl Detector {
         }
     }
 
-    /// The window around the shoe in each image ([`crop::shoe_region`]), from the
-    /// segmentation of one decoder pass over the images as they are; `include[i]` is a point
-    /// the window of image `i` must contain.
+    /// The window around the shoe in each image ([`crop::window_around`] its
+    /// [`Self::segmented_boxes`]); `include[i]` is a point the window of image `i` must contain.
     async fn shoe_regions(
         &self,
         embedding: &[f32],
         images: &[&PlanarRgb],
         include: &[Option<Point2<f64>>],
     ) -> Result<Vec<Option<crop::Region>>, DetectError> {
+        let (w, h) = self.input();
+        let aspect = w as f64 / h as f64;
+        let found = match &self.footwear {
+            Some(f) => f.find(images).await?,
+            None => vec![Vec::new(); images.len()],
+        };
+        Ok(self
+            .segmented_boxes(embedding, images)
+            .await?
+            .into_iter()
+            .zip(found.iter().zip(images.iter().zip(include)))
+            .map(|(segmented, (boxes, (image, point)))| {
+                let detected = boxes
+                    .iter()
+                    .find(|b| point.is_none_or(|p| b.contains(p.x, p.y)))
+                    .map(|b| b.edges);
+                let shoe = detected.or(segmented)?;
+                crop::window_around(shoe, (image.width(), image.height()), *point, aspect)
+            })
+            .collect())
+    }
+
+    /// The box of the shoe in each image (edges in its pixels, [`crop::mask_box`]) from the
+    /// segmentation of one decoder pass over the images as they are, letterboxed whole; `None`
+    /// where too little of an image is shoe.
+    pub async fn segmented_boxes(
+        &self,
+        embedding: &[f32],
+        images: &[&PlanarRgb],
+    ) -> Result<Vec<Option<[f64; 4]>>, DetectError> {
+        self.check_embedding(embedding)?;
+        if images.is_empty() {
+            return Ok(Vec::new());
+        }
         let (w, h) = self.input();
         let letterboxes: Vec<Letterbox> = images
             .iter()
@@ -749,18 +806,17 @@ impl Detector {
         let logits = self
             .read(self.model.decode(c, Tensor::cat(inputs, 0)).segmentation)
             .await?;
-        let aspect = w as f64 / h as f64;
         Ok(logits
             .chunks_exact(w * h)
-            .zip(letterboxes.iter().zip(include))
-            .map(|(map, (lb, point))| {
+            .zip(&letterboxes)
+            .map(|(map, lb)| {
                 let (cw, ch) = lb.scaled;
                 let (ox, oy) = lb.offset;
                 let shoe: Vec<bool> = (0..ch)
                     .flat_map(|y| map[(oy + y) * w + ox..(oy + y) * w + ox + cw].iter())
                     .map(|&logit| logit > 0.0)
                     .collect();
-                crop::shoe_region(&shoe, (cw, ch), lb.source, *point, aspect)
+                crop::mask_box(&shoe, (cw, ch), lb.source)
             })
             .collect())
     }

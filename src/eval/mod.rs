@@ -18,6 +18,7 @@ use crate::data::task::{Task, TaskError, TaskSampler, View};
 use crate::detect::{Annotation, DetectError, Detection, Detector, PlanarRgb};
 use crate::figure::{PREDICTION, PREDICTION_MARK, TARGET_MARK, blend_heatmap, draw_cross};
 
+pub mod boxes;
 pub mod found;
 
 use found::{FoundCurve, found_curve};

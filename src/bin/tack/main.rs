@@ -18,6 +18,7 @@ mod experiment;
 mod render;
 mod samples;
 mod search;
+mod shoes;
 mod study;
 mod track;
 mod train;
@@ -52,6 +53,12 @@ enum Command {
     /// tack reads): pairwise rotation and direction errors, and camera-centre errors after the
     /// best similarity.
     CompareCameras(cameras::CompareCamerasArgs),
+    /// Find the shoes in photos with the pretrained footwear detector: each photo's boxes,
+    /// best first (prints JSON on stdout).
+    Shoes(shoes::ShoesArgs),
+    /// Measure how well the shoe's box is found in rendered views: the footwear detector, and
+    /// with --weights the network's own segmentation (recall at IoU 0.5, alarms without a shoe).
+    EvalShoes(Box<shoes::EvalShoesArgs>),
     /// Render one mesh (OBJ, glTF/GLB, PLY, or a folder holding one) from a random view.
     Render(render::RenderArgs),
     /// Train a model (start a run in a folder, or resume it), checkpointing as it goes.
@@ -92,6 +99,8 @@ fn main() -> ExitCode {
         Command::Cameras(args) => cameras::run(&args),
         Command::EvalCameras(args) => cameras::run_eval(&args),
         Command::CompareCameras(args) => cameras::run_compare(&args),
+        Command::Shoes(args) => shoes::run(&args),
+        Command::EvalShoes(args) => shoes::run_eval(&args),
         Command::Render(args) => render::run(&args),
         Command::Train(args) => train::run(&args),
         Command::Eval(args) => eval::run(&args),

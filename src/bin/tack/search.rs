@@ -3,6 +3,7 @@
 
 use clap::Args;
 
+use tack::detect::footwear::{self, FootwearDetector};
 use tack::detect::{DetectError, Detector};
 
 /// The detector's search options, shared by the commands that detect.
@@ -33,10 +34,15 @@ pub struct SearchArgs {
     /// weights with a cost volume).
     #[arg(long)]
     best_of_annotations: bool,
-    /// Look at each image whole first, then again in a window around the shoe that the
-    /// network's segmentation found (for photos where the shoe is small in the frame).
+    /// Look at each image whole first, then again in a window around the shoe (the pretrained
+    /// footwear detector's best box, else the network's segmentation of it), for photos where
+    /// the shoe is small in the frame.
     #[arg(long)]
     crop: bool,
+    /// With --crop, find the shoe by the network's segmentation alone, without the pretrained
+    /// footwear detector's boxes.
+    #[arg(long, requires = "crop")]
+    crop_by_segmentation: bool,
     /// Test-time adaptation: this many steps of gradient descent on each embedding alone, so
     /// that the decoder finds the annotated points in their own images (0: none).
     #[arg(long, default_value_t = 0, value_name = "STEPS")]
@@ -81,6 +87,12 @@ impl SearchArgs {
             .with_best_of_annotations(self.best_of_annotations)?
             .with_crop(self.crop)
             .with_adaptation(self.adapt_steps, self.adapt_rate);
+        let detector = if self.crop && !self.crop_by_segmentation {
+            let footwear = FootwearDetector::new(footwear::PRETRAINED, detector.device().clone())?;
+            detector.with_footwear(Some(footwear))
+        } else {
+            detector
+        };
         match self.appearance {
             Some(weight) => {
                 detector.with_appearance(weight, self.appearance_radius, self.appearance_gate)
