@@ -139,8 +139,24 @@ export declare class Tack {
   startTracking(embeddings: Float32Array[]): void;
   /** The tracked keypoints in the next frame; one frame at a time. */
   trackFrame(image: ImageData | { width: number; height: number; data: Uint8ClampedArray | Uint8Array }, timeMs: number): Promise<TrackPoint[]>;
+  /**
+   * Crops each image around its shoe from now on (the footwear detector's box, else the
+   * network's segmentation); fetches the detector's weights (default the package's, 9.9 MB).
+   */
+  useFootwear(options?: {
+    weights?: string | URL | Uint8Array | ArrayBuffer;
+    onProgress?: (progress: { loaded: number; total: number }) => void;
+  }): Promise<Source>;
+  /** The shoes in an image after `useFootwear`, best first: edges in its pixels. */
+  findShoes(image: ImageInput): Promise<ShoeBox[]>;
   free(): void;
 }
+
+/** A shoe the footwear detector found: `[x0, y0, x1, y1]` in the image's pixels, score in [0, 1]. */
+export interface ShoeBox { box: [number, number, number, number]; score: number; }
+
+/** The footwear detector's weights, shipped with the package. */
+export declare const DEFAULT_FOOTWEAR_URL: URL;
 
 export declare function parseCameras(
   text: string,

@@ -321,9 +321,33 @@ export class Tack {
    */
   trackFrame(image, timeMs) { return this.model.trackFrame(image, timeMs); }
 
+  /**
+   * Crops each image around its shoe before detecting in it, from now on: around the footwear
+   * detector's best box, else the network's segmentation of the shoe (for whole photos where the
+   * shoe is small). Fetches the detector (`weights`, default the package's
+   * `weights/footwear-ssd.safetensors`, 9.9 MB, stored by the Cache API for later visits) with
+   * `onProgress({loaded, total})`. Resolves to where it came from: "cache", "network", "disk"
+   * or "given".
+   */
+  async useFootwear({ weights = DEFAULT_FOOTWEAR_URL, onProgress } = {}) {
+    const { bytes, source } = await weightBytes(weights, onProgress);
+    this.model.useFootwear(bytes);
+    return source;
+  }
+
+  /**
+   * The shoes in `image` (as for `embed`) by the footwear detector, after `useFootwear`:
+   * `[{box: [x0, y0, x1, y1], score}]`, edges in the image's pixels, best first; empty where
+   * it sees no shoe.
+   */
+  findShoes(image) { return this.model.findShoes(image); }
+
   /** Frees the model's memory. */
   free() { this.model.free(); }
 }
+
+/** The footwear detector's weights, shipped with the package (`Tack.useFootwear`). */
+export const DEFAULT_FOOTWEAR_URL = new URL('../weights/footwear-ssd.safetensors', import.meta.url);
 
 /**
  * Parses a calibration: format "auto", "tack", "transforms" or "colmap" (then `text` is

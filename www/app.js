@@ -12,6 +12,7 @@ const OVERLAY_ALPHA = 0.6;
 
 const state = {
   images: [], // {name, data: ImageData (its pixels moved to the worker), id: the worker's, picture: card-sized copy, camera: index into cameras or -1}
+  footwear: null, // where the footwear detector came from once whole photos made the page fetch it
   cameras: null, // parseCameras result
   keypoints: [], // {colour, annotations: [{image, x, y}], embedding, detections: [], triangulation}
   active: -1,
@@ -56,6 +57,7 @@ let nextId = 1;
 worker.onmessage = ({ data }) => {
   if (data.type === 'progress') return showProgress(data.loaded, data.total);
   if (data.type === 'estimate') return showEstimateProgress(data);
+  if (data.type === 'footwear') return showFootwearProgress(data);
   const p = pending.get(data.id);
   if (!p) return;
   pending.delete(data.id);
@@ -98,6 +100,12 @@ function showProgress(loaded, total) {
   $('load-text').textContent = total
     ? `Loading the model… ${mb(loaded)} / ${mb(total)} MB`
     : `Loading the model… ${mb(loaded)} MB`;
+}
+
+function showFootwearProgress({ loaded, total }) {
+  const mb = (n) => (n / 1e6).toFixed(1);
+  $('footwear-text').hidden = false;
+  $('footwear-text').textContent = `Whole photos: fetching the footwear detector… ${mb(loaded)}${total ? ` / ${mb(total)}` : ''} MB`;
 }
 
 function showEstimateProgress({ stage, done, total }) {
@@ -163,6 +171,7 @@ async function loadModel() {
     $('backend-used').textContent = backend !== 'webgpu' ? 'CPU (WebAssembly)'
       : gpu?.fallback ? 'WebGPU (software adapter: slower than the CPU)' : `WebGPU${gpu?.description ? ` (${gpu.description})` : ''}`;
     document.body.dataset.ready = 'true';
+    await cropWholePhotos(state.images);
     await redetectAll();
   });
 }
@@ -197,6 +206,24 @@ function resetAll() {
   render();
 }
 
+// A photo whose longer side passes this is a whole photo, the shoe perhaps small in it: the page
+// then fetches the footwear detector (9.9 MB, once; the Cache API keeps it for later visits) and
+// from then on looks at every image again in a window around its shoe.
+const WHOLE_PHOTO_SIDE = 1000;
+
+/** Fetches the footwear detector the first time one of `images` is a whole photo. */
+async function cropWholePhotos(images) {
+  const whole = images.some((img) => Math.max(img.data.width, img.data.height) > WHOLE_PHOTO_SIDE);
+  if (state.footwear || !state.ready || !whole) return;
+  await guarded('the footwear detector', async () => {
+    const { source } = await call('useFootwear');
+    state.footwear = source;
+    const from = source === 'cache' ? 'from the browser cache' : source === 'network' ? 'downloaded' : `from ${source}`;
+    $('footwear-text').hidden = false;
+    $('footwear-text').textContent = `Whole photos are cropped around the shoe (footwear detector ${from})`;
+  });
+}
+
 async function addImages(files) {
   const added = [];
   for (const file of files) {
@@ -207,6 +234,7 @@ async function addImages(files) {
   }
   if (!added.length) return;
   if (state.scene) resetAll();
+  await cropWholePhotos(added);
   await shareImages(added, state.images);
   state.images.push(...added);
   await useCameras(state.cameras);

@@ -25,6 +25,10 @@ async function reduced(data) {
   bitmap.close();
   return ctx.getImageData(0, 0, w, h);
 }
+// Whether images are cropped around the shoe (the footwear detector fetched, app.js
+// cropWholePhotos): a model loaded again on another backend gets the detector again, from the
+// cache.
+let footwear = false;
 // The page's images by id, each sent once (app.js shareImages).
 const images = new Map();
 
@@ -43,7 +47,15 @@ const handlers = {
       weights: weights ?? undefined,
       onProgress: ({ loaded, total }) => postMessage({ type: 'progress', loaded, total }),
     });
+    if (footwear) await model.useFootwear();
     return { backend: model.backend, gpu: model.gpu, info: model.info(), source: model.source };
+  },
+  async useFootwear() {
+    const source = await needModel().useFootwear({
+      onProgress: ({ loaded, total }) => postMessage({ type: 'footwear', loaded, total }),
+    });
+    footwear = true;
+    return { source };
   },
   addImage({ imageId, image }) {
     images.set(imageId, image);

@@ -445,6 +445,19 @@ impl Detector {
         self
     }
 
+    /// Crops around the shoe from now on, by `footwear`'s boxes first ([`Self::with_crop`],
+    /// [`Self::with_footwear`]): the page's switch once a whole photo arrives and the detector
+    /// has been fetched.
+    pub fn crop_by(&mut self, footwear: footwear::FootwearDetector) {
+        self.crop = true;
+        self.footwear = Some(footwear);
+    }
+
+    /// The footwear detector the crop uses, if any.
+    pub fn footwear(&self) -> Option<&footwear::FootwearDetector> {
+        self.footwear.as_ref()
+    }
+
     /// The device the model runs on.
     pub fn device(&self) -> &Device {
         &self.device

@@ -15,6 +15,7 @@ use serde::{Deserialize, Serialize};
 use wasm_bindgen::prelude::*;
 
 use crate::calibration::{Calibration, CalibrationFormat, CalibrationRecord, CameraRecord};
+use crate::detect::footwear::FootwearDetector;
 use crate::detect::track::{TrackConfig, Tracker};
 use crate::detect::{
     Annotation, CameraDetection, DetectError, DetectionRecord, Detector, ImageInfo, PlanarRgb,
@@ -284,6 +285,37 @@ impl Model {
         Ok(Float32Array::from(embedding.as_slice()))
     }
 
+    /// Crops each image around its shoe before detecting in it, from now on: around the
+    /// footwear detector's best box (`weights`: the bytes of `weights/footwear-ssd.safetensors`),
+    /// else the network's segmentation of the shoe. For whole photos where the shoe is small.
+    #[wasm_bindgen(js_name = useFootwear)]
+    pub fn use_footwear(&mut self, weights: Uint8Array) -> Result<(), JsError> {
+        let footwear = FootwearDetector::new(&weights.to_vec(), self.detector.device().clone())
+            .map_err(error)?;
+        self.detector.crop_by(footwear);
+        Ok(())
+    }
+
+    /// The shoes in `image` by the footwear detector (after [`Model::use_footwear`]): `[{box:
+    /// [x0, y0, x1, y1], score}]`, edges in the image's pixels, best first; empty: no shoe.
+    #[wasm_bindgen(js_name = findShoes)]
+    pub async fn find_shoes(&self, image: JsValue) -> Result<JsValue, JsError> {
+        let image = image_from_js(image, "image")?;
+        let footwear = self
+            .detector
+            .footwear()
+            .ok_or_else(|| error("no footwear detector: call useFootwear first"))?;
+        let found = footwear.find(&[&image]).await.map_err(error)?;
+        let boxes: Vec<ShoeJs> = found[0]
+            .iter()
+            .map(|b| ShoeJs {
+                r#box: b.edges,
+                score: b.score,
+            })
+            .collect();
+        to_js(&boxes)
+    }
+
     /// Finds the embedded keypoint in `image`: `{x, y, score, heatmap, width, height,
     /// imageWidth, imageHeight, presence?, hidden?, found?}` with `x, y` in the image's pixels and
     /// `heatmap` (a `Float32Array`, peak 1, `width × height`, row-major) covering the whole
@@ -310,6 +342,13 @@ impl Model {
             .map_err(|_| error("cannot build the result"))?;
         Ok(out)
     }
+}
+
+/// A shoe's box as [`Model::find_shoes`] gives it.
+#[derive(Serialize)]
+struct ShoeJs {
+    r#box: [f64; 4],
+    score: f32,
 }
 
 /// One annotation `{image, x, y}`: the image stays a JS value until [`image_from_js`] reads it.

@@ -352,6 +352,37 @@ for (const mode of [
       assert.ok(placed, 'the turned photo is placed');
       assert.deepEqual([placed.width, placed.height], [640, 480]);
     });
+
+    test('a whole photo makes the page fetch the footwear detector once and crop around the shoe', CPU_ONLY, async () => {
+      await page.click('#reset');
+      // A 640×480 photo of the sample shoe at 2.5 times its size: past the page's whole-photo side.
+      const big = Buffer.from(await page.evaluate(async () => {
+        const bitmap = await createImageBitmap(await (await fetch('samples/photos0/view0.jpg')).blob());
+        const canvas = new OffscreenCanvas(1600, 1200);
+        canvas.getContext('2d').drawImage(bitmap, 0, 0, 1600, 1200);
+        return Array.from(new Uint8Array(await (await canvas.convertToBlob({ type: 'image/jpeg', quality: 0.9 })).arrayBuffer()));
+      }));
+      const fetched = [];
+      const count = (request) => { if (request.url().endsWith('/weights/footwear-ssd.safetensors')) fetched.push(request.url()); };
+      page.on('request', count);
+      const photo = (name) => ({ name, mimeType: 'image/jpeg', buffer: big });
+      await page.setInputFiles('#files', [photo('whole.jpg')]);
+      await page.waitForSelector('#footwear-text:has-text("cropped around the shoe")');
+      assert.equal(await page.evaluate(() => window.tackState.footwear), 'network');
+      await clickImage(0, 800, 600);
+      await page.waitForFunction(() => window.tackState.keypoints[0]?.detections.length === 1);
+      await idle();
+      const d = await page.evaluate(() => window.tackState.keypoints[0].detections[0]);
+      assert.deepEqual([d.imageWidth, d.imageHeight], [1600, 1200]);
+      assert.ok(Number.isFinite(d.x) && Number.isFinite(d.y));
+      // A second whole photo: the detector is already there.
+      await page.setInputFiles('#files', [photo('again.jpg')]);
+      await page.waitForFunction(() => window.tackState.keypoints[0]?.detections.length === 2);
+      await idle();
+      page.off('request', count);
+      assert.equal(fetched.length, 1, `fetched ${fetched}`);
+      assert.deepEqual(errors, [], 'no uncaught errors in the page');
+    });
   });
 }
 

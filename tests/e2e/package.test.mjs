@@ -28,6 +28,13 @@ const cameras = await parseCameras(readFileSync(\`\${samples}/cameras.json\`, 'u
 const found = await triangulate(detections, cameras);
 const outside = await tack.detect(embedding, { width: 0, height: 0, data: new Uint8Array() })
   .then(() => 'accepted', (e) => e.message);
+const grey = { width: 64, height: 48, data: new Uint8Array(64 * 48 * 4).fill(128) };
+const shoesBefore = await tack.findShoes(grey).then(() => 'accepted', (e) => e.message);
+const badFootwear = await tack.useFootwear({ weights: new Uint8Array([1, 2, 3]) })
+  .then(() => 'accepted', (e) => e.message);
+const footwearFrom = await tack.useFootwear();
+const greyShoes = await tack.findShoes(grey);
+const cropped = await tack.detect(embedding, views[0]);
 const estimator = await CameraEstimator.load();
 for (const i of [0, 1, 2, 3]) {
   await estimator.addPhoto(\`view\${i}.jpg\`, new Uint8Array(readFileSync(\`\${photos}/view\${i}.jpg\`)));
@@ -50,6 +57,11 @@ console.log(JSON.stringify({
   annotated: [x, y],
   point: found.point,
   outside,
+  shoesBefore,
+  badFootwear,
+  footwearFrom,
+  greyShoes,
+  cropped: [cropped.x, cropped.y],
 }));
 `;
 
@@ -79,6 +91,14 @@ test('the packed package runs embed, detect, triangulate and camera estimation i
     assert.equal(out.point.length, 3);
     assert.ok(out.point.every(Number.isFinite));
     assert.match(out.outside, /empty/);
+    // The footwear detector: refused before it is loaded and from bytes that are not its
+    // weights, read from the package's own file, no shoe in flat grey; detection with the crop
+    // it switches on still finds the click in its own (small, uncropped) view.
+    assert.match(out.shoesBefore, /useFootwear first/);
+    assert.match(out.badFootwear, /footwear detector's weights/);
+    assert.equal(out.footwearFrom, 'disk');
+    assert.deepEqual(out.greyShoes, []);
+    assert.ok(Math.hypot(out.cropped[0] - out.annotated[0], out.cropped[1] - out.annotated[1]) < 20);
     // Cameras from the photo sample's JPEGs with the package's own XFeat weights.
     assert.ok(out.placed.length >= 3, `${out.placed} placed`);
     assert.equal(out.units, 'arbitrary');
