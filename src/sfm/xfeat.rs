@@ -218,14 +218,16 @@ impl XFeat {
     /// image resized to sides that are multiples of [`STRIDE`] and the keypoints are scaled
     /// back; an image under 32 pixels a side has none.
     pub fn detect(&self, image: &PlanarRgb, top_k: usize, threshold: f32) -> Vec<Keypoint> {
-        let Some(dense) = self.dense(image) else {
+        let Some((dense, maps)) = self.dense(image) else {
             return Vec::new();
         };
+        let probabilities = read(softmax(maps.keypoint_logits, 1));
+        let reliability = read(maps.reliability);
         let (w, h) = (dense.width, dense.height);
         let (hc, wc) = (h / 8, w / 8);
         // The full-resolution keypoint heatmap: cell (cy, cx), position k = 8·row + column.
         let heat = |x: usize, y: usize| {
-            dense.probabilities[((y % 8) * 8 + x % 8) * hc * wc + (y / 8) * wc + x / 8]
+            probabilities[((y % 8) * 8 + x % 8) * hc * wc + (y / 8) * wc + x / 8]
         };
         let mut found = Vec::new();
         for y in 0..h {
@@ -237,7 +239,7 @@ impl XFeat {
                 let is_max = (y.saturating_sub(2)..(y + 3).min(h))
                     .all(|yy| (x.saturating_sub(2)..(x + 3).min(w)).all(|xx| heat(xx, yy) <= v));
                 if is_max {
-                    let r = sample(&dense.reliability, 1, hc, wc, x as f32, y as f32, w, h);
+                    let r = sample(&reliability, 1, hc, wc, x as f32, y as f32, w, h);
                     found.push((v * r[0], x, y));
                 }
             }
@@ -259,7 +261,7 @@ impl XFeat {
     /// sampled as [`Self::detect`] samples a keypoint's; an image under 32 pixels a side gives
     /// zeros, which match nothing.
     pub fn describe(&self, image: &PlanarRgb, points: &[(f32, f32)]) -> Vec<Descriptor> {
-        let Some(dense) = self.dense(image) else {
+        let Some((dense, _)) = self.dense(image) else {
             return vec![[0.0; DESCRIPTOR_SIZE]; points.len()];
         };
         points
@@ -268,8 +270,9 @@ impl XFeat {
             .collect()
     }
 
-    /// The network's outputs on `image` resized to multiples of [`STRIDE`], read back.
-    fn dense(&self, image: &PlanarRgb) -> Option<Dense> {
+    /// The network's outputs on `image` resized to multiples of [`STRIDE`] (still on the
+    /// device: a caller reads back only the maps it uses), and the descriptors read back.
+    fn dense(&self, image: &PlanarRgb) -> Option<(Dense, XFeatMaps)> {
         let (w0, h0) = (image.width(), image.height());
         let (w, h) = (w0 / STRIDE * STRIDE, h0 / STRIDE * STRIDE);
         if w == 0 || h == 0 {
@@ -291,34 +294,33 @@ impl XFeat {
             )
         };
         let maps = self.forward(tensor);
-        let to_vec = |t: Tensor<4>| -> Vec<f32> {
-            t.into_data()
-                .convert::<f32>()
-                .try_into_vec::<f32>()
-                .unwrap_or_else(|_| unreachable!("converted to f32"))
-        };
-        Some(Dense {
+        let dense = Dense {
             width: w,
             height: h,
             scale: (w0 as f32 / w as f32, h0 as f32 / h as f32),
-            probabilities: to_vec(softmax(maps.keypoint_logits, 1)),
-            reliability: to_vec(maps.reliability),
-            descriptors: to_vec(maps.descriptors),
-        })
+            descriptors: read(maps.descriptors.clone()),
+        };
+        Some((dense, maps))
     }
+}
+
+/// A map read back as f32 values.
+fn read(t: Tensor<4>) -> Vec<f32> {
+    t.into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .unwrap_or_else(|_| unreachable!("converted to f32"))
 }
 
 /// A unit descriptor.
 pub type Descriptor = [f32; DESCRIPTOR_SIZE];
 
-/// [`XFeatMaps`] read back for one image, at the network's input size.
+/// The descriptors of [`XFeatMaps`] read back for one image, at the network's input size.
 struct Dense {
     width: usize,
     height: usize,
     /// The image's pixels per input pixel, x and y.
     scale: (f32, f32),
-    probabilities: Vec<f32>,
-    reliability: Vec<f32>,
     descriptors: Vec<f32>,
 }
 
