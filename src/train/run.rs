@@ -845,12 +845,17 @@ mod tests {
             .with_stages(2)
             .with_max_channels(16)
             .with_mlp_hidden(16);
+        write_weights(&path, &trained, &config);
+        (trained, config, path, image)
+    }
+
+    /// Writes `model` built by `config` to `path` as a weights file.
+    fn write_weights(path: &Path, model: &Tack, config: &TackConfig) {
         std::fs::write(
-            &path,
-            weights::to_bytes(&trained, &config, &WeightsMeta::default()).unwrap(),
+            path,
+            weights::to_bytes(model, config, &WeightsMeta::default()).unwrap(),
         )
         .unwrap();
-        (trained, config, path, image)
     }
 
     #[test]
@@ -871,11 +876,7 @@ mod tests {
         // The other way round is another architecture.
         let head_path = dir.path().join("head.tack");
         let head_config = config.clone().with_visibility(true);
-        std::fs::write(
-            &head_path,
-            weights::to_bytes(&with_head, &head_config, &WeightsMeta::default()).unwrap(),
-        )
-        .unwrap();
+        write_weights(&head_path, &with_head, &head_config);
         assert!(initial_weights(&head_path, &config, &dev).is_err());
     }
 
@@ -976,11 +977,7 @@ mod tests {
         let config = config.with_cost_volume(8);
         let trained = trained.with_cost_volume(&config, &dev);
         let path = dir.path().join("cv.tack");
-        std::fs::write(
-            &path,
-            weights::to_bytes(&trained, &config, &WeightsMeta::default()).unwrap(),
-        )
-        .unwrap();
+        write_weights(&path, &trained, &config);
         let trained = initial_weights(&path, &config, &dev).unwrap();
         let refined = config.clone().with_refiner(4);
         assert!(
@@ -1023,11 +1020,7 @@ mod tests {
             .with_cost_volume(&config, &dev)
             .with_visibility_head(&config, &dev);
         let path = dir.path().join("k4.tack");
-        std::fs::write(
-            &path,
-            weights::to_bytes(&trained, &config, &WeightsMeta::default()).unwrap(),
-        )
-        .unwrap();
+        write_weights(&path, &trained, &config);
         // The file holds the trained weights in half precision: compare with them as read.
         let trained = initial_weights(&path, &config, &dev).unwrap();
         let longer = config.clone().with_embedding_size(16);
@@ -1067,16 +1060,7 @@ mod tests {
         );
         // Shrinking is refused.
         let grown_path = dir.path().join("k16.tack");
-        std::fs::write(
-            &grown_path,
-            weights::to_bytes(
-                &grown,
-                &config.clone().with_embedding_size(16),
-                &WeightsMeta::default(),
-            )
-            .unwrap(),
-        )
-        .unwrap();
+        write_weights(&grown_path, &grown, &config.clone().with_embedding_size(16));
         assert!(initial_weights(&grown_path, &config, &dev).is_err());
     }
 
