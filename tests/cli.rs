@@ -944,43 +944,55 @@ fn cameras_from_photos_match_the_rendered_truth_and_bad_sets_are_refused() {
     assert!(!ok && err.contains("2"), "{err}");
 }
 
+/// Writes a `tack clip` with `args` into `dir`; its truth.json.
+fn clip(dir: &Path, args: &[&str]) -> Value {
+    let mut all = vec![std::ffi::OsString::from("clip"), "--out".into(), dir.into()];
+    all.extend(args.iter().map(std::ffi::OsString::from));
+    let refs: Vec<&std::ffi::OsStr> = all.iter().map(|a| a.as_os_str()).collect();
+    let (ok, err) = tack(&refs);
+    assert!(ok, "{err}");
+    serde_json::from_str(&std::fs::read_to_string(dir.join("truth.json")).unwrap()).unwrap()
+}
+
+/// `tack track --truth` of `video` with the keypoint clicked on the clip in `dir` (frame0.png)
+/// where its truth puts the toe in the first frame, then `extra`.
+fn track_clip(
+    dir: &Path,
+    truth: &Value,
+    video: &Path,
+    extra: &[&std::ffi::OsStr],
+) -> (bool, String, String) {
+    let [x, y] = [0, 1].map(|k| truth["track"][0]["pixel"][k].as_f64().unwrap());
+    let mut keypoint = dir.join("frame0.png").into_os_string();
+    keypoint.push(format!("@{x},{y}"));
+    outcome(
+        Command::new(env!("CARGO_BIN_EXE_tack"))
+            .arg("track")
+            .arg("--keypoint")
+            .arg(&keypoint)
+            .arg(video)
+            .arg("--truth")
+            .arg(dir.join("truth.json"))
+            .args(extra),
+    )
+}
+
 /// `tack track` follows the toe of `tack clip`'s rendered video, clicked on its first frame,
 /// and says how far the track is from the truth; a file that is no video is refused.
 #[test]
 fn track_follows_a_clicked_point_through_a_clip() {
     let dir = tempfile::tempdir().unwrap();
-    let os = |s: &str| std::ffi::OsString::from(s);
-    let (ok, err) = tack(&[
-        &os("clip"),
-        &os("--out"),
-        dir.path().as_os_str(),
-        &os("--frames"),
-        &os("8"),
-    ]);
-    assert!(ok, "{err}");
-    let truth: Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.path().join("truth.json")).unwrap())
-            .unwrap();
-    let [x, y] = [0, 1].map(|k| truth["track"][0]["pixel"][k].as_f64().unwrap());
-    let frame0 = dir.path().join("frame0.png");
+    let truth = clip(dir.path(), &["--frames", "8"]);
     let out = dir.path().join("track.json");
-    let video = dir.path().join("clip.y4m");
     let run = |video: &Path| {
-        let mut keypoint = frame0.clone().into_os_string();
-        keypoint.push(format!("@{x},{y}"));
-        outcome(
-            Command::new(env!("CARGO_BIN_EXE_tack"))
-                .arg("track")
-                .arg("--keypoint")
-                .arg(&keypoint)
-                .arg(video)
-                .arg("--truth")
-                .arg(dir.path().join("truth.json"))
-                .arg("--out")
-                .arg(&out),
+        track_clip(
+            dir.path(),
+            &truth,
+            video,
+            &["--out".as_ref(), out.as_os_str()],
         )
     };
-    let (ok, stdout, stderr) = run(&video);
+    let (ok, stdout, stderr) = run(&dir.path().join("clip.y4m"));
     assert!(ok, "{stderr}");
     let accuracy: Value = serde_json::from_str(stdout.trim()).unwrap();
     assert_eq!(accuracy["frames"], 8, "{stdout}");
@@ -997,7 +1009,7 @@ fn track_follows_a_clicked_point_through_a_clip() {
         rows[7]
     );
 
-    let (ok, _, stderr) = run(&frame0);
+    let (ok, _, stderr) = run(&dir.path().join("frame0.png"));
     assert!(!ok);
     assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
     assert!(stderr.contains("not a YUV4MPEG2"), "{stderr}");
@@ -1009,21 +1021,10 @@ fn track_follows_a_clicked_point_through_a_clip() {
 fn track_reports_the_frames_a_leaving_shoe_is_away() {
     let dir = tempfile::tempdir().unwrap();
     let os = |s: &str| std::ffi::OsString::from(s);
-    let (ok, err) = tack(&[
-        &os("clip"),
-        &os("--out"),
-        dir.path().as_os_str(),
-        &os("--frames"),
-        &os("24"),
-        &os("--away"),
-        &os("8"),
-        &os("--size"),
-        &os("160x120"),
-    ]);
-    assert!(ok, "{err}");
-    let truth: Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.path().join("truth.json")).unwrap())
-            .unwrap();
+    let truth = clip(
+        dir.path(),
+        &["--frames", "24", "--away", "8", "--size", "160x120"],
+    );
     let away: Vec<bool> = truth["track"]
         .as_array()
         .unwrap()
@@ -1034,18 +1035,7 @@ fn track_reports_the_frames_a_leaving_shoe_is_away() {
     let count = away.iter().filter(|&&a| a).count();
     assert!(away[8..16].iter().all(|&a| a), "{away:?}");
     assert!(!away[0] && !away[23], "{away:?}");
-    let [x, y] = [0, 1].map(|k| truth["track"][0]["pixel"][k].as_f64().unwrap());
-    let mut keypoint = dir.path().join("frame0.png").into_os_string();
-    keypoint.push(format!("@{x},{y}"));
-    let (ok, stdout, stderr) = outcome(
-        Command::new(env!("CARGO_BIN_EXE_tack"))
-            .arg("track")
-            .arg("--keypoint")
-            .arg(&keypoint)
-            .arg(dir.path().join("clip.y4m"))
-            .arg("--truth")
-            .arg(dir.path().join("truth.json")),
-    );
+    let (ok, stdout, stderr) = track_clip(dir.path(), &truth, &dir.path().join("clip.y4m"), &[]);
     assert!(ok, "{stderr}");
     let accuracy: Value = serde_json::from_str(stdout.trim().lines().last().unwrap()).unwrap();
     assert_eq!(accuracy["absent_frames"], count, "{stdout}");
