@@ -1132,3 +1132,48 @@ fn shoes_are_found_where_the_scanned_shoe_is_and_nowhere_in_grey() {
         "{err}"
     );
 }
+
+/// A whole photo (a side over 1000 px) is cropped around its shoe by default, as the page does,
+/// and `--no-crop` looks at it whole; both find the click in its own photo.
+#[test]
+fn detect_crops_whole_photos_unless_told_not_to() {
+    let dir = tempfile::tempdir().unwrap();
+    let photo = dir.path().join("photo.png");
+    let (ok, err) = tack(&[
+        "render".as_ref(),
+        "--mesh".as_ref(),
+        concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/assets/scans/materials-variants-shoe-street"
+        )
+        .as_ref(),
+        "--out".as_ref(),
+        photo.as_os_str(),
+        "--seed".as_ref(),
+        "3".as_ref(),
+        "--width".as_ref(),
+        "1200".as_ref(),
+        "--height".as_ref(),
+        "900".as_ref(),
+    ]);
+    assert!(ok, "{err}");
+    // A pixel on the shoe (seed 3 shows it from the side, across x 650–1060, y 120–300).
+    let mut annotate = photo.clone().into_os_string();
+    annotate.push("@850,210");
+    for (extra, cropped) in [(None, true), (Some("--no-crop"), false)] {
+        let mut command = Command::new(env!("CARGO_BIN_EXE_tack"));
+        command
+            .arg("detect")
+            .arg("--annotate")
+            .arg(&annotate)
+            .arg(&photo);
+        command.args(extra);
+        let (ok, stdout, stderr) = outcome(&mut command);
+        assert!(ok, "{stderr}");
+        assert_eq!(stderr.contains("whole photos"), cropped, "{stderr}");
+        let out: Value = serde_json::from_str(&stdout).unwrap();
+        let d = &out["detections"][0];
+        let off = (d["x"].as_f64().unwrap() - 850.0).hypot(d["y"].as_f64().unwrap() - 210.0);
+        assert!(off < 60.0, "{extra:?}: {off} px from the click");
+    }
+}

@@ -206,9 +206,10 @@ function resetAll() {
   render();
 }
 
-// A photo whose longer side passes this is a whole photo, the shoe perhaps small in it: the page
-// then fetches the footwear detector (9.9 MB, once; the Cache API keeps it for later visits) and
-// from then on looks at every image again in a window around its shoe.
+// A photo whose longer side passes this is a whole photo, the shoe perhaps small in it
+// (tack::detect::crop::WHOLE_PHOTO_SIDE, tack detect's rule): the page then fetches the footwear
+// detector (9.9 MB, once; the Cache API keeps it for later visits) and from then on looks at
+// every image again in a window around its shoe.
 const WHOLE_PHOTO_SIDE = 1000;
 
 /** Fetches the footwear detector the first time one of `images` is a whole photo. */

@@ -43,6 +43,11 @@ impl Region {
     }
 }
 
+/// A photo whose longer side passes this many pixels is a whole photo, the shoe perhaps small
+/// in it: `tack detect` and the page then crop around the shoe by default (the model sees 320
+/// pixels across).
+pub const WHOLE_PHOTO_SIDE: usize = 1000;
+
 /// Margin added around the shoe's box on each side, as a fraction of the box's longer side: the
 /// training views show the shoe with background around it (20–90 % of the width).
 pub const MARGIN: f64 = 0.2;

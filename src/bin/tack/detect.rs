@@ -11,9 +11,10 @@ use clap::Args;
 use serde::Serialize;
 
 use tack::calibration::Calibration;
+use tack::detect::footwear::{self, FootwearDetector};
 use tack::detect::{
     Annotation, CameraDetection, CameraMatch, Detection, Detector, ImageInfo, PlanarRgb,
-    Triangulation, match_cameras, triangulate_detections, vote,
+    Triangulation, crop, match_cameras, triangulate_detections, vote,
 };
 use tack::figure::{
     PREDICTION, PREDICTION_MARK, REPROJECTION_MARK, TARGET_MARK, blend_heatmap, draw_cross, picture,
@@ -53,6 +54,10 @@ pub struct DetectArgs {
     /// Compute backend.
     #[arg(long, value_enum, default_value = "flex")]
     backend: BackendArg,
+    /// Look at whole photos (a side over 1000 px) whole too: without it they are cropped
+    /// around the shoe as --crop does, as the page does.
+    #[arg(long, conflicts_with = "crop")]
+    no_crop: bool,
     #[command(flatten)]
     search: SearchArgs,
 }
@@ -175,7 +180,8 @@ pub fn run(args: &DetectArgs) -> Result<()> {
         .chain(args.annotations.iter().map(|a| &a.image))
         .map(|p| PlanarRgb::probe(files.bytes(p)).with_context(|| format!("{}", p.display())))
         .collect::<Result<_>>()?;
-    let sizes = &sizes[..args.images.len()];
+    let all_sizes = sizes;
+    let sizes = &all_sizes[..args.images.len()];
     let cameras = match &args.cameras {
         Some(path) => Some(match_images(path, &args.images, sizes)?),
         None => None,
@@ -186,6 +192,19 @@ pub fn run(args: &DetectArgs) -> Result<()> {
     let detector = args
         .search
         .apply(load_detector(args.weights.as_deref(), args.backend)?)?;
+    let whole = sizes
+        .iter()
+        .chain(&all_sizes[args.images.len()..])
+        .any(|&(w, h)| w.max(h) > crop::WHOLE_PHOTO_SIDE);
+    let detector = if whole && !args.no_crop && !detector.crop() {
+        eprintln!(
+            "tack: whole photos: each image is looked at again around its shoe (--no-crop: whole only)"
+        );
+        let footwear = FootwearDetector::new(footwear::PRETRAINED, detector.device().clone())?;
+        detector.with_crop(true).with_footwear(Some(footwear))
+    } else {
+        detector
+    };
     let load = milliseconds(start);
 
     let start = Instant::now();
