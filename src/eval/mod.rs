@@ -156,6 +156,12 @@ pub struct Report {
     /// The presence test without the views where the point is hidden: in sight against not in
     /// the view at all, what a front end most needs to tell apart.
     pub found_in_sight: FoundCurve,
+    /// The presence test against the views without the point that show no shoe at all (a
+    /// background alone), and [`Self::found_against_shoe`] against those that show the shoe
+    /// but not the point (it is outside the frame): which kind of absence the misses are.
+    pub found_against_no_shoe: FoundCurve,
+    /// See [`Self::found_against_no_shoe`].
+    pub found_against_shoe: FoundCurve,
     /// Among the novel views that show the point, one minus its hidden probability (or the
     /// score), as a test of whether it is in sight there.
     pub in_sight: FoundCurve,
@@ -249,8 +255,9 @@ pub fn evaluate(
     let (mut scores, mut sight) = (Vec::new(), Vec::new());
     // Per entry of `sight`: whether the detection is right (within RIGHT_SHARE).
     let mut right = Vec::new();
-    // Per entry of `scores`: whether the point is there but hidden.
-    let mut hidden_there = Vec::new();
+    // Per entry of `scores`: whether the point is there but hidden, and whether the view shows
+    // any of the shoe.
+    let (mut hidden_there, mut shoe_there) = (Vec::new(), Vec::new());
     let mut absent = 0usize;
     let mut previous: Option<Vec<f32>> = None;
     // Render in parallel chunks while the model runs on one task at a time.
@@ -268,6 +275,7 @@ pub fn evaluate(
                 if v >= annotations {
                     scores.push((d.presence.unwrap_or(d.score), view.present));
                     hidden_there.push(view.present && !view.visible);
+                    shoe_there.push(view.mask.iter().any(|&m| m > 0.5));
                 }
                 if !view.present {
                     absent += 1;
@@ -332,6 +340,8 @@ pub fn evaluate(
                 .map(|(s, _)| *s)
                 .collect::<Vec<_>>(),
         ),
+        found_against_no_shoe: found_curve(&absent_kind(&scores, &shoe_there, false)),
+        found_against_shoe: found_curve(&absent_kind(&scores, &shoe_there, true)),
         found: found_curve(&scores),
         in_sight_where_right: found_curve(
             &sight
@@ -349,6 +359,17 @@ pub fn evaluate(
         },
         absent,
     })
+}
+
+/// The views of `scores` (score, point present) that show the point, and those without it
+/// whose `shoe_there` is `shoe`.
+fn absent_kind(scores: &[(f64, bool)], shoe_there: &[bool], shoe: bool) -> Vec<(f64, bool)> {
+    scores
+        .iter()
+        .zip(shoe_there)
+        .filter(|((_, present), there)| *present || **there == shoe)
+        .map(|(s, _)| *s)
+        .collect()
 }
 
 /// One view with the target (blue cross) and the prediction (red heatmap and cross), like the
@@ -402,6 +423,22 @@ pub fn detection_grid(rows: &[(Task, Vec<Detection>)], scale: u32) -> RgbImage {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn absences_are_told_apart_by_whether_the_shoe_is_there() {
+        // Two views with the point, one without it and without a shoe, one without it beside
+        // the shoe.
+        let scores = [(0.9, true), (0.8, true), (0.1, false), (0.7, false)];
+        let shoe = [true, true, false, true];
+        assert_eq!(
+            absent_kind(&scores, &shoe, false),
+            vec![(0.9, true), (0.8, true), (0.1, false)]
+        );
+        assert_eq!(
+            absent_kind(&scores, &shoe, true),
+            vec![(0.9, true), (0.8, true), (0.7, false)]
+        );
+    }
 
     #[test]
     fn stats_by_hand() {

@@ -213,6 +213,19 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             clear,
             report.found_from,
         );
+        for (kind, curve) in [
+            ("no shoe at all", &report.found_against_no_shoe),
+            ("the shoe but not the point", &report.found_against_shoe),
+        ] {
+            print_found(
+                &format!(
+                    "  against the views showing {kind} ({} with the point, {} without)",
+                    curve.positive, curve.negative
+                ),
+                curve,
+                report.found_from,
+            );
+        }
         let sight = &report.in_sight;
         println!(
             "{} as \"point in sight\" ({} in sight, {} hidden): ROC AUC {:.3}",
