@@ -134,7 +134,8 @@ export declare class Tack {
   readonly source: { wasm: Source; weights: Source };
   info(): ModelInfo;
   embed(annotations: Annotation[]): Promise<Float32Array>;
-  detect(embedding: Float32Array, image: ImageInput): Promise<Detection>;
+  /** `click`: where this image was annotated, if it was (the crop keeps it in view). */
+  detect(embedding: Float32Array, image: ImageInput, click?: { x: number; y: number }): Promise<Detection>;
   /** Starts following keypoints (one embedding each) through video frames. */
   startTracking(embeddings: Float32Array[]): void;
   /** The tracked keypoints in the next frame; one frame at a time. */

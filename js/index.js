@@ -303,9 +303,10 @@ export class Tack {
   /**
    * Finds the embedded keypoint in `image`: `{x, y, score, heatmap, width, height, imageWidth,
    * imageHeight, presence?, hidden?, found?}`; `x, y` in the image's pixels, `heatmap` (peak 1, width ×
-   * height) covering it; `found: false` is "not found" (show no point there).
+   * height) covering it; `found: false` is "not found" (show no point there). `click` (`{x, y}`,
+   * optional): where this image was annotated, so that the crop (`useFootwear`) keeps it in view.
    */
-  detect(embedding, image) { return this.model.detect(embedding, image); }
+  detect(embedding, image, click) { return this.model.detect(embedding, image, click); }
 
   /**
    * Starts following keypoints through video frames: `embeddings`, one Float32Array (from

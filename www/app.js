@@ -437,8 +437,11 @@ async function refresh(k) {
     state.timings.embedMs = ms;
     state.timings.detectMs = [];
     k.detections = [];
-    for (const img of state.images) {
-      const { detection, ms: dms } = await call('detect', { embedding, imageId: img.id });
+    for (const [i, img] of state.images.entries()) {
+      // An annotated image keeps its (first) click in view when the crop is on.
+      const a = k.annotations.find((a) => a.image === i);
+      const click = a ? { x: a.x, y: a.y } : null;
+      const { detection, ms: dms } = await call('detect', { embedding, imageId: img.id, click });
       k.detections.push(detection);
       state.timings.detectMs.push(dms);
       render();

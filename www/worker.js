@@ -72,9 +72,9 @@ const handlers = {
       annotations.map(({ imageId, x, y }) => ({ image: image(imageId), x, y })));
     return { embedding, ms: performance.now() - t0 };
   },
-  async detect({ embedding, imageId }) {
+  async detect({ embedding, imageId, click }) {
     const t0 = performance.now();
-    const detection = await needModel().detect(embedding, image(imageId));
+    const detection = await needModel().detect(embedding, image(imageId), click ?? undefined);
     return { detection, ms: performance.now() - t0 };
   },
   startTracking({ embeddings }) {

@@ -608,13 +608,32 @@ impl Detector {
         embedding: &[f32],
         images: &[&PlanarRgb],
     ) -> Result<Vec<Detection>, DetectError> {
+        self.detect_many_near(embedding, images, &vec![None; images.len()])
+            .await
+    }
+
+    /// [`Self::detect_many`] where `clicks[i]`, if any, is a point annotated in image `i`:
+    /// with the crop, that image's window holds it, as the annotation's own window did when it
+    /// was embedded. (Without it, an annotated photo is looked at around the shoe's box alone,
+    /// which may leave the click out where the box is wrong.)
+    pub async fn detect_many_near(
+        &self,
+        embedding: &[f32],
+        images: &[&PlanarRgb],
+        clicks: &[Option<Point2<f64>>],
+    ) -> Result<Vec<Detection>, DetectError> {
         self.check_embedding(embedding)?;
         if !self.crop || images.is_empty() {
             return self.search(embedding, images).await;
         }
-        let regions = self
-            .shoe_regions(embedding, images, &vec![None; images.len()])
-            .await?;
+        if clicks.len() != images.len() {
+            return Err(DetectError::Detection(format!(
+                "{} clicks for {} images",
+                clicks.len(),
+                images.len()
+            )));
+        }
+        let regions = self.shoe_regions(embedding, images, clicks).await?;
         let crops: Vec<Option<PlanarRgb>> = regions
             .iter()
             .zip(images)

@@ -224,6 +224,22 @@ pub fn detect_all(
     futures_lite::future::block_on(detector.detect_many(embedding, &all))
 }
 
+/// [`detect_all`] with the first `annotations` views' true points as their clicks
+/// ([`Detector::detect_many_near`]), as a front end knows where each image was annotated.
+fn detect_annotated(
+    detector: &Detector,
+    embedding: &[f32],
+    images: &[PlanarRgb],
+    task: &Task,
+    annotations: usize,
+) -> Result<Vec<Detection>, DetectError> {
+    let all: Vec<&PlanarRgb> = images.iter().collect();
+    let clicks: Vec<_> = (0..images.len())
+        .map(|v| (v < annotations).then(|| task.views[v].point))
+        .collect();
+    futures_lite::future::block_on(detector.detect_many_near(embedding, &all, &clicks))
+}
+
 /// Detects every view of `task` as a user would: the first `annotations` views annotated at
 /// their true points, their embedding found in all views (through [`Detector`], the path of
 /// `tack detect` and the page).
@@ -234,7 +250,7 @@ pub fn detect_task(
 ) -> Result<Vec<Detection>, DetectError> {
     let images = task_images(task)?;
     let embedding = embed(detector, &images, task, annotations)?;
-    detect_all(detector, &embedding, &images)
+    detect_annotated(detector, &embedding, &images, task, annotations)
 }
 
 /// Evaluates `detector` on tasks `EVAL_SEED + first ..` of `sampler` (whose tasks carry
@@ -269,7 +285,7 @@ pub fn evaluate(
         for task in sampler.sample_many(seeds)? {
             let images = task_images(&task)?;
             let embedding = embed(detector, &images, &task, annotations)?;
-            let detections = detect_all(detector, &embedding, &images)?;
+            let detections = detect_annotated(detector, &embedding, &images, &task, annotations)?;
             let mesh = sampler.mesh(task.mesh).expect("the sampler's own task");
             for (v, (view, d)) in task.views.iter().zip(&detections).enumerate() {
                 if v >= annotations {

@@ -320,18 +320,28 @@ impl Model {
     /// imageWidth, imageHeight, presence?, hidden?, found?}` with `x, y` in the image's pixels and
     /// `heatmap` (a `Float32Array`, peak 1, `width × height`, row-major) covering the whole
     /// image. `found: false` is "not found" (weights with a presence head and a threshold);
-    /// `x, y` and `score` are still given.
+    /// `x, y` and `score` are still given. `click` (`{x, y}`, optional): where this image was
+    /// annotated, so that with the crop ([`Model::use_footwear`]) its window holds the click.
     pub async fn detect(
         &self,
         embedding: Float32Array,
         image: JsValue,
+        click: JsValue,
     ) -> Result<JsValue, JsError> {
         let image = image_from_js(image, "image")?;
+        let click = if click.is_undefined() || click.is_null() {
+            None
+        } else {
+            let p: ClickJs = serde_wasm_bindgen::from_value(click)
+                .map_err(|e| error(format!("click must be {{x, y}}: {e}")))?;
+            Some(nalgebra::Point2::new(p.x, p.y))
+        };
         let d = self
             .detector
-            .detect(&embedding.to_vec(), &image)
+            .detect_many_near(&embedding.to_vec(), &[&image], &[click])
             .await
-            .map_err(error)?;
+            .map_err(error)?
+            .remove(0);
         let mut record = d.record();
         // The heatmap goes across as one typed array (what the page draws from and posts
         // around), not through serde: element by element, a 320×240 map is 76 800 calls into
@@ -342,6 +352,13 @@ impl Model {
             .map_err(|_| error("cannot build the result"))?;
         Ok(out)
     }
+}
+
+/// Where an image was annotated, as [`Model::detect`] takes it.
+#[derive(Deserialize)]
+struct ClickJs {
+    x: f64,
+    y: f64,
 }
 
 /// A shoe's box as [`Model::find_shoes`] gives it.

@@ -34,7 +34,7 @@ const badFootwear = await tack.useFootwear({ weights: new Uint8Array([1, 2, 3]) 
   .then(() => 'accepted', (e) => e.message);
 const footwearFrom = await tack.useFootwear();
 const greyShoes = await tack.findShoes(grey);
-const cropped = await tack.detect(embedding, views[0]);
+const cropped = await tack.detect(embedding, views[0], { x, y });
 const estimator = await CameraEstimator.load();
 for (const i of [0, 1, 2, 3]) {
   await estimator.addPhoto(\`view\${i}.jpg\`, new Uint8Array(readFileSync(\`\${photos}/view\${i}.jpg\`)));

@@ -110,7 +110,7 @@ pub async fn embed_and_detect_on_a_sample() {
     assert_eq!(field(&info, "latentSize").as_f64(), Some(4.0));
     assert_eq!(field(&info, "costVolume").as_f64(), Some(0.0));
     let d = model
-        .detect(embedding, image_data(&task, 1))
+        .detect(embedding, image_data(&task, 1), JsValue::UNDEFINED)
         .await
         .map_err(JsValue::from)
         .unwrap();
@@ -286,11 +286,25 @@ pub async fn bad_input_is_an_error_and_the_module_lives_on() {
     let e = model.embed(Array::new().into()).await.err().unwrap();
     assert!(message(e).contains("at least one annotation"));
     let e = model
-        .detect(Float32Array::new_with_length(3), image_data(&task, 0))
+        .detect(
+            Float32Array::new_with_length(3),
+            image_data(&task, 0),
+            JsValue::UNDEFINED,
+        )
         .await
         .err()
         .unwrap();
     assert!(message(e).contains("has 3 values"));
+    let e = model
+        .detect(
+            Float32Array::new_with_length(4),
+            image_data(&task, 0),
+            JsValue::from_str("here"),
+        )
+        .await
+        .err()
+        .unwrap();
+    assert!(message(e).contains("click must be {x, y}"));
     let e = parse_cameras("{\"cameras\": [{\"name\": 1}]}", "auto", None)
         .err()
         .unwrap();

@@ -235,8 +235,17 @@ pub fn run(args: &DetectArgs) -> Result<()> {
         .iter()
         .map(|path| {
             let image = files.decode(path)?;
-            let mut found =
-                futures_lite::future::block_on(detector.detect_many(&embedding, &[&image]))?;
+            // An image annotated too is looked at around its (first) click with the crop.
+            let click = args
+                .annotations
+                .iter()
+                .find(|a| &a.image == path)
+                .map(|a| nalgebra::Point2::new(a.x, a.y));
+            let mut found = futures_lite::future::block_on(detector.detect_many_near(
+                &embedding,
+                &[&image],
+                &[click],
+            ))?;
             Ok(found.remove(0))
         })
         .collect::<Result<_>>()?;
