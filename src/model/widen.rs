@@ -502,8 +502,14 @@ mod tests {
                 n.encode_features(fn_.clone(), targets.clone()),
                 w.encode_features(fw.clone(), targets),
             );
-            let max_diff =
-                |a: Tensor<4>, b: Tensor<4>| -> f32 { (a - b).abs().max().into_scalar() };
+            // Relative to the larger magnitude: the features reach a few hundred, where f32
+            // sums in another order differ by 1e-4 (and the device's seed is shared by the tests
+            // running beside this one, so the magnitudes vary from run to run).
+            let max_diff = |a: Tensor<4>, b: Tensor<4>| -> f32 {
+                let scale: f32 = a.clone().abs().max().into_scalar();
+                let diff: f32 = (a - b).abs().max().into_scalar();
+                diff / scale.max(1.0)
+            };
             let embedding_diff: f32 = (cn.clone() - cw.clone()).abs().max().into_scalar();
             assert!(
                 embedding_diff < 1e-4,
