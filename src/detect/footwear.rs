@@ -246,6 +246,12 @@ impl FootwearDetector {
         })
     }
 
+    /// The detector of the shipped weights ([`PRETRAINED`]) on `device`.
+    #[cfg(not(target_arch = "wasm32"))]
+    pub fn pretrained(device: Device) -> Result<Self, DetectError> {
+        Self::new(PRETRAINED, device)
+    }
+
     /// The detector keeping boxes that score at least `min_score` (default [`MIN_SCORE`]).
     pub fn with_min_score(self, min_score: f32) -> Self {
         Self { min_score, ..self }
@@ -386,7 +392,7 @@ mod tests {
     #[test]
     fn a_flat_grey_image_has_no_shoe() {
         let dev = Device::flex();
-        let detector = FootwearDetector::new(PRETRAINED, dev).unwrap();
+        let detector = FootwearDetector::pretrained(dev).unwrap();
         let grey = PlanarRgb::from_planar(64, 48, vec![0.5; 3 * 64 * 48]).unwrap();
         let found = futures_lite::future::block_on(detector.find(&[&grey])).unwrap();
         assert!(found[0].is_empty(), "{found:?}");

@@ -781,8 +781,9 @@ impl Detector {
         }
     }
 
-    /// The window around the shoe in each image ([`crop::window_around`] its
-    /// [`Self::segmented_boxes`]); `include[i]` is a point the window of image `i` must contain.
+    /// The window around the shoe in each image ([`crop::window_around`] the footwear
+    /// detector's box, else [`Self::segmented_boxes`]'); `include[i]` is a point the window of
+    /// image `i` must contain.
     async fn shoe_regions(
         &self,
         embedding: &[f32],
@@ -795,18 +796,30 @@ impl Detector {
             Some(f) => f.find(images).await?,
             None => vec![Vec::new(); images.len()],
         };
-        Ok(self
-            .segmented_boxes(embedding, images)
-            .await?
-            .into_iter()
-            .zip(found.iter().zip(images.iter().zip(include)))
-            .map(|(segmented, (boxes, (image, point)))| {
-                let detected = boxes
+        let mut shoes: Vec<Option<[f64; 4]>> = found
+            .iter()
+            .zip(include)
+            .map(|(boxes, point)| {
+                boxes
                     .iter()
                     .find(|b| point.is_none_or(|p| b.contains(p.x, p.y)))
-                    .map(|b| b.edges);
-                let shoe = detected.or(segmented)?;
-                crop::window_around(shoe, (image.width(), image.height()), *point, aspect)
+                    .map(|b| b.edges)
+            })
+            .collect();
+        // The segmentation's decoder pass only for the images the footwear detector left.
+        let left: Vec<usize> = (0..images.len()).filter(|&i| shoes[i].is_none()).collect();
+        if !left.is_empty() {
+            let unboxed: Vec<&PlanarRgb> = left.iter().map(|&i| images[i]).collect();
+            let segmented = self.segmented_boxes(embedding, &unboxed).await?;
+            for (i, shoe) in left.into_iter().zip(segmented) {
+                shoes[i] = shoe;
+            }
+        }
+        Ok(shoes
+            .into_iter()
+            .zip(images.iter().zip(include))
+            .map(|(shoe, (image, point))| {
+                crop::window_around(shoe?, (image.width(), image.height()), *point, aspect)
             })
             .collect())
     }

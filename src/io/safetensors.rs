@@ -52,6 +52,22 @@ impl<'a> NamedTensors<'a> {
         Ok(TensorData::from_bytes_vec(view.data().to_vec(), dims.to_vec(), dtype).convert::<f32>())
     }
 
+    /// The largest absolute difference between `got` and the tensor `name` of shape `dims`:
+    /// the import scripts' fixtures against the Burn networks' outputs.
+    #[cfg(test)]
+    pub fn largest_difference(&self, name: &str, dims: &[usize], got: &[f32]) -> f32 {
+        let want: Vec<f32> = self
+            .read(name, dims)
+            .unwrap_or_else(|e| panic!("{e}"))
+            .try_to_vec()
+            .unwrap_or_else(|e| panic!("{name}: {e:?}"));
+        assert_eq!(got.len(), want.len(), "{name}: sizes differ");
+        got.iter()
+            .zip(&want)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max)
+    }
+
     /// Sets `conv`'s weight and bias to `{name}.weight` and `{name}.bias`.
     pub fn load_conv(
         &self,

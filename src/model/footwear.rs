@@ -212,13 +212,8 @@ mod tests {
         let reference = NamedTensors::parse(REFERENCE).unwrap();
         for (name, ours) in [("boxes", boxes), ("classes", classes)] {
             let dims = ours.dims()[1..].to_vec();
-            let want: Vec<f32> = reference.read(name, &dims).unwrap().try_to_vec().unwrap();
             let got: Vec<f32> = ours.into_data().try_to_vec().unwrap();
-            let worst = got
-                .iter()
-                .zip(&want)
-                .map(|(a, b)| (a - b).abs())
-                .fold(0.0f32, f32::max);
+            let worst = reference.largest_difference(name, &dims, &got);
             assert!(worst < 1e-3, "{name}: largest difference {worst}");
         }
     }

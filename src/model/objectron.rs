@@ -378,17 +378,8 @@ mod tests {
     fn assert_matches_reference(name: &str, ours: Tensor<4>) {
         let reference = NamedTensors::parse(REFERENCE).unwrap();
         let dims = ours.dims().to_vec();
-        let want = reference
-            .read(name, &dims)
-            .unwrap()
-            .try_to_vec::<f32>()
-            .unwrap();
         let got = ours.into_data().try_to_vec::<f32>().unwrap();
-        let worst = got
-            .iter()
-            .zip(&want)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0f32, f32::max);
+        let worst = reference.largest_difference(name, &dims, &got);
         assert!(worst < 1e-3, "{name}: largest difference {worst}");
     }
 

@@ -447,13 +447,8 @@ mod tests {
 
     fn max_difference(a: Tensor<4>, reference: &NamedTensors, name: &str) -> f32 {
         let dims = a.dims();
-        let expected = reference.read(name, &dims[1..]).unwrap();
-        let expected: Vec<f32> = expected.try_into_vec().unwrap();
         let got: Vec<f32> = a.into_data().try_into_vec().unwrap();
-        got.iter()
-            .zip(&expected)
-            .map(|(x, y)| (x - y).abs())
-            .fold(0.0, f32::max)
+        reference.largest_difference(name, &dims[1..], &got)
     }
 
     #[test]

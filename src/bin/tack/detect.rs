@@ -11,7 +11,7 @@ use clap::Args;
 use serde::Serialize;
 
 use tack::calibration::Calibration;
-use tack::detect::footwear::{self, FootwearDetector};
+use tack::detect::footwear::FootwearDetector;
 use tack::detect::{
     Annotation, CameraDetection, CameraMatch, Detection, Detector, ImageInfo, PlanarRgb,
     Triangulation, crop, match_cameras, triangulate_detections, vote,
@@ -180,8 +180,10 @@ pub fn run(args: &DetectArgs) -> Result<()> {
         .chain(args.annotations.iter().map(|a| &a.image))
         .map(|p| PlanarRgb::probe(files.bytes(p)).with_context(|| format!("{}", p.display())))
         .collect::<Result<_>>()?;
-    let all_sizes = sizes;
-    let sizes = &all_sizes[..args.images.len()];
+    let whole = sizes
+        .iter()
+        .any(|&(w, h)| w.max(h) > crop::WHOLE_PHOTO_SIDE);
+    let sizes = &sizes[..args.images.len()];
     let cameras = match &args.cameras {
         Some(path) => Some(match_images(path, &args.images, sizes)?),
         None => None,
@@ -192,15 +194,11 @@ pub fn run(args: &DetectArgs) -> Result<()> {
     let detector = args
         .search
         .apply(load_detector(args.weights.as_deref(), args.backend)?)?;
-    let whole = sizes
-        .iter()
-        .chain(&all_sizes[args.images.len()..])
-        .any(|&(w, h)| w.max(h) > crop::WHOLE_PHOTO_SIDE);
     let detector = if whole && !args.no_crop && !detector.crop() {
         eprintln!(
             "tack: whole photos: each image is looked at again around its shoe (--no-crop: whole only)"
         );
-        let footwear = FootwearDetector::new(footwear::PRETRAINED, detector.device().clone())?;
+        let footwear = FootwearDetector::pretrained(detector.device().clone())?;
         detector.with_crop(true).with_footwear(Some(footwear))
     } else {
         detector

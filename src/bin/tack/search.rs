@@ -3,7 +3,7 @@
 
 use clap::Args;
 
-use tack::detect::footwear::{self, FootwearDetector};
+use tack::detect::footwear::FootwearDetector;
 use tack::detect::{DetectError, Detector};
 
 /// The detector's search options, shared by the commands that detect.
@@ -88,7 +88,7 @@ impl SearchArgs {
             .with_crop(self.crop)
             .with_adaptation(self.adapt_steps, self.adapt_rate);
         let detector = if self.crop && !self.crop_by_segmentation {
-            let footwear = FootwearDetector::new(footwear::PRETRAINED, detector.device().clone())?;
+            let footwear = FootwearDetector::pretrained(detector.device().clone())?;
             detector.with_footwear(Some(footwear))
         } else {
             detector

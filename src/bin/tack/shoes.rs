@@ -10,7 +10,7 @@ use futures_lite::future::block_on;
 use serde_json::json;
 
 use tack::data::source::DataSource;
-use tack::detect::footwear::{FootwearDetector, MIN_SCORE, PRETRAINED, ShoeBox};
+use tack::detect::footwear::{FootwearDetector, MIN_SCORE, ShoeBox};
 use tack::detect::{Detector, PlanarRgb};
 use tack::eval::boxes::{BoxReport, Truth, box_report, truth_of};
 use tack::eval::found::{self, found_curve};
@@ -46,7 +46,7 @@ pub fn run(args: &ShoesArgs) -> Result<()> {
         bail!("--min-score must be in [0, 1]");
     }
     let finder =
-        FootwearDetector::new(PRETRAINED, device(args.backend)?)?.with_min_score(args.min_score);
+        FootwearDetector::pretrained(device(args.backend)?)?.with_min_score(args.min_score);
     let mut out = Vec::new();
     for path in &args.images {
         let bytes =
@@ -96,7 +96,7 @@ pub fn run_eval(args: &EvalShoesArgs) -> Result<()> {
     }
     let device = device(args.backend)?;
     // Every box, however unsure: its best score is the "any shoe here" test's.
-    let finder = FootwearDetector::new(PRETRAINED, device.clone())?.with_min_score(0.0);
+    let finder = FootwearDetector::pretrained(device.clone())?.with_min_score(0.0);
     let segmenter = match &args.weights {
         Some(path) => {
             let bytes =
