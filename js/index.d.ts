@@ -40,7 +40,7 @@ export interface TrackPoint {
   /** Smoothed position (One-Euro filter), pixels of the frame. */
   x: number;
   y: number;
-  /** The detection before smoothing. */
+  /** The position before smoothing. */
   rawX: number;
   rawY: number;
   score: number;
@@ -48,6 +48,8 @@ export interface TrackPoint {
   hidden: number | null;
   /** `false`: not in sight (draw no point); the next frame is then searched whole. */
   found: boolean;
+  /** Whether the point was followed by optical flow (from the last frame or the click), not the detector's. */
+  followed: boolean;
   /** Whether the whole frame was searched (else a window around the last points). */
   wholeFrame: boolean;
   /** Probabilities scaled to peak 1, `width × height`, covering the whole frame. */
@@ -136,8 +138,11 @@ export declare class Tack {
   embed(annotations: Annotation[]): Promise<Float32Array>;
   /** `click`: where this image was annotated, if it was (the crop keeps it in view). */
   detect(embedding: Float32Array, image: ImageInput, click?: { x: number; y: number }): Promise<Detection>;
-  /** Starts following keypoints (one embedding each) through video frames. */
-  startTracking(embeddings: Float32Array[]): void;
+  /**
+   * Starts following keypoints (one embedding each) through video frames. `clicks`: for each
+   * keypoint null or where it was clicked; the track starts from a click on a frame of the video.
+   */
+  startTracking(embeddings: Float32Array[], clicks?: (Annotation | null)[]): void;
   /** The tracked keypoints in the next frame; one frame at a time. */
   trackFrame(image: ImageData | { width: number; height: number; data: Uint8ClampedArray | Uint8Array }, timeMs: number): Promise<TrackPoint[]>;
   /**

@@ -310,9 +310,11 @@ export class Tack {
 
   /**
    * Starts following keypoints through video frames: `embeddings`, one Float32Array (from
-   * `embed`) per keypoint. Replaces earlier tracking.
+   * `embed`) per keypoint. `clicks` (optional): for each keypoint null or where it was clicked,
+   * `{image, x, y}`; where that image is a frame of the video (the same size), the track starts
+   * from the click itself and optical flow follows it. Replaces earlier tracking.
    */
-  startTracking(embeddings) { this.model.startTracking(embeddings); }
+  startTracking(embeddings, clicks) { this.model.startTracking(embeddings, clicks ?? undefined); }
 
   /**
    * Finds the tracked keypoints in the next video frame (an ImageData or `{width, height,

@@ -1002,6 +1002,16 @@ fn track_follows_a_clicked_point_through_a_clip() {
     assert!(median <= 40.0, "{stdout}");
     let rows: Value = serde_json::from_str(&std::fs::read_to_string(&out).unwrap()).unwrap();
     assert_eq!(rows.as_array().unwrap().len(), 8);
+    // The click was on the first frame (saved as PNG): optical flow starts the track there,
+    // not at the detector's point.
+    let [x, y] = [0, 1].map(|k| truth["track"][0]["pixel"][k].as_f64().unwrap());
+    let first = &rows[0];
+    assert_eq!(first["followed"], true, "{first}");
+    let (rx, ry) = (
+        first["rawX"].as_f64().unwrap(),
+        first["rawY"].as_f64().unwrap(),
+    );
+    assert!((rx - x).hypot(ry - y) < 0.5, "{first}");
     assert_eq!(rows[7]["frame"], 7);
     assert!(
         (rows[7]["t"].as_f64().unwrap() - 0.7).abs() < 1e-9,
@@ -1039,8 +1049,11 @@ fn track_reports_the_frames_a_leaving_shoe_is_away() {
     assert!(ok, "{stderr}");
     let accuracy: Value = serde_json::from_str(stdout.trim().lines().last().unwrap()).unwrap();
     assert_eq!(accuracy["absent_frames"], count, "{stdout}");
+    // Issue 42's bar: "not found" in at least 90 % of the frames without the shoe (the flow
+    // loses the toe as it leaves, and nothing in the room looks like it).
+    let not_found = accuracy["not_found_absent"].as_u64().unwrap();
     assert!(
-        accuracy["not_found_absent"].as_u64().unwrap() <= count as u64,
+        not_found as f64 >= 0.9 * count as f64 && not_found <= count as u64,
         "{stdout}"
     );
     assert!(accuracy.get("reacquired_after").is_some(), "{stdout}");

@@ -685,7 +685,14 @@ async function restartTracking() {
   live.points = [];
   live.tracking = false;
   if (!all.length || !state.ready) return renderLive();
-  await call('startTracking', { embeddings: all.map((k) => k.embedding) });
+  // Where each was clicked: a photo's first annotation, or the live frame (a photo of the
+  // video's size, e.g. a saved frame, starts the track at the click itself).
+  const clicks = all.map((k) => {
+    if (k.click) return k.click;
+    const a = k.annotations?.[0];
+    return a ? { imageId: state.images[a.image].id, x: a.x, y: a.y } : null;
+  });
+  await call('startTracking', { embeddings: all.map((k) => k.embedding), clicks });
   live.tracking = true;
   renderLive();
 }
@@ -762,7 +769,7 @@ async function annotateLive(e) {
     const { embedding } = await call('embed', { annotations: [{ imageId, x, y }] });
     await call('keepImages', { ids: [...state.images.map((img) => img.id)] });
     const colour = COLOURS[(state.keypoints.length + live.keypoints.length) % COLOURS.length];
-    live.keypoints.push({ colour, embedding });
+    live.keypoints.push({ colour, embedding, click: { image: frame, x, y } });
     await restartTracking();
   });
 }

@@ -77,8 +77,9 @@ const handlers = {
     const detection = await needModel().detect(embedding, image(imageId), click ?? undefined);
     return { detection, ms: performance.now() - t0 };
   },
-  startTracking({ embeddings }) {
-    needModel().startTracking(embeddings);
+  // clicks: per keypoint null, {imageId, x, y} (an image given before) or {image, x, y}.
+  startTracking({ embeddings, clicks }) {
+    needModel().startTracking(embeddings, clicks?.map((c) => c && { image: c.image ?? image(c.imageId), x: c.x, y: c.y }));
     return null;
   },
   async trackFrame({ frame, t }) {

@@ -15,6 +15,7 @@
 
 mod cameras;
 pub mod crop;
+pub mod flow;
 pub mod footwear;
 mod image;
 mod letterbox;
@@ -66,6 +67,14 @@ pub enum DetectError {
         width: usize,
         /// Image height.
         height: usize,
+    },
+    /// A keypoint asked for by number is not one of those tracked.
+    #[error("there is no keypoint {index}: {count} are tracked")]
+    NoKeypoint {
+        /// The number asked for.
+        index: usize,
+        /// How many are tracked.
+        count: usize,
     },
     /// No annotations were given.
     #[error("at least one annotation is needed to embed a point")]
@@ -126,6 +135,27 @@ pub struct Annotation<'a> {
     pub x: f64,
     /// Row, pixels.
     pub y: f64,
+}
+
+impl Annotation<'_> {
+    /// The point, if it lies in its image (`index`: which annotation, for the error).
+    pub fn check(&self, index: usize) -> Result<Point2<f64>, DetectError> {
+        let (width, height) = (self.image.width(), self.image.height());
+        let inside = self.x.is_finite()
+            && self.y.is_finite()
+            && (-0.5..=width as f64 - 0.5).contains(&self.x)
+            && (-0.5..=height as f64 - 0.5).contains(&self.y);
+        if !inside {
+            return Err(DetectError::PointOutside {
+                index,
+                x: self.x,
+                y: self.y,
+                width,
+                height,
+            });
+        }
+        Ok(Point2::new(self.x, self.y))
+    }
 }
 
 /// The keypoint found in one image.
@@ -547,20 +577,8 @@ impl Detector {
         let mut images = Vec::with_capacity(annotations.len());
         let mut targets = Vec::with_capacity(annotations.len());
         for (index, a) in annotations.iter().enumerate() {
+            a.check(index)?;
             let (width, height) = (a.image.width(), a.image.height());
-            let inside = a.x.is_finite()
-                && a.y.is_finite()
-                && (-0.5..=width as f64 - 0.5).contains(&a.x)
-                && (-0.5..=height as f64 - 0.5).contains(&a.y);
-            if !inside {
-                return Err(DetectError::PointOutside {
-                    index,
-                    x: a.x,
-                    y: a.y,
-                    width,
-                    height,
-                });
-            }
             let letterbox = Letterbox::fit((width, height), (w, h));
             let rgb = letterbox.rgb(a.image.planar());
             let p = letterbox.to_model(Point2::new(a.x, a.y));

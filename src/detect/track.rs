@@ -5,14 +5,20 @@
 //! pass looks only at a window around them ([`window`]): a point moves little between frames,
 //! and a window a quarter of the frame costs about a quarter of the work. Where one was lost —
 //! the first frame, a point the detector says is not in sight ([`super::Detection::found`]), or
-//! one that reached the window's edge — the next frame is searched whole. Positions are
-//! smoothed by a One-Euro filter per coordinate ([`OneEuro`]).
+//! one that reached the window's edge — the next frame is searched whole.
+//!
+//! Beside the network, each point is followed by its pixels ([`super::flow`]): from where it
+//! was clicked, when that was a picture of the video's size, and from frame to frame after. The
+//! flow's point is the track's while it stays near the detector's; where it slips or is lost,
+//! the point is found again only where the detector's point looks like it did, else it is
+//! "not found". Positions are smoothed by a One-Euro filter per coordinate ([`OneEuro`]).
 
 use nalgebra::Point2;
 use serde::{Deserialize, Serialize};
 
 use super::crop::Region;
-use super::{DetectError, Detection, Detector, PlanarRgb};
+use super::flow::{Flow, FlowConfig, Looks, luma};
+use super::{Annotation, DetectError, Detection, Detector, PlanarRgb};
 
 /// The One-Euro filter's parameters (Casiez, Roussel and Vogel, CHI 2012): a low-pass filter
 /// whose cutoff rises with the signal's speed, so a still point stops jittering and a moving one
@@ -100,6 +106,9 @@ pub struct TrackConfig {
     pub max_area_fraction: f64,
     /// Smoothing of each coordinate.
     pub smoothing: OneEuroConfig,
+    /// Following points by their pixels between frames; `None`: the detector alone, each frame
+    /// anew.
+    pub flow: Option<FlowConfig>,
 }
 
 impl Default for TrackConfig {
@@ -108,6 +117,7 @@ impl Default for TrackConfig {
             margin: 0.25,
             max_area_fraction: 0.6,
             smoothing: OneEuroConfig::default(),
+            flow: Some(FlowConfig::default()),
         }
     }
 }
@@ -161,9 +171,9 @@ pub struct TrackPoint {
     pub x: f64,
     /// The smoothed position, pixels of the frame.
     pub y: f64,
-    /// The detection before smoothing.
+    /// The position before smoothing.
     pub raw_x: f64,
-    /// The detection before smoothing.
+    /// The position before smoothing.
     pub raw_y: f64,
     /// [`super::Detection::score`].
     pub score: f64,
@@ -171,9 +181,13 @@ pub struct TrackPoint {
     pub presence: Option<f64>,
     /// [`super::Detection::hidden`].
     pub hidden: Option<f64>,
-    /// `false` where the detector says the point is not in sight ([`super::Detection::found`]);
-    /// then no point should be drawn, and the next frame is searched whole.
+    /// `false` where the point is not in sight: the detector says so
+    /// ([`super::Detection::found`]), or the point was lost and the detector's point does not
+    /// look like it. Then no point should be drawn, and the next frame is searched whole.
     pub found: bool,
+    /// Whether the position is the point followed by optical flow (from the last frame, or from
+    /// where it was clicked) rather than the detector's.
+    pub followed: bool,
     /// Whether this frame was searched whole (the first frame, or after a point was lost).
     pub whole_frame: bool,
 }
@@ -183,9 +197,15 @@ pub struct TrackPoint {
 pub struct Tracker {
     embeddings: Vec<Vec<f32>>,
     config: TrackConfig,
-    /// Where each point was last found, `None` when it was lost.
+    /// Where each point was in the last frame, `None` when it was lost.
     last: Vec<Option<Point2<f64>>>,
+    /// Whether the next frame is searched whole: a point was lost, or reached the window's edge.
+    search_whole: bool,
     filters: Vec<[OneEuro; 2]>,
+    /// Where each point was clicked, in that picture's luma, until the first frame.
+    clicks: Vec<Option<(image::GrayImage, Point2<f64>)>>,
+    flow: Flow,
+    looks: Vec<Looks>,
 }
 
 impl Tracker {
@@ -197,8 +217,29 @@ impl Tracker {
             embeddings,
             config,
             last: vec![None; n],
+            search_whole: true,
             filters: vec![[OneEuro::new(config.smoothing); 2]; n],
+            clicks: vec![None; n],
+            flow: Flow::default(),
+            looks: vec![Looks::default(); n],
         }
+    }
+
+    /// Says where keypoint `keypoint` was clicked. Where that picture has the video's size (a
+    /// frame of it, paused or saved), the first frame follows the click itself by optical flow,
+    /// not the detector's point, which may lie a few pixels off.
+    pub fn clicked(&mut self, keypoint: usize, at: &Annotation<'_>) -> Result<(), DetectError> {
+        let count = self.clicks.len();
+        let slot = self
+            .clicks
+            .get_mut(keypoint)
+            .ok_or(DetectError::NoKeypoint {
+                index: keypoint,
+                count,
+            })?;
+        let point = at.check(keypoint)?;
+        *slot = Some((luma(at.image), point));
+        Ok(())
     }
 
     /// The keypoints followed.
@@ -213,6 +254,9 @@ impl Tracker {
 
     /// The window the next frame will be searched in (`None`: the whole frame).
     pub fn next_window(&self, frame: (usize, usize)) -> Option<Region> {
+        if self.search_whole {
+            return None;
+        }
         let last: Option<Vec<Point2<f64>>> = self.last.iter().copied().collect();
         window(
             &last?,
@@ -220,6 +264,28 @@ impl Tracker {
             self.config.margin,
             self.config.max_area_fraction,
         )
+    }
+
+    /// Each point followed by optical flow into `gray`, the frame now, and whether from where
+    /// it was clicked (before the first frame) rather than from the last frame. `None` each
+    /// without flow.
+    fn followed(&mut self, gray: &image::GrayImage) -> Vec<Option<(Point2<f64>, bool)>> {
+        let Some(config) = self.config.flow else {
+            return vec![None; self.len()];
+        };
+        let mut followed: Vec<Option<(Point2<f64>, bool)>> = self
+            .flow
+            .advance(gray, &self.last, &config)
+            .into_iter()
+            .map(|p| p.map(|p| (p, false)))
+            .collect();
+        for (i, click) in self.clicks.iter_mut().enumerate() {
+            if let Some((picture, at)) = click.take() {
+                followed[i] =
+                    Flow::from_picture(&picture, gray, &[Some(at)], &config)[0].map(|p| (p, true));
+            }
+        }
+        followed
     }
 
     /// Finds every keypoint in `frame`, seen at time `t` (seconds; frames in order): the
@@ -231,12 +297,18 @@ impl Tracker {
         t: f64,
     ) -> Result<Vec<(TrackPoint, Detection)>, DetectError> {
         let size = (frame.width(), frame.height());
+        let side = size.0.max(size.1) as f64;
         let region = self.next_window(size);
         let detections = detector
             .detect_points(&self.embeddings, frame, region)
             .await?;
+        let gray = self.config.flow.map(|_| luma(frame));
+        let followed = match &gray {
+            Some(gray) => self.followed(gray),
+            None => vec![None; self.len()],
+        };
         // A point within a tenth of the margin of a window's inner edge may have run out of it.
-        let edge = 0.1 * self.config.margin * size.0.max(size.1) as f64;
+        let edge = 0.1 * self.config.margin * side;
         let at_edge = |p: Point2<f64>| {
             region.is_some_and(|r| {
                 let q = r.to_window(p);
@@ -246,34 +318,72 @@ impl Tracker {
                     || (q.y > r.height as f64 - edge && r.y + r.height < size.1)
             })
         };
-        let points = detections
-            .into_iter()
-            .zip(self.last.iter_mut().zip(&mut self.filters))
-            .map(|(d, (last, [fx, fy]))| {
-                let found = d.found != Some(false);
-                let (x, y) = if found {
-                    (fx.filter(t, d.point.x), fy.filter(t, d.point.y))
-                } else {
-                    fx.reset();
-                    fy.reset();
-                    (d.point.x, d.point.y)
-                };
-                *last = (found && !at_edge(d.point)).then_some(Point2::new(x, y));
-                let point = TrackPoint {
-                    t,
-                    x,
-                    y,
-                    raw_x: d.point.x,
-                    raw_y: d.point.y,
-                    score: d.score,
-                    presence: d.presence,
-                    hidden: d.hidden,
-                    found,
-                    whole_frame: region.is_none(),
-                };
-                (point, d)
-            })
-            .collect();
+        self.search_whole = false;
+        let mut points = Vec::with_capacity(self.len());
+        for (i, (d, flowed)) in detections.into_iter().zip(followed).enumerate() {
+            let seen = d.found != Some(false);
+            let (at, followed) = match (self.config.flow, &gray) {
+                (Some(config), Some(gray)) if seen => {
+                    // The click is the truth; the flow from the last frame may have drifted.
+                    let near = flowed
+                        .filter(|&(p, clicked)| {
+                            clicked || (p - d.point).norm() <= config.max_disagreement * side
+                        })
+                        .map(|(p, _)| p);
+                    let reach = config.max_jump * side;
+                    let looks = &mut self.looks[i];
+                    // Where the point is, and whether its looks there are worth remembering.
+                    let (at, sure) = match near {
+                        Some(p) => (Some(p), true),
+                        // Never followed yet: the detector's point is all there is.
+                        None if looks.is_empty() => (Some(d.point), true),
+                        None => match looks.recognise(gray, d.point, &config) {
+                            Some(p) => (Some(p), true),
+                            // Moved or turned too fast for the flow, and not yet looking as
+                            // remembered: the detector's point, where it lies near the point
+                            // of the frame before (a shoe gone leaves the detector on some
+                            // other thing, seldom there).
+                            None => {
+                                let close = self.last[i]
+                                    .is_some_and(|last| (last - d.point).norm() <= reach);
+                                (close.then_some(d.point), false)
+                            }
+                        },
+                    };
+                    if let Some(p) = at.filter(|_| sure) {
+                        looks.remember(gray, p, &config);
+                    }
+                    (at, near.is_some())
+                }
+                (_, _) => (seen.then_some(d.point), false),
+            };
+            let [fx, fy] = &mut self.filters[i];
+            let found = at.is_some();
+            let raw = at.unwrap_or(d.point);
+            let (x, y) = if found {
+                (fx.filter(t, raw.x), fy.filter(t, raw.y))
+            } else {
+                fx.reset();
+                fy.reset();
+                (raw.x, raw.y)
+            };
+            self.last[i] = found.then_some(raw);
+            self.search_whole |= !found || at_edge(d.point);
+            let point = TrackPoint {
+                t,
+                x,
+                y,
+                raw_x: raw.x,
+                raw_y: raw.y,
+                score: d.score,
+                presence: d.presence,
+                hidden: d.hidden,
+                found,
+                followed,
+                whole_frame: region.is_none(),
+            };
+            points.push((point, d));
+        }
         Ok(points)
     }
 }
@@ -362,13 +472,12 @@ mod tests {
         futures_lite::future::block_on(f)
     }
 
-    #[test]
-    fn the_tracker_searches_the_whole_frame_first_then_a_window_in_one_pass() {
-        use crate::detect::image::tests::gradient;
-        use crate::detect::{Annotation, Detector};
+    /// A small untrained network: its detections are somewhere, which the flow tests make
+    /// irrelevant by trusting the flow at any distance, the detector's point never, and
+    /// searching patches everywhere.
+    fn untrained() -> Detector {
         use crate::model::weights::{self, WeightsMeta};
-        use burn::tensor::Device;
-        let dev = Device::flex();
+        let dev = burn::tensor::Device::flex();
         let config = crate::model::TackConfig::new()
             .with_trunk(crate::model::Trunk::Objectron)
             .with_width(64)
@@ -377,7 +486,110 @@ mod tests {
             .with_mlp_hidden(16);
         let model = config.init(&dev).unwrap();
         let bytes = weights::to_bytes(&model, &config, &WeightsMeta::default()).unwrap();
-        let det = Detector::from_weights(&bytes, dev, "flex").unwrap();
+        Detector::from_weights(&bytes, dev, "flex").unwrap()
+    }
+
+    /// A 160×120 frame of smooth texture moved `dx` px to the right (grey where `flat`).
+    fn textured(dx: f64, flat: bool) -> PlanarRgb {
+        let (w, h) = (160, 120);
+        let mut planar = vec![0.5f32; 3 * w * h];
+        if !flat {
+            for y in 0..h {
+                for x in 0..w {
+                    let (u, v) = (x as f64 - dx, y as f64);
+                    let t = 0.5
+                        + 0.2 * (0.21 * u + 0.05 * v).sin()
+                        + 0.15 * (0.13 * v - 0.07 * u).cos()
+                        + 0.1 * (0.19 * u + 0.27 * v).sin();
+                    for c in 0..3 {
+                        planar[c * w * h + y * w + x] = t as f32;
+                    }
+                }
+            }
+        }
+        PlanarRgb::from_planar(w, h, planar).unwrap()
+    }
+
+    #[test]
+    fn the_flow_carries_the_click_and_a_lost_point_waits_until_it_looks_the_same() {
+        let det = untrained();
+        let click = textured(0.0, false);
+        let embedding = block(det.embed(&[Annotation {
+            image: &click,
+            x: 60.0,
+            y: 50.0,
+        }]))
+        .unwrap();
+        let config = TrackConfig {
+            smoothing: OneEuroConfig {
+                min_cutoff: 1e6,
+                ..OneEuroConfig::default()
+            },
+            flow: Some(FlowConfig {
+                max_disagreement: 10.0,
+                max_jump: 0.0,
+                search: 1.0,
+                ..FlowConfig::default()
+            }),
+            ..TrackConfig::default()
+        };
+        let mut tracker = Tracker::new(vec![embedding], config);
+        // A click must lie in its picture and name a tracked keypoint.
+        let outside = Annotation {
+            image: &click,
+            x: 200.0,
+            y: 50.0,
+        };
+        assert!(matches!(
+            tracker.clicked(0, &outside),
+            Err(DetectError::PointOutside { .. })
+        ));
+        let at = Annotation {
+            image: &click,
+            x: 60.0,
+            y: 50.0,
+        };
+        assert_eq!(
+            tracker.clicked(1, &at),
+            Err(DetectError::NoKeypoint { index: 1, count: 1 })
+        );
+        tracker.clicked(0, &at).unwrap();
+        // The texture moves 1.5 px a frame: the click is followed, not the detector.
+        let mut t = 0.0;
+        let mut step = |tracker: &mut Tracker, frame: &PlanarRgb| {
+            t += 0.1;
+            block(tracker.frame(&det, frame, t)).unwrap()[0].0.clone()
+        };
+        for k in 1..=6 {
+            let p = step(&mut tracker, &textured(1.5 * k as f64, false));
+            assert!(p.found && p.followed, "frame {k}: {p:?}");
+            let truth = Point2::new(60.0 + 1.5 * k as f64, 50.0);
+            assert!(
+                (Point2::new(p.raw_x, p.raw_y) - truth).norm() < 0.3,
+                "frame {k}: ({}, {}) for {truth}",
+                p.raw_x,
+                p.raw_y
+            );
+        }
+        // The texture goes (a grey frame): not found, and the next frame is searched whole.
+        for _ in 0..3 {
+            let p = step(&mut tracker, &textured(9.0, true));
+            assert!(!p.found && !p.followed, "{p:?}");
+            assert_eq!(tracker.next_window((160, 120)), None);
+        }
+        // It comes back 4 px on: found again where it looks as remembered, then followed.
+        let back = step(&mut tracker, &textured(13.0, false));
+        assert!(back.found && !back.followed, "{back:?}");
+        assert!((Point2::new(back.raw_x, back.raw_y) - Point2::new(73.0, 50.0)).norm() < 1.5);
+        let next = step(&mut tracker, &textured(14.5, false));
+        assert!(next.found && next.followed, "{next:?}");
+        assert!((Point2::new(next.raw_x, next.raw_y) - Point2::new(74.5, 50.0)).norm() < 1.5);
+    }
+
+    #[test]
+    fn the_tracker_searches_the_whole_frame_first_then_a_window_in_one_pass() {
+        use crate::detect::image::tests::gradient;
+        let det = untrained();
         let frame = gradient(320, 240);
         let embed = |x, y| {
             block(det.embed(&[Annotation {

@@ -204,9 +204,15 @@ impl Model {
     }
 
     /// Starts following keypoints through video frames: `embeddings`, an array with one
-    /// `Float32Array` (from [`Model::embed`]) per keypoint. Replaces earlier tracking.
+    /// `Float32Array` (from [`Model::embed`]) per keypoint. `clicks` (optional): for each
+    /// keypoint `null` or where it was clicked, `{image, x, y}`; where that image is a frame of
+    /// the video (its size), the track starts from the click itself. Replaces earlier tracking.
     #[wasm_bindgen(js_name = startTracking)]
-    pub fn start_tracking(&self, embeddings: js_sys::Array) -> Result<(), JsError> {
+    pub fn start_tracking(
+        &self,
+        embeddings: js_sys::Array,
+        clicks: Option<js_sys::Array>,
+    ) -> Result<(), JsError> {
         let embeddings: Vec<Vec<f32>> = embeddings
             .iter()
             .enumerate()
@@ -226,7 +232,30 @@ impl Model {
                 embeddings[i].len()
             )));
         }
-        *self.tracker.borrow_mut() = Some(Tracker::new(embeddings, TrackConfig::default()));
+        let n = embeddings.len();
+        let mut tracker = Tracker::new(embeddings, TrackConfig::default());
+        let clicks = clicks.map(|c| c.to_vec()).unwrap_or_default();
+        if clicks.len() > n {
+            return Err(error(format!(
+                "{} clicks for {n} embeddings: give one (or null) per keypoint",
+                clicks.len()
+            )));
+        }
+        for (i, click) in clicks.into_iter().enumerate() {
+            if click.is_null() || click.is_undefined() {
+                continue;
+            }
+            let what = format!("click {i}");
+            let click: AnnotationJs = from_js(click, &format!("{what} (null or {{image, x, y}})"))?;
+            let image = image_from_js(click.image, &what)?;
+            let at = Annotation {
+                image: &image,
+                x: click.x,
+                y: click.y,
+            };
+            tracker.clicked(i, &at).map_err(error)?;
+        }
+        *self.tracker.borrow_mut() = Some(tracker);
         Ok(())
     }
 

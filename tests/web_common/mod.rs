@@ -493,18 +493,39 @@ pub async fn tracks_keypoints_through_frames_and_refuses_bad_calls() {
         .unwrap_err();
     assert!(message(err).contains("no tracking started"));
     let bad = Array::of1(&Float32Array::new_with_length(3));
-    assert!(message(model.start_tracking(bad).unwrap_err()).contains("has 3 values"));
-    assert!(message(model.start_tracking(Array::new()).unwrap_err()).contains("at least one"));
+    assert!(message(model.start_tracking(bad, None).unwrap_err()).contains("has 3 values"));
+    assert!(
+        message(model.start_tracking(Array::new(), None).unwrap_err()).contains("at least one")
+    );
     let not_typed = Array::of1(&JsValue::from_f64(1.0));
-    assert!(message(model.start_tracking(not_typed).unwrap_err()).contains("Float32Array"));
+    assert!(message(model.start_tracking(not_typed, None).unwrap_err()).contains("Float32Array"));
     let embed = |view: usize| {
         let v = &task.views[view];
         model.embed(Array::of1(&annotation(image_data(&task, view), v.point.x, v.point.y)).into())
     };
     let a = embed(0).await.map_err(JsValue::from).unwrap();
     let b = embed(1).await.map_err(JsValue::from).unwrap();
+    // Clicks: one (or null) per keypoint, each an annotation inside its image.
+    let v = &task.views[0];
+    let click = || annotation(image_data(&task, 0), v.point.x, v.point.y);
+    let refused = |clicks: Array| {
+        message(
+            model
+                .start_tracking(Array::of2(&a, &b), Some(clicks))
+                .unwrap_err(),
+        )
+    };
+    assert!(
+        refused(Array::of3(&click(), &JsValue::NULL, &JsValue::NULL)).contains("3 clicks for 2")
+    );
+    assert!(refused(Array::of1(&JsValue::from_f64(1.0))).contains("click 0"));
+    let outside = annotation(image_data(&task, 0), -5.0, v.point.y);
+    assert!(refused(Array::of2(&JsValue::NULL, &outside)).contains("outside"));
     model
-        .start_tracking(Array::of2(&a, &b))
+        .start_tracking(
+            Array::of2(&a, &b),
+            Some(Array::of2(&click(), &JsValue::NULL)),
+        )
         .map_err(JsValue::from)
         .unwrap();
     for (i, t) in [(0, 0.0), (1, 100.0)] {
@@ -519,8 +540,11 @@ pub async fn tracks_keypoints_through_frames_and_refuses_bad_calls() {
         for p in points.iter() {
             assert_eq!(field(&p, "t").as_f64(), Some(t / 1e3));
             assert_in_frame(&p);
-            // Weights without a presence head find every point.
-            assert_eq!(field(&p, "found").as_bool(), Some(true));
+            // In the first frame the detector's point is taken (weights without a presence
+            // head find every point); the next is another view, where the point is found only
+            // if it looks as it did.
+            let found = field(&p, "found").as_bool().unwrap();
+            assert!(found || i == 1);
             let heatmap: Float32Array = field(&p, "heatmap").dyn_into().unwrap();
             let (w, h) = (
                 field(&p, "width").as_f64().unwrap(),
@@ -530,6 +554,19 @@ pub async fn tracks_keypoints_through_frames_and_refuses_bad_calls() {
         }
         if i == 0 {
             assert_eq!(field(&points.get(0), "wholeFrame").as_bool(), Some(true));
+            // The first keypoint was clicked on this very frame: the track starts at the click.
+            let first = points.get(0);
+            assert_eq!(field(&first, "followed").as_bool(), Some(true));
+            let (x, y) = (
+                field(&first, "rawX").as_f64().unwrap(),
+                field(&first, "rawY").as_f64().unwrap(),
+            );
+            assert!(
+                (x - v.point.x).hypot(y - v.point.y) < 0.5,
+                "({x}, {y}) for {}",
+                v.point
+            );
+            assert_eq!(field(&points.get(1), "followed").as_bool(), Some(false));
         }
     }
 }

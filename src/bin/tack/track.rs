@@ -1,6 +1,7 @@
 //! `tack track`: the page's webcam mode on a video file. Keypoints clicked on pictures are
-//! followed through every frame of a `.y4m` video ([`tack::detect::track`]: a window around the
-//! last points, the whole frame when one is lost, One-Euro smoothing), and the track written
+//! followed through every frame of a `.y4m` video ([`tack::detect::track`]: optical flow from
+//! the click and from frame to frame while the network agrees, a window around the last points,
+//! the whole frame when one is lost, One-Euro smoothing), and the track written
 //! as CSV or JSON. With `tack clip`'s `truth.json` it also says how far the track is from the
 //! truth.
 
@@ -48,6 +49,10 @@ pub struct TrackArgs {
     /// longer side (default: the page's, `TrackConfig::default`).
     #[arg(long, value_name = "FRACTION")]
     margin: Option<f64>,
+    /// Find each point with the network alone in every frame, not followed by optical flow
+    /// from the last frame (the tracker before issue 42).
+    #[arg(long)]
+    no_flow: bool,
     /// Compute backend.
     #[arg(long, value_enum, default_value = "flex")]
     backend: BackendArg,
@@ -119,6 +124,7 @@ pub fn run(args: &TrackArgs) -> Result<()> {
             defaults.max_area_fraction
         },
         margin: args.margin.unwrap_or(defaults.margin),
+        flow: defaults.flow.filter(|_| !args.no_flow),
         ..defaults
     };
     if !(config.margin.is_finite() && config.margin > 0.0) {
@@ -129,6 +135,7 @@ pub fn run(args: &TrackArgs) -> Result<()> {
     }
     let detector = load_detector(args.weights.as_deref(), args.backend)?;
     let mut embeddings = Vec::with_capacity(args.keypoints.len());
+    let mut clicks = Vec::with_capacity(args.keypoints.len());
     for k in &args.keypoints {
         let bytes = std::fs::read(&k.image)
             .with_context(|| format!("{}: cannot read", k.image.display()))?;
@@ -141,8 +148,19 @@ pub fn run(args: &TrackArgs) -> Result<()> {
         let embedding = futures_lite::future::block_on(detector.embed(&[annotation]))
             .with_context(|| format!("--keypoint {}@{},{}", k.image.display(), k.x, k.y))?;
         embeddings.push(embedding);
+        clicks.push((image, k.x, k.y));
     }
     let mut tracker = Tracker::new(embeddings, config);
+    for (i, (image, x, y)) in clicks.iter().enumerate() {
+        tracker.clicked(
+            i,
+            &Annotation {
+                image,
+                x: *x,
+                y: *y,
+            },
+        )?;
+    }
     let bar = indicatif::ProgressBar::new_spinner().with_style(
         indicatif::ProgressStyle::with_template("{spinner} {pos} frames, {per_sec} {msg}")
             .expect("valid template"),
@@ -287,6 +305,7 @@ mod tests {
             presence: None,
             hidden: None,
             found,
+            followed: false,
             whole_frame: false,
         }
     }
