@@ -736,7 +736,7 @@ async function trackFrame(frame, meta) {
     live.points = points;
     points.forEach((p, keypoint) => live.rows.push({
       t: p.t, keypoint, x: p.x, y: p.y, score: p.score, found: p.found, presence: p.presence ?? null, hidden: p.hidden ?? null,
-      rawX: p.rawX, rawY: p.rawY, wholeFrame: p.wholeFrame,
+      rawX: p.rawX, rawY: p.rawY, wholeFrame: p.wholeFrame, followed: p.followed,
     }));
   } catch (e) {
     live.tracking = false;

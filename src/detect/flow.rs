@@ -74,7 +74,7 @@ impl Default for FlowConfig {
             max_disagreement: 0.08,
             max_jump: 0.08,
             patch_half: 0.04,
-            search: 0.06,
+            search: 0.1,
             min_similarity: 0.8,
             patch_every: 5,
             max_patches: 8,

@@ -494,10 +494,74 @@ describe('webcam tracking (cpu)', () => {
     assert.ok(exported.rows.length >= rows.length && exported.keypoints.length === 1);
   });
 
-  // The shipped weights are off by 9 px on the clicked frame itself (the toe's tip, on the
-  // silhouette's edge, is found inside the outline): the bar runs and prints its number as a
-  // todo until weights that meet it land.
-  test('the tracked toe is within a median of 10 px of the truth', { todo: 'the shipped weights track the toe about 19 px off (weights/README.md)' }, () => {
+  // Issue 42's bar. The track starts at the click (the uploaded frame is the video's first) and
+  // optical flow follows it while the detector agrees; the detector alone was about 19 px off.
+  test('the tracked toe is within a median of 10 px of the truth', () => {
     assert.ok(medianError !== null && medianError <= 10, `median error ${medianError?.toFixed(2)} px`);
+  });
+});
+
+describe('webcam tracking, the shoe leaving and coming back (cpu)', () => {
+  let server, url, context, page, profile, dir, truth;
+  let reacquired = null;
+  before(async () => {
+    dir = mkdtempSync(join(tmpdir(), 'tack-away-'));
+    const target = process.env.CARGO_TARGET_DIR ?? join(process.env.HOME, '.cache/tack/target');
+    await new Promise((resolve, reject) => {
+      const p = spawn(join(target, 'debug/tack'), ['clip', '--out', dir, '--frames', '60', '--fps', '10', '--away', '20'], { stdio: 'inherit' });
+      p.once('exit', (code) => (code === 0 ? resolve() : reject(new Error(`tack clip exited with ${code}`))));
+    });
+    truth = JSON.parse(readFileSync(join(dir, 'truth.json'), 'utf8'));
+    ({ server, url } = await startServer());
+    ({ context, profile } = await launch(['--use-fake-device-for-media-stream', '--use-fake-ui-for-media-stream',
+      `--use-file-for-fake-video-capture=${join(dir, 'clip.y4m')}`]));
+    page = await context.newPage();
+    page.setDefaultTimeout(240_000);
+    await page.goto(`${url}?backend=cpu`);
+    await page.waitForSelector('body[data-ready="true"]');
+  });
+  after(async () => {
+    await context?.close();
+    server?.kill();
+    for (const d of [profile, dir]) if (d) rmSync(d, { recursive: true, force: true });
+  });
+
+  test('says "not found" while the camera looks away', async () => {
+    await page.setInputFiles('#files', join(dir, 'frame0.png'));
+    await page.waitForFunction(() => window.tackState.images.length === 1);
+    const canvas = page.locator('[data-testid="image-card"] canvas').first();
+    const box = await canvas.boundingBox();
+    const [x, y] = truth.track[0].pixel;
+    await canvas.click({ position: { x: ((x + 0.5) / truth.width) * box.width, y: ((y + 0.5) / truth.height) * box.height } });
+    await page.waitForFunction(() => window.tackState.keypoints[0]?.detections.length === 1 && window.tackState.busy === 0);
+    await page.click('[data-testid="webcam"]');
+    // The fake camera stamps frame k of the looping clip with media time k / fps: wait for a
+    // tracked frame past the return, well into the clip's last third.
+    const n = truth.track.length;
+    await page.waitForFunction((end) => window.tackState.live.rows.some((r) => r.t * 10 >= end), n - 8, { timeout: 300_000 });
+    const rows = await page.evaluate(() => window.tackState.live.rows);
+    const frameOf = (r) => Math.round(r.t * truth.fps);
+    const seen = rows.filter((r) => frameOf(r) < n);
+    const away = seen.filter((r) => !truth.track[frameOf(r)].shoe_in_frame);
+    const notFound = away.filter((r) => !r.found).length;
+    const last = Math.max(...truth.track.map((p, k) => (p.shoe_in_frame ? -1 : k)));
+    const back = truth.track.findIndex((p, k) => k > last && p.visible);
+    const near = (r) => Math.hypot(r.x - truth.track[frameOf(r)].pixel[0], r.y - truth.track[frameOf(r)].pixel[1]) <= 10;
+    const again = seen.find((r) => frameOf(r) >= back && r.found && near(r));
+    console.log(`webcam away: ${seen.length} frames tracked, ${away.length} without the shoe, ${notFound} of them not found; ` +
+      `back at frame ${back}, found within 10 px at frame ${again ? frameOf(again) : 'never'}`);
+    assert.ok(away.length >= 3, `only ${away.length} tracked frames without the shoe`);
+    assert.ok(notFound >= 0.9 * away.length, `${notFound} of ${away.length} frames without the shoe said not found`);
+    const first = seen.find((r) => frameOf(r) >= back && r.found);
+    const off = first && Math.hypot(first.x - truth.track[frameOf(first)].pixel[0], first.y - truth.track[frameOf(first)].pixel[1]);
+    console.log(`webcam away: first found after the return at frame ${first ? frameOf(first) : 'never'}${first ? `, ${off.toFixed(1)} px off` : ''}`);
+    reacquired = again ? frameOf(again) - back : null;
+  });
+
+  // Issue 42's bar: found again within 10 px within 5 frames of the return. The patches
+  // remembered before the shoe left match it, turned further, 25–30 px off on this clip, or
+  // not at all in the few frames the page samples (weights/README.md, "Tracking").
+  test('the toe is found again within 10 px within 5 frames of its return', { todo: 'found again 25–30 px off, or later' }, () => {
+    assert.ok(reacquired !== null && reacquired <= 5, `re-acquired ${reacquired} frames after the return`);
   });
 });
