@@ -49,8 +49,10 @@ pub struct FlowConfig {
     /// patches at 320).
     pub patch_half: f64,
     /// How far from the detector's point a lost point's patches are looked for, as a fraction of
-    /// the frame's side (0.06: 19 px at 320; the detector is 10–25 px off a shoe just back in
-    /// view).
+    /// the frame's side (0.06: 19 px at 320; the detector is 10–30 px off a shoe just back in
+    /// view). 0.1 and 0.14 gave the same counts on the clips (one held-out clip kept 3 frames
+    /// more), but 0.1 cost 2.8 times the search: while a point is lost every frame is
+    /// searched, and `tack track` fell from 23 to 8 frames/s on a leave-and-return clip.
     pub search: f64,
     /// The correlation at which a lost point counts as found again. With 0.8, on five clips
     /// whose camera looks away for 20 frames (`tack clip --away 20`, indices 0–4), every frame
@@ -74,7 +76,7 @@ impl Default for FlowConfig {
             max_disagreement: 0.08,
             max_jump: 0.08,
             patch_half: 0.04,
-            search: 0.1,
+            search: 0.06,
             min_similarity: 0.8,
             patch_every: 5,
             max_patches: 8,
@@ -143,7 +145,10 @@ pub fn correlation(a: &[f32], b: &[f32]) -> f64 {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Template {
     half: usize,
-    values: Vec<f32>,
+    /// The patch's pixels less their mean, row by row.
+    centred: Vec<f32>,
+    /// The length of `centred`.
+    norm: f64,
 }
 
 impl Template {
@@ -156,14 +161,52 @@ impl Template {
         if !(cx - h >= 0.0 && cy - h >= 0.0 && cx + h < w && cy + h < hh) {
             return None;
         }
+        let values = patch(image, cx as usize, cy as usize, half);
+        let mean = values.iter().map(|&v| f64::from(v)).sum::<f64>() / values.len() as f64;
+        let centred: Vec<f32> = values
+            .iter()
+            .map(|&v| (f64::from(v) - mean) as f32)
+            .collect();
+        let norm = centred
+            .iter()
+            .map(|&c| f64::from(c) * f64::from(c))
+            .sum::<f64>()
+            .sqrt();
         Some(Self {
             half,
-            values: patch(image, cx as usize, cy as usize, half),
+            centred,
+            norm,
         })
+    }
+
+    /// [`correlation`] of this patch with the one of `image` centred on `(x, y)` (inside it),
+    /// in one pass and no copy: the patch sums to zero, so the window's mean drops out of the
+    /// cross term.
+    fn correlation_at(&self, image: &GrayImage, x: usize, y: usize) -> f64 {
+        let w = image.width() as usize;
+        let side = 2 * self.half + 1;
+        let raw = image.as_raw();
+        let (mut cross, mut sum, mut squares) = (0.0f64, 0.0f64, 0.0f64);
+        for (row, template) in (y - self.half..=y + self.half).zip(self.centred.chunks(side)) {
+            let start = row * w + x - self.half;
+            for (&v, &c) in raw[start..start + side].iter().zip(template) {
+                let v = f32::from(v);
+                cross += f64::from(c * v);
+                sum += f64::from(v);
+                squares += f64::from(v * v);
+            }
+        }
+        let spread = squares - sum * sum / (side * side) as f64;
+        if self.norm * self.norm * spread < 1e-12 {
+            return 0.0;
+        }
+        cross / (self.norm * spread.sqrt())
     }
 
     /// Where near `around` (within `radius` pixels on each axis) `image` looks most like this
     /// patch, and how much (the correlation); `None` where no patch there fits in the image.
+    /// Every position is tried: searching every second one and then around the best moved one
+    /// clip's track 5 px further off (6.65 → 11.69 px median).
     pub fn best_match(
         &self,
         image: &GrayImage,
@@ -176,10 +219,7 @@ impl Template {
         let mut best: Option<(Point2<f64>, f64)> = None;
         for y in (cy - r).max(half)..=(cy + r).min(h - 1 - half) {
             for x in (cx - r).max(half)..=(cx + r).min(w - 1 - half) {
-                let c = correlation(
-                    &self.values,
-                    &patch(image, x as usize, y as usize, self.half),
-                );
+                let c = self.correlation_at(image, x as usize, y as usize);
                 if best.is_none_or(|(_, b)| c > b) {
                     best = Some((Point2::new(x as f64, y as f64), c));
                 }
@@ -197,6 +237,53 @@ fn patch(image: &GrayImage, x: usize, y: usize, half: usize) -> Vec<f32> {
         .flat_map(|row| raw[row * w + x - half..=row * w + x + half].iter())
         .map(|&v| f32::from(v))
         .collect()
+}
+
+/// The side, pixels, of the frames patches are compared in: a 640×480 camera's are halved, so
+/// the search costs what it does at 320×240 (some 5 ms natively per patch), and the
+/// patches keep their size in the scene.
+const PATCH_SCALE_SIDE: u32 = 320;
+
+/// A frame at the scale its patches are cut and compared at ([`PATCH_SCALE_SIDE`]).
+pub struct PatchFrame {
+    image: GrayImage,
+    /// Frame pixels per patch-frame pixel (an integer, 1 for small frames).
+    factor: u32,
+}
+
+impl PatchFrame {
+    /// `frame` reduced by the whole factor that brings its longer side nearest
+    /// [`PATCH_SCALE_SIDE`] (never enlarged).
+    pub fn of(frame: &GrayImage) -> Self {
+        let side = frame.width().max(frame.height());
+        let factor = ((f64::from(side) / f64::from(PATCH_SCALE_SIDE)).round() as u32).max(1);
+        let image = if factor == 1 {
+            frame.clone()
+        } else {
+            let (w, h) = (
+                (frame.width() / factor).max(1),
+                (frame.height() / factor).max(1),
+            );
+            image::imageops::resize(frame, w, h, image::imageops::FilterType::Triangle)
+        };
+        Self { image, factor }
+    }
+
+    fn side(&self) -> usize {
+        self.image.width().max(self.image.height()) as usize
+    }
+
+    /// A frame point in this frame's pixels (pixel centres map to pixel centres).
+    fn to_patch(&self, p: Point2<f64>) -> Point2<f64> {
+        let f = f64::from(self.factor);
+        Point2::new((p.x + 0.5) / f - 0.5, (p.y + 0.5) / f - 0.5)
+    }
+
+    /// A point of this frame in the frame's pixels.
+    fn to_frame(&self, p: Point2<f64>) -> Point2<f64> {
+        let f = f64::from(self.factor);
+        Point2::new((p.x + 0.5) * f - 0.5, (p.y + 0.5) * f - 0.5)
+    }
 }
 
 /// Optical flow over a video: the last frame's pyramid, kept so each frame is built once.
@@ -303,13 +390,13 @@ impl Looks {
     /// Remembers the patch at `at` in `frame` if it is time to (the first always; then every
     /// [`FlowConfig::patch_every`] frames), dropping the oldest but the first past
     /// [`FlowConfig::max_patches`].
-    pub fn remember(&mut self, frame: &GrayImage, at: Point2<f64>, config: &FlowConfig) {
+    pub fn remember(&mut self, frame: &PatchFrame, at: Point2<f64>, config: &FlowConfig) {
         if !self.patches.is_empty() && self.since + 1 < config.patch_every {
             self.since += 1;
             return;
         }
-        let side = frame.width().max(frame.height()) as usize;
-        let Some(t) = Template::cut(frame, at, FlowConfig::pixels(config.patch_half, side)) else {
+        let half = FlowConfig::pixels(config.patch_half, frame.side());
+        let Some(t) = Template::cut(&frame.image, frame.to_patch(at), half) else {
             return;
         };
         if self.patches.len() >= config.max_patches.max(2) {
@@ -328,22 +415,20 @@ impl Looks {
     /// [`FlowConfig::min_similarity`]: where the point is found again.
     pub fn recognise(
         &self,
-        frame: &GrayImage,
+        frame: &PatchFrame,
         around: Point2<f64>,
         config: &FlowConfig,
     ) -> Option<Point2<f64>> {
-        let side = frame.width().max(frame.height()) as usize;
-        let radius = FlowConfig::pixels(config.search, side);
+        let radius = FlowConfig::pixels(config.search, frame.side());
+        let half = FlowConfig::pixels(config.patch_half, frame.side());
         self.patches
             .iter()
-            .filter(|t| {
-                // A patch cut at another frame size is of no use here.
-                t.half == FlowConfig::pixels(config.patch_half, side)
-            })
-            .filter_map(|t| t.best_match(frame, around, radius))
+            // A patch cut in frames of another size is of no use here.
+            .filter(|t| t.half == half)
+            .filter_map(|t| t.best_match(&frame.image, frame.to_patch(around), radius))
             .max_by(|a, b| a.1.total_cmp(&b.1))
             .filter(|&(_, c)| c >= config.min_similarity)
-            .map(|(p, _)| p)
+            .map(|(p, _)| frame.to_frame(p))
     }
 }
 
@@ -439,19 +524,19 @@ mod tests {
     #[test]
     fn a_point_is_recognised_only_where_it_looks_as_remembered() {
         let config = FlowConfig::default();
-        let frame = texture(320, 240, 0.0, 0.0);
+        let frame = PatchFrame::of(&texture(320, 240, 0.0, 0.0));
         let mut looks = Looks::default();
         assert!(looks.is_empty());
         looks.remember(&frame, Point2::new(100.0, 120.0), &config);
         assert!(!looks.is_empty());
         // 10 px right and the detector 6 px off: found at the point itself.
-        let moved = texture(320, 240, 10.0, 0.0);
+        let moved = PatchFrame::of(&texture(320, 240, 10.0, 0.0));
         let found = looks
             .recognise(&moved, Point2::new(116.0, 120.0), &config)
             .expect("recognised");
         assert_eq!(found, Point2::new(110.0, 120.0));
         // A flat grey frame holds nothing like it.
-        let grey = GrayImage::from_pixel(320, 240, image::Luma([128]));
+        let grey = PatchFrame::of(&GrayImage::from_pixel(320, 240, image::Luma([128])));
         assert_eq!(
             looks.recognise(&grey, Point2::new(110.0, 120.0), &config),
             None
@@ -463,6 +548,48 @@ mod tests {
         }
         assert_eq!(looks.patches.len(), config.max_patches);
         assert_eq!(looks.patches[0], first);
+    }
+
+    #[test]
+    fn a_frame_twice_as_large_is_compared_at_half_its_size() {
+        // The texture drawn at 640×480 is the 320×240 one at twice the scale; a patch
+        // remembered there is recognised in the frame moved 10 px (20 px at 640), in 640 px
+        // coordinates, to within the half-scale pixel.
+        let big = |dx: f64| {
+            GrayImage::from_fn(640, 480, |x, y| {
+                let small = texture(1, 1, dx - f64::from(x) / 2.0, -f64::from(y) / 2.0);
+                *small.get_pixel(0, 0)
+            })
+        };
+        let config = FlowConfig::default();
+        let frame = PatchFrame::of(&big(0.0));
+        assert_eq!((frame.image.width(), frame.factor), (320, 2));
+        let mut looks = Looks::default();
+        looks.remember(&frame, Point2::new(200.5, 240.5), &config);
+        let found = looks
+            .recognise(
+                &PatchFrame::of(&big(10.0)),
+                Point2::new(230.0, 240.0),
+                &config,
+            )
+            .expect("recognised");
+        assert!((found - Point2::new(220.5, 240.5)).norm() <= 2.0, "{found}");
+    }
+
+    #[test]
+    fn the_one_pass_correlation_is_the_reference_one() {
+        let image = texture(80, 60, 0.0, 0.0);
+        let t = Template::cut(&image, Point2::new(30.0, 25.0), 5).unwrap();
+        let values = patch(&image, 30, 25, 5);
+        for (x, y) in [(30, 25), (33, 27), (50, 40), (10, 8)] {
+            let reference = correlation(&values, &patch(&image, x, y, 5));
+            let fast = t.correlation_at(&image, x, y);
+            assert!(
+                (fast - reference).abs() < 1e-6,
+                "({x}, {y}): {fast} vs {reference}"
+            );
+        }
+        assert!((t.correlation_at(&image, 30, 25) - 1.0).abs() < 1e-6);
     }
 
     #[test]

@@ -17,7 +17,7 @@ use nalgebra::Point2;
 use serde::{Deserialize, Serialize};
 
 use super::crop::Region;
-use super::flow::{Flow, FlowConfig, Looks, luma};
+use super::flow::{Flow, FlowConfig, Looks, PatchFrame, luma};
 use super::{Annotation, DetectError, Detection, Detector, PlanarRgb};
 
 /// The One-Euro filter's parameters (Casiez, Roussel and Vogel, CHI 2012): a low-pass filter
@@ -307,6 +307,7 @@ impl Tracker {
             Some(gray) => self.followed(gray),
             None => vec![None; self.len()],
         };
+        let patches = gray.as_ref().map(PatchFrame::of);
         // A point within a tenth of the margin of a window's inner edge may have run out of it.
         let edge = 0.1 * self.config.margin * side;
         let at_edge = |p: Point2<f64>| {
@@ -322,8 +323,8 @@ impl Tracker {
         let mut points = Vec::with_capacity(self.len());
         for (i, (d, flowed)) in detections.into_iter().zip(followed).enumerate() {
             let seen = d.found != Some(false);
-            let (at, followed) = match (self.config.flow, &gray) {
-                (Some(config), Some(gray)) if seen => {
+            let (at, followed) = match (self.config.flow, &patches) {
+                (Some(config), Some(patches)) if seen => {
                     // The click is the truth; the flow from the last frame may have drifted.
                     let near = flowed
                         .filter(|&(p, clicked)| {
@@ -337,7 +338,7 @@ impl Tracker {
                         Some(p) => (Some(p), true),
                         // Never followed yet: the detector's point is all there is.
                         None if looks.is_empty() => (Some(d.point), true),
-                        None => match looks.recognise(gray, d.point, &config) {
+                        None => match looks.recognise(patches, d.point, &config) {
                             Some(p) => (Some(p), true),
                             // Moved or turned too fast for the flow, and not yet looking as
                             // remembered: the detector's point, where it lies near the point
@@ -351,7 +352,7 @@ impl Tracker {
                         },
                     };
                     if let Some(p) = at.filter(|_| sure) {
-                        looks.remember(gray, p, &config);
+                        looks.remember(patches, p, &config);
                     }
                     (at, near.is_some())
                 }
