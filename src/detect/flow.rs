@@ -244,27 +244,33 @@ fn patch(image: &GrayImage, x: usize, y: usize, half: usize) -> Vec<f32> {
 /// patches keep their size in the scene.
 const PATCH_SCALE_SIDE: u32 = 320;
 
-/// A frame at the scale its patches are cut and compared at ([`PATCH_SCALE_SIDE`]).
-pub struct PatchFrame {
-    image: GrayImage,
+/// A frame at the scale its patches are cut and compared at ([`PATCH_SCALE_SIDE`]): the frame
+/// itself where it is small enough, so the tracker copies nothing each frame.
+pub struct PatchFrame<'a> {
+    image: std::borrow::Cow<'a, GrayImage>,
     /// Frame pixels per patch-frame pixel (an integer, 1 for small frames).
     factor: u32,
 }
 
-impl PatchFrame {
+impl<'a> PatchFrame<'a> {
     /// `frame` reduced by the whole factor that brings its longer side nearest
     /// [`PATCH_SCALE_SIDE`] (never enlarged).
-    pub fn of(frame: &GrayImage) -> Self {
+    pub fn of(frame: &'a GrayImage) -> Self {
         let side = frame.width().max(frame.height());
         let factor = ((f64::from(side) / f64::from(PATCH_SCALE_SIDE)).round() as u32).max(1);
         let image = if factor == 1 {
-            frame.clone()
+            std::borrow::Cow::Borrowed(frame)
         } else {
             let (w, h) = (
                 (frame.width() / factor).max(1),
                 (frame.height() / factor).max(1),
             );
-            image::imageops::resize(frame, w, h, image::imageops::FilterType::Triangle)
+            std::borrow::Cow::Owned(image::imageops::resize(
+                frame,
+                w,
+                h,
+                image::imageops::FilterType::Triangle,
+            ))
         };
         Self { image, factor }
     }
@@ -390,7 +396,7 @@ impl Looks {
     /// Remembers the patch at `at` in `frame` if it is time to (the first always; then every
     /// [`FlowConfig::patch_every`] frames), dropping the oldest but the first past
     /// [`FlowConfig::max_patches`].
-    pub fn remember(&mut self, frame: &PatchFrame, at: Point2<f64>, config: &FlowConfig) {
+    pub fn remember(&mut self, frame: &PatchFrame<'_>, at: Point2<f64>, config: &FlowConfig) {
         if !self.patches.is_empty() && self.since + 1 < config.patch_every {
             self.since += 1;
             return;
@@ -415,7 +421,7 @@ impl Looks {
     /// [`FlowConfig::min_similarity`]: where the point is found again.
     pub fn recognise(
         &self,
-        frame: &PatchFrame,
+        frame: &PatchFrame<'_>,
         around: Point2<f64>,
         config: &FlowConfig,
     ) -> Option<Point2<f64>> {
@@ -524,19 +530,21 @@ mod tests {
     #[test]
     fn a_point_is_recognised_only_where_it_looks_as_remembered() {
         let config = FlowConfig::default();
-        let frame = PatchFrame::of(&texture(320, 240, 0.0, 0.0));
+        let (still, shifted) = (texture(320, 240, 0.0, 0.0), texture(320, 240, 10.0, 0.0));
+        let frame = PatchFrame::of(&still);
         let mut looks = Looks::default();
         assert!(looks.is_empty());
         looks.remember(&frame, Point2::new(100.0, 120.0), &config);
         assert!(!looks.is_empty());
         // 10 px right and the detector 6 px off: found at the point itself.
-        let moved = PatchFrame::of(&texture(320, 240, 10.0, 0.0));
+        let moved = PatchFrame::of(&shifted);
         let found = looks
             .recognise(&moved, Point2::new(116.0, 120.0), &config)
             .expect("recognised");
         assert_eq!(found, Point2::new(110.0, 120.0));
         // A flat grey frame holds nothing like it.
-        let grey = PatchFrame::of(&GrayImage::from_pixel(320, 240, image::Luma([128])));
+        let flat = GrayImage::from_pixel(320, 240, image::Luma([128]));
+        let grey = PatchFrame::of(&flat);
         assert_eq!(
             looks.recognise(&grey, Point2::new(110.0, 120.0), &config),
             None
@@ -562,16 +570,13 @@ mod tests {
             })
         };
         let config = FlowConfig::default();
-        let frame = PatchFrame::of(&big(0.0));
+        let (first, moved) = (big(0.0), big(10.0));
+        let frame = PatchFrame::of(&first);
         assert_eq!((frame.image.width(), frame.factor), (320, 2));
         let mut looks = Looks::default();
         looks.remember(&frame, Point2::new(200.5, 240.5), &config);
         let found = looks
-            .recognise(
-                &PatchFrame::of(&big(10.0)),
-                Point2::new(230.0, 240.0),
-                &config,
-            )
+            .recognise(&PatchFrame::of(&moved), Point2::new(230.0, 240.0), &config)
             .expect("recognised");
         assert!((found - Point2::new(220.5, 240.5)).norm() <= 2.0, "{found}");
     }

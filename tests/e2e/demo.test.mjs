@@ -421,43 +421,60 @@ describe('demo page while the WebGPU build is missing', () => {
   });
 });
 
+/**
+ * The page in a Chromium whose fake camera plays a `tack clip` (60 frames at 10 fps, then
+ * `clipArgs`) written into a new folder named from `prefix`: the page, its server and browser,
+ * the folder and the clip's truth.
+ */
+async function webcamPage(prefix, clipArgs) {
+  const dir = mkdtempSync(join(tmpdir(), prefix));
+  const target = process.env.CARGO_TARGET_DIR ?? join(process.env.HOME, '.cache/tack/target');
+  await new Promise((resolve, reject) => {
+    const p = spawn(join(target, 'debug/tack'), ['clip', '--out', dir, '--frames', '60', '--fps', '10', ...clipArgs], { stdio: 'inherit' });
+    p.once('exit', (code) => (code === 0 ? resolve() : reject(new Error(`tack clip exited with ${code}`))));
+  });
+  const truth = JSON.parse(readFileSync(join(dir, 'truth.json'), 'utf8'));
+  const { server, url } = await startServer();
+  const { context, profile } = await launch(['--use-fake-device-for-media-stream', '--use-fake-ui-for-media-stream',
+    `--use-file-for-fake-video-capture=${join(dir, 'clip.y4m')}`]);
+  const page = await context.newPage();
+  page.setDefaultTimeout(240_000);
+  await page.goto(`${url}?backend=cpu`);
+  await page.waitForSelector('body[data-ready="true"]');
+  return { server, context, profile, page, dir, truth };
+}
+
+async function closeWebcamPage({ context, server, profile, dir }) {
+  await context?.close();
+  server?.kill();
+  for (const d of [profile, dir]) if (d) rmSync(d, { recursive: true, force: true });
+}
+
+/** Uploads the clip's first frame, clicks the toe where its truth is, and starts the webcam. */
+async function clickToeAndStartWebcam(page, dir, truth) {
+  await page.setInputFiles('#files', join(dir, 'frame0.png'));
+  await page.waitForFunction(() => window.tackState.images.length === 1);
+  const canvas = page.locator('[data-testid="image-card"] canvas').first();
+  const box = await canvas.boundingBox();
+  const [x, y] = truth.track[0].pixel;
+  await canvas.click({ position: { x: ((x + 0.5) / truth.width) * box.width, y: ((y + 0.5) / truth.height) * box.height } });
+  await page.waitForFunction(() => window.tackState.keypoints[0]?.detections.length === 1 && window.tackState.busy === 0);
+  await page.click('[data-testid="webcam"]');
+}
+
 // Webcam mode on Chromium's fake camera playing a rendered clip (`tack clip`: a shoe that turns
 // and moves, its toe's true track known): the toe is clicked on the clip's first frame, uploaded
 // as a photo, and followed through the video.
 describe('webcam tracking (cpu)', () => {
-  let server, url, context, page, profile, dir, truth;
+  let server, context, page, profile, dir, truth;
   let medianError = null;
   before(async () => {
-    dir = mkdtempSync(join(tmpdir(), 'tack-clip-'));
-    const target = process.env.CARGO_TARGET_DIR ?? join(process.env.HOME, '.cache/tack/target');
-    await new Promise((resolve, reject) => {
-      const p = spawn(join(target, 'debug/tack'), ['clip', '--out', dir, '--frames', '60', '--fps', '10'], { stdio: 'inherit' });
-      p.once('exit', (code) => (code === 0 ? resolve() : reject(new Error(`tack clip exited with ${code}`))));
-    });
-    truth = JSON.parse(readFileSync(join(dir, 'truth.json'), 'utf8'));
-    ({ server, url } = await startServer());
-    ({ context, profile } = await launch(['--use-fake-device-for-media-stream', '--use-fake-ui-for-media-stream',
-      `--use-file-for-fake-video-capture=${join(dir, 'clip.y4m')}`]));
-    page = await context.newPage();
-    page.setDefaultTimeout(240_000);
-    await page.goto(`${url}?backend=cpu`);
-    await page.waitForSelector('body[data-ready="true"]');
+    ({ server, context, profile, page, dir, truth } = await webcamPage('tack-clip-', []));
   });
-  after(async () => {
-    await context?.close();
-    server?.kill();
-    for (const d of [profile, dir]) if (d) rmSync(d, { recursive: true, force: true });
-  });
+  after(() => closeWebcamPage({ context, server, profile, dir }));
 
   test('follows the toe through the clip in a window around it and exports the track', async () => {
-    await page.setInputFiles('#files', join(dir, 'frame0.png'));
-    await page.waitForFunction(() => window.tackState.images.length === 1);
-    const canvas = page.locator('[data-testid="image-card"] canvas').first();
-    const box = await canvas.boundingBox();
-    const [x, y] = truth.track[0].pixel;
-    await canvas.click({ position: { x: ((x + 0.5) / truth.width) * box.width, y: ((y + 0.5) / truth.height) * box.height } });
-    await page.waitForFunction(() => window.tackState.keypoints[0]?.detections.length === 1 && window.tackState.busy === 0);
-    await page.click('[data-testid="webcam"]');
+    await clickToeAndStartWebcam(page, dir, truth);
     await page.waitForFunction(() => window.tackState.live.frames >= 25, null, { timeout: 300_000 });
     const { rows, dropped, frames } = await page.evaluate(() => ({ rows: window.tackState.live.rows, dropped: window.tackState.live.dropped, frames: window.tackState.live.frames }));
     const stats = await page.textContent('[data-testid="live-stats"]');
@@ -504,39 +521,15 @@ describe('webcam tracking (cpu)', () => {
 });
 
 describe('webcam tracking, the shoe leaving and coming back (cpu)', () => {
-  let server, url, context, page, profile, dir, truth;
+  let server, context, page, profile, dir, truth;
   let reacquired = null;
   before(async () => {
-    dir = mkdtempSync(join(tmpdir(), 'tack-away-'));
-    const target = process.env.CARGO_TARGET_DIR ?? join(process.env.HOME, '.cache/tack/target');
-    await new Promise((resolve, reject) => {
-      const p = spawn(join(target, 'debug/tack'), ['clip', '--out', dir, '--frames', '60', '--fps', '10', '--away', '20'], { stdio: 'inherit' });
-      p.once('exit', (code) => (code === 0 ? resolve() : reject(new Error(`tack clip exited with ${code}`))));
-    });
-    truth = JSON.parse(readFileSync(join(dir, 'truth.json'), 'utf8'));
-    ({ server, url } = await startServer());
-    ({ context, profile } = await launch(['--use-fake-device-for-media-stream', '--use-fake-ui-for-media-stream',
-      `--use-file-for-fake-video-capture=${join(dir, 'clip.y4m')}`]));
-    page = await context.newPage();
-    page.setDefaultTimeout(240_000);
-    await page.goto(`${url}?backend=cpu`);
-    await page.waitForSelector('body[data-ready="true"]');
+    ({ server, context, profile, page, dir, truth } = await webcamPage('tack-away-', ['--away', '20']));
   });
-  after(async () => {
-    await context?.close();
-    server?.kill();
-    for (const d of [profile, dir]) if (d) rmSync(d, { recursive: true, force: true });
-  });
+  after(() => closeWebcamPage({ context, server, profile, dir }));
 
   test('says "not found" while the camera looks away', async () => {
-    await page.setInputFiles('#files', join(dir, 'frame0.png'));
-    await page.waitForFunction(() => window.tackState.images.length === 1);
-    const canvas = page.locator('[data-testid="image-card"] canvas').first();
-    const box = await canvas.boundingBox();
-    const [x, y] = truth.track[0].pixel;
-    await canvas.click({ position: { x: ((x + 0.5) / truth.width) * box.width, y: ((y + 0.5) / truth.height) * box.height } });
-    await page.waitForFunction(() => window.tackState.keypoints[0]?.detections.length === 1 && window.tackState.busy === 0);
-    await page.click('[data-testid="webcam"]');
+    await clickToeAndStartWebcam(page, dir, truth);
     // The fake camera stamps frame k of the looping clip with media time k / fps: wait for a
     // tracked frame past the return, well into the clip's last third.
     const n = truth.track.length;
