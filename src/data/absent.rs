@@ -72,6 +72,38 @@ pub fn out_of_frame_window(
     })
 }
 
+/// A zoom window of a `w × h` view, as large as [`out_of_frame_window`]'s, whose zoomed image
+/// keeps `point` inside the frame by at least `margin` zoomed pixels: the close-up that still
+/// shows the point, so that a zoomed view's blur and size say nothing of whether it does. The
+/// window's corner is drawn among those that keep the point in; `None` when no size drawn in
+/// [`TRIES`] has one (a point outside the view, or too close to its edge).
+pub fn in_frame_window(
+    w: usize,
+    h: usize,
+    point: Point2<f64>,
+    margin: f64,
+    rng: &mut Xoshiro256PlusPlus,
+) -> Option<Window> {
+    let (wf, hf) = (w as f64, h as f64);
+    (0..TRIES).find_map(|_| {
+        let width = wf * rng.random_range(MIN_ZOOM..MAX_ZOOM);
+        let s = wf / width;
+        // Zoomed coordinate (p − corner + ½)·s − ½ within [margin, side − 1 − margin].
+        let corner = |p: f64, side: f64, extent: f64| {
+            let lo = (p + 0.5 - (side - 0.5 - margin) / s).max(0.0);
+            let hi = (p + 0.5 - (margin + 0.5) / s).min(side - extent);
+            (lo <= hi).then_some((lo, hi))
+        };
+        let (x0, x1) = corner(point.x, wf, width)?;
+        let (y0, y1) = corner(point.y, hf, width * hf / wf)?;
+        Some(Window {
+            x: rng.random_range(x0..=x1),
+            y: rng.random_range(y0..=y1),
+            width,
+        })
+    })
+}
+
 /// The share of `window` that `mask` marks as shoe (nearest pixel per zoomed pixel, on a
 /// coarse grid: the choice of a window needs no more).
 fn shoe_share(mask: &[f32], w: usize, h: usize, window: &Window) -> f64 {
@@ -179,5 +211,25 @@ mod tests {
         // No shoe: no window.
         let none = vec![0.0; w * h];
         assert!(out_of_frame_window(&none, w, h, point, 5.0, &mut rng).is_none());
+    }
+
+    #[test]
+    fn close_ups_keep_the_point_in_the_frame() {
+        let (w, h) = (80, 60);
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(5);
+        for point in [Point2::new(22.0, 30.0), Point2::new(3.0, 57.0)] {
+            for _ in 0..50 {
+                let window = in_frame_window(w, h, point, 5.0, &mut rng).unwrap();
+                let p = window.to_zoomed(point, w);
+                assert!(
+                    (5.0..=74.0).contains(&p.x) && (5.0..=54.0).contains(&p.y),
+                    "{p}"
+                );
+                assert!(window.width >= 0.3 * 80.0 - 1e-9 && window.width <= 0.75 * 80.0);
+                assert!(window.x >= 0.0 && window.x + window.width <= w as f64 + 1e-9);
+            }
+        }
+        // A point outside the view has no close-up that shows it.
+        assert!(in_frame_window(w, h, Point2::new(-20.0, 30.0), 5.0, &mut rng).is_none());
     }
 }

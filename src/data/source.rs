@@ -155,6 +155,11 @@ pub struct DataSource {
     /// zoomed in with the point outside the frame (for the presence head, `--visibility`).
     #[arg(long, default_value_t = DataSource::default().absent_share)]
     pub absent_share: f64,
+    /// The share of the novel views that still show the point which are zoomed in on it
+    /// (1.3–3.3×, as the absent close-ups are), the point kept in the frame: so that a
+    /// close-up says nothing to the presence head of whether the point is in it.
+    #[arg(long, default_value_t = DataSource::default().close_up_share)]
+    pub close_up_share: f64,
     /// Annotate only points in sight in the annotated views, as a person clicks what they see
     /// (the paper annotates hidden ones too); the novel views may show them or not.
     #[arg(long)]
@@ -189,6 +194,7 @@ impl Default for DataSource {
             pair_share: task.pair_share,
             skins: task.skins,
             absent_share: task.absent_share,
+            close_up_share: task.close_up_share,
             annotate_in_sight: task.annotate_in_sight,
             view_size: ViewSize(task.width, task.height),
         }
@@ -248,6 +254,7 @@ impl DataSource {
             pair_share: self.pair_share,
             skins: self.skins,
             absent_share: self.absent_share,
+            close_up_share: self.close_up_share,
             annotate_in_sight: self.annotate_in_sight,
             width: self.view_size.0,
             height: self.view_size.1,
@@ -279,7 +286,7 @@ impl DataSource {
         };
         let kind = format!("{:?}", self.background).to_lowercase();
         let description = format!(
-            "{from} at {}; background {}; {} lighting{}; shoe width {}; distractors ≤ {}; off-surface σ {}; {}; roll ≤ {}°; {} keypoint(s) per render{}{}{}{}",
+            "{from} at {}; background {}; {} lighting{}; shoe width {}; distractors ≤ {}; off-surface σ {}; {}; roll ≤ {}°; {} keypoint(s) per render{}{}{}{}{}",
             self.view_size,
             match (&self.backgrounds, self.background) {
                 (Some(d), BackgroundKind::Mixed) =>
@@ -326,6 +333,14 @@ impl DataSource {
                 format!(
                     "; the point absent from {} of the novel views",
                     self.absent_share
+                )
+            } else {
+                String::new()
+            },
+            if self.close_up_share > 0.0 {
+                format!(
+                    "; {} of the novel views that show the point zoomed in on it",
+                    self.close_up_share
                 )
             } else {
                 String::new()

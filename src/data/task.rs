@@ -126,6 +126,12 @@ pub struct TaskConfig {
     /// in with the point outside the frame. Drawn per task from a stream of its own; 0 (the
     /// default) keeps every view. They teach and measure the presence head.
     pub absent_share: f64,
+    /// The share of novel views that still show the point which are zoomed in on it as the
+    /// absent close-ups are (1.3–3.3×, [`absent::in_frame_window`]), the point kept in the
+    /// frame: without them only absent views are ever zoomed, and a presence head can learn
+    /// "blurred, or a big shoe" for "not here". Drawn from a stream of its own; 0 (the default)
+    /// keeps every view.
+    pub close_up_share: f64,
     /// Annotate only points the annotated views show, as a person clicks what they see: each
     /// render's keypoints are drawn among the surface points in sight in all of its annotated
     /// views (on the surface, whatever [`Self::off_surface_sigma`] says), and the novel views
@@ -233,6 +239,7 @@ impl Default for TaskConfig {
             skins: 0.0,
             annotate_in_sight: false,
             absent_share: 0.0,
+            close_up_share: 0.0,
         }
     }
 }
@@ -362,12 +369,17 @@ impl TaskSampler {
         if config.correspondences > MAX_CORRESPONDENCES {
             return Err(TaskError::Config("correspondences must lie in 0..=256"));
         }
-        if ![config.pair_share, config.skins, config.absent_share]
-            .iter()
-            .all(|share| (0.0..=1.0).contains(share))
+        if ![
+            config.pair_share,
+            config.skins,
+            config.absent_share,
+            config.close_up_share,
+        ]
+        .iter()
+        .all(|share| (0.0..=1.0).contains(share))
         {
             return Err(TaskError::Config(
-                "pair_share, skins and absent_share must lie in [0, 1]",
+                "pair_share, skins, absent_share and close_up_share must lie in [0, 1]",
             ));
         }
         if (config.pairs.is_some() || config.annotate_in_sight)
@@ -449,7 +461,7 @@ impl TaskSampler {
             .map(|s| {
                 let task =
                     renders[(s / k - first) as usize].task((s % k) as usize, self.config.sigma);
-                self.with_absent_views(task, s)
+                self.with_close_ups(self.with_absent_views(task, s), s)
             })
             .collect())
     }
@@ -460,7 +472,7 @@ impl TaskSampler {
         let task = self
             .render(seed / k)?
             .task((seed % k) as usize, self.config.sigma);
-        Ok(self.with_absent_views(task, seed))
+        Ok(self.with_close_ups(self.with_absent_views(task, seed), seed))
     }
 
     /// Task `seed` with [`TaskConfig::absent_share`] of its novel views replaced by views that
@@ -486,11 +498,48 @@ impl TaskSampler {
         task
     }
 
+    /// Task `seed` with [`TaskConfig::close_up_share`] of the novel views that still show its
+    /// point zoomed in on it (a view whose point is too near its edge stays as it is).
+    fn with_close_ups(&self, mut task: Task, seed: u64) -> Task {
+        let share = self.config.close_up_share;
+        if share <= 0.0 {
+            return task;
+        }
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed ^ CLOSE_UP_STREAM);
+        let first_novel = self.config.conditioning_views.min(task.views.len());
+        for view in &mut task.views[first_novel..] {
+            if view.present
+                && rng.random_bool(share)
+                && let Some(close) = self.close_up(view, &mut rng)
+            {
+                *view = close;
+            }
+        }
+        task
+    }
+
     /// `view` zoomed in so that its point is out of the frame by at least two target σ.
     fn out_of_frame(&self, view: &View, rng: &mut Xoshiro256PlusPlus) -> Option<View> {
         let (w, h) = (view.camera.width as usize, view.camera.height as usize);
         let margin = 2.0 * f64::from(self.config.sigma);
         let window = absent::out_of_frame_window(&view.mask, w, h, view.point, margin, rng)?;
+        Some(self.zoomed(view, &window))
+    }
+
+    /// `view` zoomed in as [`Self::out_of_frame`] does, its point kept two target σ inside the
+    /// frame ([`TaskConfig::close_up_share`]).
+    fn close_up(&self, view: &View, rng: &mut Xoshiro256PlusPlus) -> Option<View> {
+        let (w, h) = (view.camera.width as usize, view.camera.height as usize);
+        let margin = 2.0 * f64::from(self.config.sigma);
+        let window = absent::in_frame_window(w, h, view.point, margin, rng)?;
+        Some(self.zoomed(view, &window))
+    }
+
+    /// The `window` of `view` zoomed to the view's size, with the camera of the zoomed image;
+    /// the point is still shown (its target redrawn at the configured σ) if it lands in the
+    /// frame, and the correspondences that land there are kept.
+    fn zoomed(&self, view: &View, window: &absent::Window) -> View {
+        let (w, h) = (view.camera.width as usize, view.camera.height as usize);
         let s = window.width / w as f64;
         let k = view.camera.intrinsics;
         // Zooming is a new principal point and focal length: the camera of the zoomed image.
@@ -502,17 +551,30 @@ impl TaskSampler {
         };
         let camera = Camera::new(zoomed, w as u32, h as u32, Isometry3::identity())
             .expect("a positive focal length");
-        Some(View {
-            image: absent::zoom(&view.image, 3, w, h, &window),
-            heatmap: vec![0.0; w * h],
-            mask: absent::zoom(&view.mask, 1, w, h, &window),
-            point: window.to_zoomed(view.point, w),
-            visible: false,
-            present: false,
+        let in_frame = |p: &Point2<f64>| {
+            (-0.5..w as f64 - 0.5).contains(&p.x) && (-0.5..h as f64 - 0.5).contains(&p.y)
+        };
+        let point = window.to_zoomed(view.point, w);
+        let present = view.present && in_frame(&point);
+        View {
+            image: absent::zoom(&view.image, 3, w, h, window),
+            heatmap: if present {
+                gaussian_target(w, h, point.x as f32, point.y as f32, self.config.sigma)
+            } else {
+                vec![0.0; w * h]
+            },
+            mask: absent::zoom(&view.mask, 1, w, h, window),
+            point,
+            visible: present && view.visible,
+            present,
             camera,
             world_from_object: view.world_from_object,
-            correspondences: vec![None; view.correspondences.len()],
-        })
+            correspondences: view
+                .correspondences
+                .iter()
+                .map(|c| c.map(|p| window.to_zoomed(p, w)).filter(in_frame))
+                .collect(),
+        }
     }
 
     /// A view of the same camera showing no shoe: the configured background, up to three
@@ -1017,6 +1079,8 @@ const CORRESPONDENCE_STREAM: u64 = 0x9e37_79b9_7f4a_7c15;
 const SKIN_STREAM: u64 = 0x2545_f491_4f6c_dd1d;
 /// The stream of [`TaskConfig::absent_share`]'s views.
 const ABSENT_STREAM: u64 = 0x6a09_e667_f3bc_c909;
+/// The stream of [`TaskConfig::close_up_share`]'s views.
+const CLOSE_UP_STREAM: u64 = 0xbb67_ae85_84ca_a73b;
 
 /// A standard normal sample (Box–Muller).
 fn normal(rng: &mut Xoshiro256PlusPlus) -> f64 {
@@ -1624,6 +1688,61 @@ mod tests {
         // A share of 0 changes nothing.
         let none = sampler(TaskConfig {
             absent_share: 0.0,
+            validation_views: 3,
+            ..TaskConfig::default()
+        });
+        assert_eq!(none.sample(5).unwrap(), plain.sample(5).unwrap());
+    }
+
+    #[test]
+    fn close_ups_zoom_in_on_a_point_they_still_show() {
+        let config = TaskConfig {
+            validation_views: 3,
+            ..TaskConfig::default()
+        };
+        let plain = sampler(config.clone());
+        let close = sampler(TaskConfig {
+            close_up_share: 1.0,
+            ..config
+        });
+        let mut zoomed = 0;
+        for seed in 0..8 {
+            let (a, b) = (plain.sample(seed).unwrap(), close.sample(seed).unwrap());
+            assert_eq!(a.views[..3], b.views[..3]);
+            for (u, v) in a.views[3..].iter().zip(&b.views[3..]) {
+                if u == v {
+                    continue;
+                }
+                zoomed += 1;
+                // Still shown, in sight as before, its target redrawn where it went.
+                assert!(v.present && v.visible == u.visible);
+                let (w, h) = (v.camera.width as usize, v.camera.height as usize);
+                let margin = 2.0 * f64::from(TaskConfig::default().sigma);
+                let p = v.point;
+                assert!(p.x >= margin && p.y >= margin);
+                assert!(p.x <= w as f64 - 1.0 - margin && p.y <= h as f64 - 1.0 - margin);
+                let peak = v
+                    .heatmap
+                    .iter()
+                    .enumerate()
+                    .max_by(|x, y| x.1.total_cmp(y.1))
+                    .unwrap()
+                    .0;
+                let q = Point2::new((peak % w) as f64, (peak / w) as f64);
+                assert!((q - p).norm() <= 1.0, "peak {q} vs {p}");
+                // Zoomed in: the shoe covers more of the frame, and the zoomed camera
+                // projects the keypoint where the view says it went.
+                let share = |m: &[f32]| m.iter().filter(|&&x| x > 0.5).count();
+                assert!(share(&v.mask) > share(&u.mask));
+                let world = u.world_from_object * b.keypoint;
+                let projected = v.camera.project(&world).unwrap().pixel;
+                assert!((projected - p).norm() < 1e-6, "{projected} vs {p}");
+            }
+        }
+        assert!(zoomed >= 16, "{zoomed} of 24 novel views zoomed");
+        // A share of 0 changes nothing.
+        let none = sampler(TaskConfig {
+            close_up_share: 0.0,
             validation_views: 3,
             ..TaskConfig::default()
         });
