@@ -52,10 +52,14 @@ export interface TrackPoint {
   followed: boolean;
   /** Whether the whole frame was searched (else a window around the last points). */
   wholeFrame: boolean;
-  /** Probabilities scaled to peak 1, `width × height`, covering the whole frame. */
-  heatmap: Float32Array;
-  width: number;
-  height: number;
+  /**
+   * Probabilities scaled to peak 1, `width × height`, covering the whole frame; only in the
+   * frames the network looked at (while optical flow follows every point, one in five; `score`,
+   * `presence` and `hidden` are then its last look's).
+   */
+  heatmap?: Float32Array;
+  width?: number;
+  height?: number;
 }
 
 /** A calibrated pinhole camera (OpenCV axes; world_from_camera row-major 4×4). */

@@ -38,6 +38,7 @@ const live = {
   paused: null, // the frozen frame (ImageData) while paused
   t0: 0,
   points: [], // the last frame's TrackPoints
+  overlays: [], // each point's heatmap drawn, from the last frame the network looked at
   rows: [], // the recorded track: {t, keypoint, x, y, score, found, presence, hidden, rawX, rawY, wholeFrame}
   frames: 0, // frames tracked
   dropped: 0, // camera frames that arrived while the worker was busy
@@ -683,6 +684,7 @@ async function restartTracking() {
   const all = [...photos, ...live.keypoints];
   live.tracked = all.map((k) => k.colour);
   live.points = [];
+  live.overlays = [];
   live.tracking = false;
   if (!all.length || !state.ready) return renderLive();
   // Where each was clicked: a photo's first annotation, or the live frame (a photo of the
@@ -734,6 +736,9 @@ async function trackFrame(frame, meta) {
     live.answered.push(now);
     live.frames++;
     live.points = points;
+    // The heatmap comes with the frames the network looked at (one in five while optical flow
+    // follows every point); the last one stays drawn in between.
+    points.forEach((p, i) => { if (p.heatmap) live.overlays[i] = overlayCanvas(p, live.tracked[i] ?? COLOURS[0]); });
     points.forEach((p, keypoint) => live.rows.push({
       t: p.t, keypoint, x: p.x, y: p.y, score: p.score, found: p.found, presence: p.presence ?? null, hidden: p.hidden ?? null,
       rawX: p.rawX, rawY: p.rawY, wholeFrame: p.wholeFrame, followed: p.followed,
@@ -793,7 +798,7 @@ function renderLive() {
   live.points.forEach((p, i) => {
     const colour = live.tracked[i] ?? COLOURS[0];
     if (!p.found) return lost.push(i + 1);
-    ctx.drawImage(overlayCanvas(p, colour), 0, 0, canvas.width, canvas.height);
+    if (live.overlays[i]) ctx.drawImage(live.overlays[i], 0, 0, canvas.width, canvas.height);
     if (isHidden(p)) ring(ctx, p.x + 0.5, p.y + 0.5, 7, colour);
     else cross(ctx, p.x + 0.5, p.y + 0.5, 8, colour);
   });

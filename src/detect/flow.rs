@@ -397,9 +397,8 @@ impl Looks {
     /// [`FlowConfig::patch_every`] frames), dropping the oldest but the first past
     /// [`FlowConfig::max_patches`].
     pub fn remember(&mut self, frame: &PatchFrame<'_>, at: Point2<f64>, config: &FlowConfig) {
-        if !self.patches.is_empty() && self.since + 1 < config.patch_every {
-            self.since += 1;
-            return;
+        if !self.due(config) {
+            return self.pass();
         }
         let half = FlowConfig::pixels(config.patch_half, frame.side());
         let Some(t) = Template::cut(&frame.image, frame.to_patch(at), half) else {
@@ -410,6 +409,17 @@ impl Looks {
         }
         self.patches.push(t);
         self.since = 0;
+    }
+
+    /// Whether [`Self::remember`] would cut a patch now: a frame whose patches are not due
+    /// need not be reduced to [`PatchFrame`]'s scale, [`Self::pass`] it instead.
+    pub fn due(&self, config: &FlowConfig) -> bool {
+        self.patches.is_empty() || self.since + 1 >= config.patch_every
+    }
+
+    /// A followed frame in which no patch is cut ([`Self::due`] is false).
+    pub fn pass(&mut self) {
+        self.since += 1;
     }
 
     /// Whether any patch is remembered.

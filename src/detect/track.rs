@@ -109,6 +109,11 @@ pub struct TrackConfig {
     /// Following points by their pixels between frames; `None`: the detector alone, each frame
     /// anew.
     pub flow: Option<FlowConfig>,
+    /// While the flow follows every point, the network looks at one frame in this many (1:
+    /// every frame); in the others the points are the flow's alone. The network is most of a
+    /// frame's cost (in the page's wasm 0.2–0.3 s at 320×240, the flow a tenth of that), and
+    /// it is needed only to check that the flow has not slipped off the point.
+    pub detect_every: usize,
 }
 
 impl Default for TrackConfig {
@@ -118,9 +123,13 @@ impl Default for TrackConfig {
             max_area_fraction: 0.6,
             smoothing: OneEuroConfig::default(),
             flow: Some(FlowConfig::default()),
+            detect_every: DETECT_EVERY,
         }
     }
 }
+
+/// [`TrackConfig::detect_every`]'s default.
+pub const DETECT_EVERY: usize = 5;
 
 /// The window around `points` (pixels of a `frame`-sized image): their bounding box grown by
 /// `margin` times the frame's longer side on each side, inside the frame. `None` (search the
@@ -206,6 +215,13 @@ pub struct Tracker {
     clicks: Vec<Option<(image::GrayImage, Point2<f64>)>>,
     flow: Flow,
     looks: Vec<Looks>,
+    /// Frames since the network last looked, all followed by flow since.
+    rested: usize,
+    /// Whether every point was followed by flow in the last frame.
+    all_followed: bool,
+    /// Each point's score, presence and hidden from the network's last look: what a frame it
+    /// rests in reports.
+    seen: Vec<(f64, Option<f64>, Option<f64>)>,
 }
 
 impl Tracker {
@@ -222,6 +238,9 @@ impl Tracker {
             clicks: vec![None; n],
             flow: Flow::default(),
             looks: vec![Looks::default(); n],
+            rested: 0,
+            all_followed: false,
+            seen: vec![(0.0, None, None); n],
         }
     }
 
@@ -289,25 +308,49 @@ impl Tracker {
     }
 
     /// Finds every keypoint in `frame`, seen at time `t` (seconds; frames in order): the
-    /// track's points, and the detections they come from (with the heatmaps to draw).
+    /// track's points, and the detections they come from (with the heatmaps to draw), `None`
+    /// in a frame where the flow alone followed them ([`TrackConfig::detect_every`]).
     pub async fn frame(
         &mut self,
         detector: &Detector,
         frame: &PlanarRgb,
         t: f64,
-    ) -> Result<Vec<(TrackPoint, Detection)>, DetectError> {
+    ) -> Result<Vec<(TrackPoint, Option<Detection>)>, DetectError> {
         let size = (frame.width(), frame.height());
         let side = size.0.max(size.1) as f64;
-        let region = self.next_window(size);
-        let detections = detector
-            .detect_points(&self.embeddings, frame, region)
-            .await?;
         let gray = self.config.flow.map(|_| luma(frame));
         let followed = match &gray {
             Some(gray) => self.followed(gray),
             None => vec![None; self.len()],
         };
+        let rest = self.all_followed
+            && self.rested + 1 < self.config.detect_every
+            && followed
+                .iter()
+                .all(|f| f.is_some_and(|(_, clicked)| !clicked));
+        if let (true, Some(config), Some(gray)) = (rest, self.config.flow, &gray) {
+            self.rested += 1;
+            // The frame reduced to the patches' scale only when a patch is due.
+            let due = self.looks.iter().any(|l| l.due(&config));
+            let patches = due.then(|| PatchFrame::of(gray));
+            let points = followed.into_iter().flatten().map(|(p, _)| p);
+            return Ok(points
+                .enumerate()
+                .map(|(i, p)| {
+                    match &patches {
+                        Some(patches) => self.looks[i].remember(patches, p, &config),
+                        None => self.looks[i].pass(),
+                    }
+                    (self.place(i, t, Some(p), p, true, false), None)
+                })
+                .collect());
+        }
+        self.rested = 0;
         let patches = gray.as_ref().map(PatchFrame::of);
+        let region = self.next_window(size);
+        let detections = detector
+            .detect_points(&self.embeddings, frame, region)
+            .await?;
         // A point within a tenth of the margin of a window's inner edge may have run out of it.
         let edge = 0.1 * self.config.margin * side;
         let at_edge = |p: Point2<f64>| {
@@ -320,6 +363,7 @@ impl Tracker {
             })
         };
         self.search_whole = false;
+        let mut all_followed = true;
         let mut points = Vec::with_capacity(self.len());
         for (i, (d, flowed)) in detections.into_iter().zip(followed).enumerate() {
             let seen = d.found != Some(false);
@@ -358,34 +402,53 @@ impl Tracker {
                 }
                 (_, _) => (seen.then_some(d.point), false),
             };
-            let [fx, fy] = &mut self.filters[i];
-            let found = at.is_some();
-            let raw = at.unwrap_or(d.point);
-            let (x, y) = if found {
-                (fx.filter(t, raw.x), fy.filter(t, raw.y))
-            } else {
-                fx.reset();
-                fy.reset();
-                (raw.x, raw.y)
-            };
-            self.last[i] = found.then_some(raw);
-            self.search_whole |= !found || at_edge(d.point);
-            let point = TrackPoint {
-                t,
-                x,
-                y,
-                raw_x: raw.x,
-                raw_y: raw.y,
-                score: d.score,
-                presence: d.presence,
-                hidden: d.hidden,
-                found,
-                followed,
-                whole_frame: region.is_none(),
-            };
-            points.push((point, d));
+            self.seen[i] = (d.score, d.presence, d.hidden);
+            self.search_whole |= at.is_none() || at_edge(d.point);
+            all_followed &= at.is_some() && followed;
+            let point = self.place(i, t, at, d.point, followed, region.is_none());
+            points.push((point, Some(d)));
         }
+        self.all_followed = all_followed;
         Ok(points)
+    }
+
+    /// Keypoint `i` at `at` in the frame of time `t` (`None`: not found, reported at
+    /// `otherwise`), smoothed, remembered as the last point, with the score, presence and
+    /// hidden of the network's last look.
+    fn place(
+        &mut self,
+        i: usize,
+        t: f64,
+        at: Option<Point2<f64>>,
+        otherwise: Point2<f64>,
+        followed: bool,
+        whole_frame: bool,
+    ) -> TrackPoint {
+        let (score, presence, hidden) = self.seen[i];
+        let [fx, fy] = &mut self.filters[i];
+        let found = at.is_some();
+        let raw = at.unwrap_or(otherwise);
+        let (x, y) = if found {
+            (fx.filter(t, raw.x), fy.filter(t, raw.y))
+        } else {
+            fx.reset();
+            fy.reset();
+            (raw.x, raw.y)
+        };
+        self.last[i] = found.then_some(raw);
+        TrackPoint {
+            t,
+            x,
+            y,
+            raw_x: raw.x,
+            raw_y: raw.y,
+            score,
+            presence,
+            hidden,
+            found,
+            followed,
+            whole_frame,
+        }
     }
 }
 
@@ -557,9 +620,12 @@ mod tests {
         tracker.clicked(0, &at).unwrap();
         // The texture moves 1.5 px a frame: the click is followed, not the detector.
         let mut t = 0.0;
+        let mut looked = Vec::new();
         let mut step = |tracker: &mut Tracker, frame: &PlanarRgb| {
             t += 0.1;
-            block(tracker.frame(&det, frame, t)).unwrap()[0].0.clone()
+            let (p, d) = block(tracker.frame(&det, frame, t)).unwrap().remove(0);
+            looked.push(d.is_some());
+            p
         };
         for k in 1..=6 {
             let p = step(&mut tracker, &textured(1.5 * k as f64, false));
@@ -585,6 +651,12 @@ mod tests {
         let next = step(&mut tracker, &textured(14.5, false));
         assert!(next.found && next.followed, "{next:?}");
         assert!((Point2::new(next.raw_x, next.raw_y) - Point2::new(74.5, 50.0)).norm() < 1.5);
+        // The network looked at the click's frame, then one frame in five while the flow
+        // followed; at every frame while the point was lost, at the one found again and at
+        // the first followed after it.
+        let every = [true, false, false, false, false, true];
+        assert_eq!(looked[..6], every);
+        assert!(looked[6..].iter().all(|&d| d), "{looked:?}");
     }
 
     #[test]
@@ -612,7 +684,11 @@ mod tests {
                 d.point
             );
         }
-        let mut tracker = Tracker::new(embeddings.clone(), TrackConfig::default());
+        let config = TrackConfig {
+            detect_every: 1,
+            ..TrackConfig::default()
+        };
+        let mut tracker = Tracker::new(embeddings.clone(), config);
         let first: Vec<TrackPoint> = block(tracker.frame(&det, &frame, 0.0))
             .unwrap()
             .into_iter()
@@ -626,6 +702,7 @@ mod tests {
         let second = block(tracker.frame(&det, &frame, 1.0 / 30.0)).unwrap();
         assert_eq!(second.iter().all(|(p, _)| !p.whole_frame), region.is_some());
         for (p, d) in &second {
+            let d = d.as_ref().expect("the network looks at every frame");
             // The heatmap covers the whole frame, at the whole frame's model scale.
             assert_eq!((d.heatmap.width(), d.heatmap.height()), (64, 48));
             assert!((0.0..320.0).contains(&p.raw_x) && (0.0..240.0).contains(&p.raw_y));

@@ -260,9 +260,12 @@ impl Model {
     }
 
     /// Finds the tracked keypoints in the next video frame `image` (an `ImageData`-like),
-    /// seen at `timeMs`: one `{t, x, y, rawX, rawY, score, presence, hidden, found, wholeFrame,
-    /// heatmap, width, height}` per keypoint, `x, y` smoothed, `found: false` for a point not
-    /// in sight (draw none). One frame at a time: drop frames that arrive meanwhile.
+    /// seen at `timeMs`: one `{t, x, y, rawX, rawY, score, presence, hidden, found, followed,
+    /// wholeFrame, heatmap, width, height}` per keypoint, `x, y` smoothed, `found: false` for a
+    /// point not in sight (draw none). `heatmap` (and its size) only in the frames the network
+    /// looked at: while optical flow follows every point it looks at one in
+    /// [`DETECT_EVERY`](crate::detect::track::DETECT_EVERY), and score, presence and hidden are
+    /// its last look's. One frame at a time: drop frames that arrive meanwhile.
     #[wasm_bindgen(js_name = trackFrame)]
     pub async fn track_frame(&self, image: JsValue, time_ms: f64) -> Result<JsValue, JsError> {
         let frame = image_from_js(image, "frame")?;
@@ -280,12 +283,14 @@ impl Model {
                     .map(|_| ())
                     .map_err(|_| error("cannot build the result"))
             };
-            set(
-                "heatmap",
-                Float32Array::from(detection.overlay().as_slice()).into(),
-            )?;
-            set("width", detection.heatmap.width().into())?;
-            set("height", detection.heatmap.height().into())?;
+            if let Some(detection) = detection {
+                set(
+                    "heatmap",
+                    Float32Array::from(detection.overlay().as_slice()).into(),
+                )?;
+                set("width", detection.heatmap.width().into())?;
+                set("height", detection.heatmap.height().into())?;
+            }
             out.push(&item);
         }
         Ok(out.into())

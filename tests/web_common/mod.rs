@@ -569,4 +569,22 @@ pub async fn tracks_keypoints_through_frames_and_refuses_bad_calls() {
             assert_eq!(field(&points.get(1), "followed").as_bool(), Some(false));
         }
     }
+    // One keypoint clicked on the frame it is tracked in: followed there, and in the frame after
+    // by optical flow alone, without the network, so without a heatmap.
+    model
+        .start_tracking(Array::of1(&a), Some(Array::of1(&click())))
+        .map_err(JsValue::from)
+        .unwrap();
+    for (t, looked) in [(0.0, true), (100.0, false)] {
+        let points: Array = model
+            .track_frame(image_data(&task, 0), t)
+            .await
+            .map_err(JsValue::from)
+            .unwrap()
+            .dyn_into()
+            .unwrap();
+        let p = points.get(0);
+        assert_eq!(field(&p, "followed").as_bool(), Some(true));
+        assert_eq!(field(&p, "heatmap").is_undefined(), !looked, "at {t} ms");
+    }
 }

@@ -53,6 +53,10 @@ pub struct TrackArgs {
     /// from the last frame (the tracker before issue 42).
     #[arg(long)]
     no_flow: bool,
+    /// While optical flow follows every point, let the network look at one frame in N (1:
+    /// every frame; default the page's, `TrackConfig::default`).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
+    detect_every: Option<u64>,
     /// Compute backend.
     #[arg(long, value_enum, default_value = "flex")]
     backend: BackendArg,
@@ -125,6 +129,9 @@ pub fn run(args: &TrackArgs) -> Result<()> {
         },
         margin: args.margin.unwrap_or(defaults.margin),
         flow: defaults.flow.filter(|_| !args.no_flow),
+        detect_every: args
+            .detect_every
+            .map_or(defaults.detect_every, |n| n as usize),
         ..defaults
     };
     if !(config.margin.is_finite() && config.margin > 0.0) {
