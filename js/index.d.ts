@@ -54,7 +54,7 @@ export interface TrackPoint {
   wholeFrame: boolean;
   /**
    * Probabilities scaled to peak 1, `width × height`, covering the whole frame; only in the
-   * frames the network looked at (while optical flow follows every point, one in five; `score`,
+   * frames the network looked at (while optical flow follows every point, one in eight; `score`,
    * `presence` and `hidden` are then its last look's).
    */
   heatmap?: Float32Array;

@@ -736,7 +736,7 @@ async function trackFrame(frame, meta) {
     live.answered.push(now);
     live.frames++;
     live.points = points;
-    // The heatmap comes with the frames the network looked at (one in five while optical flow
+    // The heatmap comes with the frames the network looked at (one in eight while optical flow
     // follows every point); the last one stays drawn in between.
     points.forEach((p, i) => { if (p.heatmap) live.overlays[i] = overlayCanvas(p, live.tracked[i] ?? COLOURS[0]); });
     points.forEach((p, keypoint) => live.rows.push({

@@ -129,7 +129,7 @@ impl Default for TrackConfig {
 }
 
 /// [`TrackConfig::detect_every`]'s default.
-pub const DETECT_EVERY: usize = 5;
+pub const DETECT_EVERY: usize = 8;
 
 /// The window around `points` (pixels of a `frame`-sized image): their bounding box grown by
 /// `margin` times the frame's longer side on each side, inside the frame. `None` (search the
@@ -595,6 +595,7 @@ mod tests {
                 search: 1.0,
                 ..FlowConfig::default()
             }),
+            detect_every: 3,
             ..TrackConfig::default()
         };
         let mut tracker = Tracker::new(vec![embedding], config);
@@ -651,10 +652,10 @@ mod tests {
         let next = step(&mut tracker, &textured(14.5, false));
         assert!(next.found && next.followed, "{next:?}");
         assert!((Point2::new(next.raw_x, next.raw_y) - Point2::new(74.5, 50.0)).norm() < 1.5);
-        // The network looked at the click's frame, then one frame in five while the flow
+        // The network looked at the click's frame, then at one frame in three while the flow
         // followed; at every frame while the point was lost, at the one found again and at
         // the first followed after it.
-        let every = [true, false, false, false, false, true];
+        let every = [true, false, false, true, false, false];
         assert_eq!(looked[..6], every);
         assert!(looked[6..].iter().all(|&d| d), "{looked:?}");
     }

@@ -512,10 +512,9 @@ describe('webcam tracking (cpu)', () => {
   });
 
   // Issue 42's bar. The track starts at the click (the uploaded frame is the video's first) and
-  // optical flow follows it while the detector agrees (the detector alone was about 19 px off).
-  // Which frames the page samples varies from run to run: 6.3 and 8.3 px in runs alone, 14.0
-  // and 14.1 in runs inside scripts/test (why was not pinned down).
-  test('the tracked toe is within a median of 10 px of the truth', { todo: '6.3–14.1 px over four runs (weights/README.md)' }, () => {
+  // optical flow follows it while the detector agrees (the detector alone was about 19 px off);
+  // the network looks at one frame in eight, so the page keeps up with more of the clip's frames.
+  test('the tracked toe is within a median of 10 px of the truth', () => {
     assert.ok(medianError !== null && medianError <= 10, `median error ${medianError?.toFixed(2)} px`);
   });
 });
