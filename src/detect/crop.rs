@@ -62,6 +62,40 @@ pub const MIN_SIDE_FRACTION: f64 = 0.25;
 /// Windows covering more than this fraction of the image's area are not worth a second pass.
 pub const MAX_AREA_FRACTION: f64 = 0.7;
 
+/// Tiles a side is cut into by [`tiles`]: each half the image's side, a quarter apart.
+pub const TILES_PER_SIDE: usize = 3;
+
+/// Overlapping tiles of an image, row by row: [`TILES_PER_SIDE`]² windows, each half the
+/// image's width and height, a quarter of it apart, so that a shoe up to a quarter of the
+/// image across lies whole in one of them. The network, which sees 320 pixels across, then
+/// sees a small shoe twice as large as in the image letterboxed whole.
+pub fn tiles((w, h): (usize, usize)) -> Vec<Region> {
+    let (tw, th) = ((w / 2).max(1), (h / 2).max(1));
+    let at = |k: usize, side: usize, tile: usize| (side - tile) * k / (TILES_PER_SIDE - 1);
+    (0..TILES_PER_SIDE)
+        .flat_map(|j| {
+            (0..TILES_PER_SIDE).map(move |i| Region {
+                x: at(i, w, tw),
+                y: at(j, h, th),
+                width: tw,
+                height: th,
+            })
+        })
+        .collect()
+}
+
+/// The box (`[x0, y0, x1, y1]`) holding every box of `boxes`, `None` if there is none.
+pub fn union(boxes: impl IntoIterator<Item = [f64; 4]>) -> Option<[f64; 4]> {
+    boxes.into_iter().reduce(|a, b| {
+        [
+            a[0].min(b[0]),
+            a[1].min(b[1]),
+            a[2].max(b[2]),
+            a[3].max(b[3]),
+        ]
+    })
+}
+
 /// The window to detect in: the box of the cells that `shoe` marks ([`mask_box`]) made a window
 /// by [`window_around`]. `None` where the mask has fewer than [`MIN_SHOE_CELLS`] cells or the
 /// window would cover most of the image anyway.
@@ -295,6 +329,48 @@ mod tests {
         )
         .unwrap();
         assert!(r.width >= 100 && r.height >= 75, "{r:?}");
+    }
+
+    #[test]
+    fn tiles_cover_the_image_and_hold_any_quarter_of_it_whole() {
+        let (w, h) = (640, 480);
+        let t = tiles((w, h));
+        assert_eq!(t.len(), 9);
+        // By hand: x at 0, 160, 320; y at 0, 120, 240; each 320 × 240.
+        assert_eq!(
+            t.iter().map(|r| (r.x, r.y)).collect::<Vec<_>>(),
+            [0, 120, 240]
+                .iter()
+                .flat_map(|&y| [0, 160, 320].map(|x| (x, y)))
+                .collect::<Vec<_>>()
+        );
+        assert!(t.iter().all(|r| (r.width, r.height) == (320, 240)));
+        // Every box a quarter of the image across, anywhere, lies whole in some tile.
+        for x in (0..=w - w / 4).step_by(7) {
+            for y in (0..=h - h / 4).step_by(7) {
+                let (x1, y1) = (x + w / 4, y + h / 4);
+                assert!(
+                    t.iter().any(|r| r.x <= x
+                        && r.y <= y
+                        && x1 <= r.x + r.width
+                        && y1 <= r.y + r.height),
+                    "({x}, {y})"
+                );
+            }
+        }
+        // An odd size stays inside.
+        for r in tiles((101, 77)) {
+            assert!(r.x + r.width <= 101 && r.y + r.height <= 77);
+        }
+    }
+
+    #[test]
+    fn the_union_holds_every_box() {
+        assert_eq!(union([]), None);
+        assert_eq!(
+            union([[1.0, 5.0, 3.0, 6.0], [0.0, 7.0, 2.0, 9.0]]),
+            Some([0.0, 5.0, 3.0, 9.0])
+        );
     }
 
     #[test]

@@ -884,6 +884,39 @@ impl Detector {
             .collect())
     }
 
+    /// The box of the shoe in each image from the segmentation of its [`crop::tiles`] (one
+    /// decoder pass over them all): the union of the tiles' boxes, each found as
+    /// [`Self::segmented_boxes`] finds an image's, in the image's pixels. A shoe small in a
+    /// whole photo is seen at twice the scale; `None` where no tile has enough shoe.
+    pub async fn tiled_boxes(
+        &self,
+        embedding: &[f32],
+        images: &[&PlanarRgb],
+    ) -> Result<Vec<Option<[f64; 4]>>, DetectError> {
+        let layouts: Vec<Vec<crop::Region>> = images
+            .iter()
+            .map(|image| crop::tiles((image.width(), image.height())))
+            .collect();
+        let cut: Vec<PlanarRgb> = images
+            .iter()
+            .zip(&layouts)
+            .flat_map(|(image, tiles)| tiles.iter().map(|t| image.crop(t)))
+            .collect();
+        let refs: Vec<&PlanarRgb> = cut.iter().collect();
+        let boxes = self.segmented_boxes(embedding, &refs).await?;
+        let mut boxes = boxes.into_iter();
+        Ok(layouts
+            .iter()
+            .map(|tiles| {
+                let found: Vec<Option<[f64; 4]>> = boxes.by_ref().take(tiles.len()).collect();
+                crop::union(tiles.iter().zip(found).filter_map(|(t, b)| {
+                    let (x, y) = (t.x as f64, t.y as f64);
+                    b.map(|b| [b[0] + x, b[1] + y, b[2] + x, b[3] + y])
+                }))
+            })
+            .collect())
+    }
+
     /// Refuses an embedding of the wrong size or with a value that is not finite. With a cost
     /// volume it may carry more than one query ([`Self::with_best_of_annotations`]).
     fn check_embedding(&self, embedding: &[f32]) -> Result<(), DetectError> {

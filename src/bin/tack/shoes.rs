@@ -79,6 +79,10 @@ pub struct EvalShoesArgs {
     /// detector) of these weights, conditioned on each task's first view.
     #[arg(long)]
     weights: Option<PathBuf>,
+    /// With --weights, also judge the segmentation run on 3×3 overlapping tiles of each view,
+    /// each half its size, the boxes' union (`Detector::tiled_boxes`).
+    #[arg(long)]
+    tiles: bool,
     /// Print one JSON object on stdout instead of the table.
     #[arg(long)]
     json: bool,
@@ -119,6 +123,7 @@ pub fn run_eval(args: &EvalShoesArgs) -> Result<()> {
             .expect("valid template"),
     );
     let (mut by_detector, mut by_segmentation, mut by_both) = (Vec::new(), Vec::new(), Vec::new());
+    let mut by_tiles = Vec::new();
     let mut any_shoe = Vec::new();
     let (mut seconds, mut views) = (0.0, 0usize);
     for seed in EVAL_SEED..EVAL_SEED + args.tasks as u64 {
@@ -161,6 +166,10 @@ pub fn run_eval(args: &EvalShoesArgs) -> Result<()> {
                     .map(|(t, (ssd, seg))| (*t, ssd.or(*seg))),
             );
             by_segmentation.extend(truths.iter().copied().zip(boxes));
+            if args.tiles {
+                let tiled = block_on(detector.tiled_boxes(&embedding, &refs))?;
+                by_tiles.extend(truths.iter().copied().zip(tiled));
+            }
         }
         bar.inc(1);
     }
@@ -168,6 +177,7 @@ pub fn run_eval(args: &EvalShoesArgs) -> Result<()> {
     let detector = box_report(&by_detector);
     let segmentation = segmenter.as_ref().map(|_| box_report(&by_segmentation));
     let both = segmenter.as_ref().map(|_| box_report(&by_both));
+    let tiled = (segmenter.is_some() && args.tiles).then(|| box_report(&by_tiles));
     let mut shoe_here = found_curve(&any_shoe);
     shoe_here.curve.clear();
     let per_view_ms = 1e3 * seconds / views.max(1) as f64;
@@ -181,6 +191,7 @@ pub fn run_eval(args: &EvalShoesArgs) -> Result<()> {
                 "footwear_ms_per_view": per_view_ms,
                 "segmentation": segmentation,
                 "detector_else_segmentation": both,
+                "segmentation_on_tiles": tiled,
                 "shoe_here": shoe_here,
             })
         );
@@ -212,6 +223,9 @@ pub fn run_eval(args: &EvalShoesArgs) -> Result<()> {
     if let (Some(s), Some(b)) = (&segmentation, &both) {
         row("the network's segmentation", s);
         row("the detector, else the segmentation", b);
+    }
+    if let Some(t) = &tiled {
+        row("the segmentation on 3×3 half tiles", t);
     }
     print!(
         "the detector's best score as \"a shoe here\" ({} views with one, {} without): ROC AUC {:.3}; ",
