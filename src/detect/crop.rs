@@ -84,18 +84,6 @@ pub fn tiles((w, h): (usize, usize)) -> Vec<Region> {
         .collect()
 }
 
-/// The box (`[x0, y0, x1, y1]`) holding every box of `boxes`, `None` if there is none.
-pub fn union(boxes: impl IntoIterator<Item = [f64; 4]>) -> Option<[f64; 4]> {
-    boxes.into_iter().reduce(|a, b| {
-        [
-            a[0].min(b[0]),
-            a[1].min(b[1]),
-            a[2].max(b[2]),
-            a[3].max(b[3]),
-        ]
-    })
-}
-
 /// The window to detect in: the box of the cells that `shoe` marks ([`mask_box`]) made a window
 /// by [`window_around`]. `None` where the mask has fewer than [`MIN_SHOE_CELLS`] cells or the
 /// window would cover most of the image anyway.
@@ -362,15 +350,6 @@ mod tests {
         for r in tiles((101, 77)) {
             assert!(r.x + r.width <= 101 && r.y + r.height <= 77);
         }
-    }
-
-    #[test]
-    fn the_union_holds_every_box() {
-        assert_eq!(union([]), None);
-        assert_eq!(
-            union([[1.0, 5.0, 3.0, 6.0], [0.0, 7.0, 2.0, 9.0]]),
-            Some([0.0, 5.0, 3.0, 9.0])
-        );
     }
 
     #[test]

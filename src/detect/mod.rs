@@ -850,6 +850,22 @@ impl Detector {
         embedding: &[f32],
         images: &[&PlanarRgb],
     ) -> Result<Vec<Option<[f64; 4]>>, DetectError> {
+        Ok(self
+            .segmented(embedding, images)
+            .await?
+            .into_iter()
+            .map(|(shoe, grid, image)| crop::mask_box(&shoe, grid, image))
+            .collect())
+    }
+
+    /// Each image's segmentation from one decoder pass over the images letterboxed whole: the
+    /// cells called shoe over the part of the model input the image fills, that grid's size,
+    /// and the image's.
+    async fn segmented(
+        &self,
+        embedding: &[f32],
+        images: &[&PlanarRgb],
+    ) -> Result<Vec<(Vec<bool>, (usize, usize), (usize, usize))>, DetectError> {
         self.check_embedding(embedding)?;
         if images.is_empty() {
             return Ok(Vec::new());
@@ -879,15 +895,16 @@ impl Detector {
                     .flat_map(|y| map[(oy + y) * w + ox..(oy + y) * w + ox + cw].iter())
                     .map(|&logit| logit > 0.0)
                     .collect();
-                crop::mask_box(&shoe, (cw, ch), lb.source)
+                (shoe, (cw, ch), lb.source)
             })
             .collect())
     }
 
     /// The box of the shoe in each image from the segmentation of its [`crop::tiles`] (one
-    /// decoder pass over them all): the union of the tiles' boxes, each found as
-    /// [`Self::segmented_boxes`] finds an image's, in the image's pixels. A shoe small in a
-    /// whole photo is seen at twice the scale; `None` where no tile has enough shoe.
+    /// decoder pass over them all): the box of the tile with the most cells called shoe, found
+    /// there as [`Self::segmented_boxes`] finds an image's, in the image's pixels. A shoe small
+    /// in a whole photo is seen at twice the scale, and whole in some tile; `None` where no
+    /// tile has enough shoe.
     pub async fn tiled_boxes(
         &self,
         embedding: &[f32],
@@ -903,16 +920,22 @@ impl Detector {
             .flat_map(|(image, tiles)| tiles.iter().map(|t| image.crop(t)))
             .collect();
         let refs: Vec<&PlanarRgb> = cut.iter().collect();
-        let boxes = self.segmented_boxes(embedding, &refs).await?;
-        let mut boxes = boxes.into_iter();
+        let mut segmented = self.segmented(embedding, &refs).await?.into_iter();
         Ok(layouts
             .iter()
             .map(|tiles| {
-                let found: Vec<Option<[f64; 4]>> = boxes.by_ref().take(tiles.len()).collect();
-                crop::union(tiles.iter().zip(found).filter_map(|(t, b)| {
-                    let (x, y) = (t.x as f64, t.y as f64);
-                    b.map(|b| [b[0] + x, b[1] + y, b[2] + x, b[3] + y])
-                }))
+                let found: Vec<_> = segmented.by_ref().take(tiles.len()).collect();
+                tiles
+                    .iter()
+                    .zip(found)
+                    .filter_map(|(t, (shoe, grid, size))| {
+                        let cells = shoe.iter().filter(|&&s| s).count();
+                        let b = crop::mask_box(&shoe, grid, size)?;
+                        let (x, y) = (t.x as f64, t.y as f64);
+                        Some((cells, [b[0] + x, b[1] + y, b[2] + x, b[3] + y]))
+                    })
+                    .max_by_key(|&(cells, _)| cells)
+                    .map(|(_, b)| b)
             })
             .collect())
     }

@@ -80,7 +80,7 @@ pub struct EvalShoesArgs {
     #[arg(long)]
     weights: Option<PathBuf>,
     /// With --weights, also judge the segmentation run on 3×3 overlapping tiles of each view,
-    /// each half its size, the boxes' union (`Detector::tiled_boxes`).
+    /// each half its size: the box of the tile with the most shoe (`Detector::tiled_boxes`).
     #[arg(long)]
     tiles: bool,
     /// Print one JSON object on stdout instead of the table.
