@@ -551,11 +551,16 @@ impl TaskSampler {
         };
         let camera = Camera::new(zoomed, w as u32, h as u32, Isometry3::identity())
             .expect("a positive focal length");
-        let in_frame = |p: &Point2<f64>| {
-            (-0.5..w as f64 - 0.5).contains(&p.x) && (-0.5..h as f64 - 0.5).contains(&p.y)
-        };
         let point = window.to_zoomed(view.point, w);
-        let present = view.present && in_frame(&point);
+        let present = view.present && camera.contains(&point);
+        let correspondences = view
+            .correspondences
+            .iter()
+            .map(|c| {
+                c.map(|p| window.to_zoomed(p, w))
+                    .filter(|p| camera.contains(p))
+            })
+            .collect();
         View {
             image: absent::zoom(&view.image, 3, w, h, window),
             heatmap: if present {
@@ -569,11 +574,7 @@ impl TaskSampler {
             present,
             camera,
             world_from_object: view.world_from_object,
-            correspondences: view
-                .correspondences
-                .iter()
-                .map(|c| c.map(|p| window.to_zoomed(p, w)).filter(in_frame))
-                .collect(),
+            correspondences,
         }
     }
 
