@@ -403,6 +403,60 @@ fn detect(weights: Option<&Path>, extra: &[&std::ffi::OsStr]) -> (bool, String, 
     )
 }
 
+/// A photo with no shoe in it (the sample photo set's fifth photo, the room alone from the
+/// first one's place) is "not found" with the shipped weights and left out of the
+/// triangulation, while the photos that show the shoe find its toe (issue 42).
+#[test]
+fn a_photo_without_the_shoe_is_not_found_and_not_triangulated() {
+    let photos = Path::new(env!("CARGO_MANIFEST_DIR")).join("www/samples/photos0");
+    let shoe: Value =
+        serde_json::from_str(&std::fs::read_to_string(photos.join("shoe.json")).unwrap()).unwrap();
+    let toe = |view: &str| [0, 1].map(|k| shoe["pixels"][view]["toe"][k].as_f64().unwrap());
+    let [x, y] = toe("view0.jpg");
+    let (ok, stdout, stderr) = outcome(
+        Command::new(env!("CARGO_BIN_EXE_tack"))
+            .current_dir(&photos)
+            .arg("detect")
+            .arg("--annotate")
+            .arg(format!("view0.jpg@{x},{y}"))
+            .args(["view0.jpg", "view1.jpg", "view4.jpg"])
+            .args(["--cameras", "cameras.json"]),
+    );
+    assert!(ok, "{stderr}");
+    let v: Value = serde_json::from_str(&stdout).unwrap();
+    let detections = v["detections"].as_array().unwrap();
+    let found: Vec<Option<bool>> = detections.iter().map(|d| d["found"].as_bool()).collect();
+    assert_eq!(found, [Some(true), Some(true), Some(false)], "{stdout}");
+    for d in detections {
+        let p = d["presence"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&p), "{d}");
+        // The shipped head's hidden probability is at chance: not reported.
+        assert!(d["hidden"].is_null(), "{d}");
+    }
+    for d in &detections[..2] {
+        let view = d["image"].as_str().unwrap();
+        let [tx, ty] = toe(view);
+        let off = (d["x"].as_f64().unwrap() - tx).hypot(d["y"].as_f64().unwrap() - ty);
+        assert!(off < 10.0, "{view}: {off} px from the toe");
+    }
+    let t = &v["triangulation"];
+    assert_eq!(
+        t["camerasUsed"],
+        serde_json::json!(["view0.jpg", "view1.jpg"]),
+        "{t}"
+    );
+    assert!(t["reprojected"][2].is_null(), "{t}");
+    let point: Vec<f64> = (0..3).map(|k| t["point"][k].as_f64().unwrap()).collect();
+    let truth: Vec<f64> = (0..3).map(|k| shoe["toe"][k].as_f64().unwrap()).collect();
+    let off = point
+        .iter()
+        .zip(&truth)
+        .map(|(a, b)| (a - b).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(off < 0.03, "the toe triangulated {off} m off");
+}
+
 #[test]
 fn detect_finds_the_annotated_point_and_triangulates_it() {
     let dir = tempfile::tempdir().unwrap();

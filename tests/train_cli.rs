@@ -217,6 +217,39 @@ fn a_visibility_head_trains_and_eval_writes_its_found_threshold() {
             assert_eq!(std::fs::read(&weights).unwrap(), before);
         }
     }
+    // At a recall instead: the most precise threshold that calls at least that share found,
+    // from the curve the report gives; the hidden probability is reported only where it
+    // reached the bar.
+    let (ok, out, err) = eval(&[
+        "--set-found-threshold",
+        "--found-recall",
+        "0.9",
+        "--absent-share",
+        "0.5",
+    ]);
+    assert!(ok, "{err}");
+    let report: Value = serde_json::from_str(&out).unwrap();
+    let chosen = report["found"]["curve"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|o| o["recall"].as_f64().unwrap() >= 0.9)
+        .map(|o| {
+            (
+                o["precision"].as_f64().unwrap(),
+                o["threshold"].as_f64().unwrap(),
+            )
+        })
+        .max_by(|a, b| a.partial_cmp(b).unwrap())
+        .unwrap();
+    let (_, meta) = tack::model::weights::read_header(&std::fs::read(&weights).unwrap()).unwrap();
+    assert_eq!(meta.found_threshold, Some(chosen.1));
+    assert_eq!(
+        meta.reports_hidden,
+        report["in_sight"]["auc"].as_f64().unwrap() >= 0.85
+    );
+    let (ok, _, err) = eval(&["--set-found-threshold", "--found-recall", "1.5"]);
+    assert!(!ok && err.contains("--found-recall"), "{err}");
 
     // Weights without a head have no presence to threshold.
     let plain = dir.path().join("plain");

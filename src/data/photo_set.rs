@@ -42,6 +42,10 @@ pub struct PhotoSetConfig {
     /// Samples per pixel side: the photo is rendered this many times larger and averaged down,
     /// so the floor's pattern does not alias as a lens would not let it.
     pub supersample: u32,
+    /// Photos after the `views`, each taken from the place of one of the first ones (in turn),
+    /// turned a quarter from the shoe and a little down, so that none of it is in the frame:
+    /// the room alone, where a detector should say "not found".
+    pub away: usize,
 }
 
 impl Default for PhotoSetConfig {
@@ -55,6 +59,7 @@ impl Default for PhotoSetConfig {
             elevation_deg: (20.0, 50.0),
             spacing_deg: 30.0,
             supersample: 2,
+            away: 0,
         }
     }
 }
@@ -86,7 +91,8 @@ impl PhotoSetConfig {
 
 /// A rendered photo set and its truth.
 pub struct PhotoSet {
-    /// The photos, in order around the shoe.
+    /// The photos, in order around the shoe, then those that look away from it
+    /// ([`PhotoSetConfig::away`]).
     pub photos: Vec<Frame>,
     /// Their cameras, in the shoe's frame (x heel to toe, z up, metres).
     pub cameras: Vec<Camera>,
@@ -151,7 +157,18 @@ pub fn photo_set(index: u64, config: &PhotoSetConfig) -> Result<PhotoSet, PhotoS
     let spacing = config.spacing_deg.min(360.0 / config.views as f64);
     let set_elevation = rng.random_range(config.elevation_deg.0..=config.elevation_deg.1);
     let set_distance = rng.random_range(config.distance_m.0..=config.distance_m.1);
-    let mut cameras = Vec::with_capacity(config.views);
+    // A camera at `eye` looking at `aim`, its horizon level.
+    let level = |eye, aim| {
+        Camera::look_at(
+            intrinsics,
+            config.width,
+            config.height,
+            eye,
+            aim,
+            Vector3::z(),
+        )
+    };
+    let mut cameras = Vec::with_capacity(config.views + config.away);
     for v in 0..config.views {
         let azimuth = (start + spacing * (v as f64 + rng.random_range(-0.25..0.25))).to_radians();
         let elevation = (set_elevation + rng.random_range(-5.0..=5.0))
@@ -167,20 +184,24 @@ pub fn photo_set(index: u64, config: &PhotoSetConfig) -> Result<PhotoSet, PhotoS
                     elevation.sin(),
                 );
         let aim = centre + Vector3::from_fn(|_, _| rng.random_range(-0.03..0.03));
-        let upright = Camera::look_at(
-            intrinsics,
-            config.width,
-            config.height,
-            eye,
-            aim,
-            Vector3::z(),
-        )?;
+        let upright = level(eye, aim)?;
         // A hand-held phone is not level: a roll of up to 8° about the optical axis.
         let axis = Unit::new_normalize(upright.world_from_camera.rotation * Vector3::z());
         let roll = Rotation3::from_axis_angle(&axis, rng.random_range(-8.0..8.0f64).to_radians());
         let mut pose = upright.world_from_camera;
         pose.rotation = nalgebra::UnitQuaternion::from_rotation_matrix(&roll) * pose.rotation;
         cameras.push(Camera::new(intrinsics, config.width, config.height, pose)?);
+    }
+    // After every draw of the set, so its other photos are those of a set without these.
+    for a in 0..config.away {
+        // A quarter turn from the shoe, 17° down (so the walls fill the top of the frame): the
+        // shoe is then at least 77° off the optical axis, and no lens here sees more than 43°
+        // off it (a 70° lens at 4:3, to the corner), nor does the shoe reach more than 20°
+        // from its centre at 45 cm.
+        let eye = cameras[a % config.views].center();
+        let side = Vector3::z().cross(&(centre - eye)).normalize();
+        let aim = eye + side - 0.3 * Vector3::z();
+        cameras.push(level(eye, aim)?);
     }
     let photos = cameras
         .iter()
@@ -447,6 +468,26 @@ mod tests {
             (length - f64::from(set.shoe.length)).abs() < 0.02,
             "{length}"
         );
+    }
+
+    #[test]
+    fn photos_that_look_away_show_the_room_and_none_of_the_shoe() {
+        let plain = photo_set(2, &small()).unwrap();
+        let away = photo_set(2, &PhotoSetConfig { away: 5, ..small() }).unwrap();
+        // The set's own photos are as without them; five more follow, one per place in turn.
+        assert_eq!(away.photos.len(), 9);
+        assert_eq!(away.photos[..4], plain.photos[..]);
+        assert_eq!(away.cameras[..4], plain.cameras[..]);
+        for (k, (photo, camera)) in away.photos[4..].iter().zip(&away.cameras[4..]).enumerate() {
+            assert_eq!(camera.center(), plain.cameras[k % 4].center(), "photo {k}");
+            assert!(!photo.object.contains(&1), "photo {k} shows the shoe");
+            // Floor and walls fill it, as the shoe's photos.
+            assert!(photo.object.iter().all(|&o| o == 2 || o == 3), "photo {k}");
+            for end in [away.toe, away.heel] {
+                let p = camera.project(&end).unwrap();
+                assert!(p.is_behind() || !camera.contains(&p.pixel), "photo {k}");
+            }
+        }
     }
 
     #[test]

@@ -84,6 +84,41 @@ pub fn tiles((w, h): (usize, usize)) -> Vec<Region> {
         .collect()
 }
 
+/// The cells of a `grid`-sized map connected to its peak (8-neighbours) whose value is within
+/// `drop` of the peak's: the region that looks like the annotation around the place that looks
+/// most like it (issue 42's "correlation peak as the region", with the cost volume's cosine map
+/// as `map`). All false for an empty grid; non-finite values are never in the region.
+pub fn peak_region(map: &[f32], (gw, gh): (usize, usize), drop: f32) -> Vec<bool> {
+    let mut region = vec![false; gw * gh];
+    let Some((peak, &best)) = map
+        .iter()
+        .take(gw * gh)
+        .enumerate()
+        .filter(|(_, v)| v.is_finite())
+        .max_by(|a, b| a.1.total_cmp(b.1))
+    else {
+        return region;
+    };
+    let floor = best - drop;
+    let mut stack = vec![peak];
+    region[peak] = true;
+    while let Some(k) = stack.pop() {
+        let (x, y) = ((k % gw) as isize, (k / gw) as isize);
+        for (dx, dy) in (-1..=1).flat_map(|dy| (-1..=1).map(move |dx| (dx, dy))) {
+            let (u, v) = (x + dx, y + dy);
+            if u < 0 || v < 0 || u >= gw as isize || v >= gh as isize {
+                continue;
+            }
+            let n = v as usize * gw + u as usize;
+            if !region[n] && map[n] >= floor {
+                region[n] = true;
+                stack.push(n);
+            }
+        }
+    }
+    region
+}
+
 /// The window to detect in: the box of the cells that `shoe` marks ([`mask_box`]) made a window
 /// by [`window_around`]. `None` where the mask has fewer than [`MIN_SHOE_CELLS`] cells or the
 /// window would cover most of the image anyway.
@@ -375,5 +410,25 @@ mod tests {
         // Outside the window, the window's lowest logit.
         assert_eq!(full.logits()[0], 0.0);
         assert_eq!(full.logits()[29 * 40 + 39], 0.0);
+    }
+    #[test]
+    fn the_peak_region_is_what_reaches_the_peak_above_the_floor() {
+        // 5 × 3, peak 1.0 at (1, 1); the floor at drop 0.3 is 0.7. (3, 1) is high but cut off
+        // by the column x = 2 below the floor; (0, 0) touches the peak diagonally.
+        #[rustfmt::skip]
+        let map = [
+            0.8, 0.1, 0.2, 0.9, 0.0,
+            0.5, 1.0, 0.6, 0.95, 0.0,
+            0.1, 0.75, 0.3, 0.0, f32::NAN,
+        ];
+        let region = peak_region(&map, (5, 3), 0.3);
+        let marked: Vec<usize> = (0..15).filter(|&k| region[k]).collect();
+        assert_eq!(marked, [0, 6, 11]);
+        // A drop that lets the column through reaches the far side too.
+        let wide = peak_region(&map, (5, 3), 0.45);
+        assert!(wide[2 * 5 - 2] && wide[3] && wide[7] && !wide[14]);
+        // Nothing finite, or nothing at all: no region.
+        assert!(!peak_region(&[f32::NAN; 4], (2, 2), 0.3).contains(&true));
+        assert!(peak_region(&[], (0, 0), 0.3).is_empty());
     }
 }

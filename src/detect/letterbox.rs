@@ -119,6 +119,21 @@ impl Letterbox {
         out
     }
 
+    /// The part of a map of the model input (`[target h, target w]`, row-major) that the image
+    /// fills, `scaled` in size: what a heatmap, mask or cosine map says of the image alone.
+    pub fn image_part<T: Copy>(&self, map: &[T]) -> Vec<T> {
+        let (w, _) = self.target;
+        let (cw, ch) = self.scaled;
+        let (ox, oy) = self.offset;
+        (0..ch)
+            .flat_map(|y| {
+                map[(oy + y) * w + ox..(oy + y) * w + ox + cw]
+                    .iter()
+                    .copied()
+            })
+            .collect()
+    }
+
     fn resized<P: image::Pixel<Subpixel = f32> + 'static>(
         &self,
         img: &ImageBuffer<P, Vec<f32>>,

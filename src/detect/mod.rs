@@ -90,9 +90,10 @@ pub enum DetectError {
     /// An embedding value is NaN or infinite.
     #[error("the embedding contains a value that is not finite")]
     EmbeddingNotFinite,
-    /// The appearance refinement was asked of weights without a cost volume.
+    /// The appearance path (the refinement, the mirror search or the best of annotations by
+    /// appearance, the correlation region) was asked of weights without a cost volume.
     #[error(
-        "the appearance refinement needs weights with a cost volume (trained with --cost-volume); these have none"
+        "looking by appearance needs weights with a cost volume (trained with --cost-volume); these have none"
     )]
     NoAppearancePath,
     /// The mirror search's margin of appearance is not a number.
@@ -311,6 +312,8 @@ pub struct Detector {
     mirror_margin: Option<f32>,
     /// Whether an embedding keeps every annotation's query ([`Detector::with_best_of_annotations`]).
     best_of_annotations: bool,
+    /// Whether detections carry the head's hidden probability ([`Detector::with_hidden`]).
+    hidden: bool,
 }
 
 impl Detector {
@@ -343,12 +346,21 @@ impl Detector {
             adaptation: (0, 0.0),
             mirror_margin: (config.cost_volume > 0).then_some(MIRROR_MARGIN),
             best_of_annotations: false,
+            hidden: meta.reports_hidden,
             appearance: meta
                 .appearance
                 .filter(|a| valid(a) && a.weight > 0.0 && config.cost_volume > 0),
             meta,
             config,
         }
+    }
+
+    /// Whether detections carry the presence head's probability that the point is hidden
+    /// behind the shoe. By default the weights say ([`WeightsMeta::reports_hidden`]: only where
+    /// it was measured to tell); the evaluation asks for it always, to measure it.
+    pub fn with_hidden(mut self, report: bool) -> Self {
+        self.hidden = report;
+        self
     }
 
     /// Refines each detection by appearance: the decoder's heatmap logits plus `weight` times
@@ -761,7 +773,7 @@ impl Detector {
             .enumerate()
             .map(|(i, map)| {
                 let mut d = detection(map, letterbox, sigma)?;
-                (d.presence, d.hidden) = presence_of(visibility.as_deref(), i);
+                (d.presence, d.hidden) = presence_of(visibility.as_deref(), i, self.hidden);
                 d.found = d
                     .presence
                     .zip(self.meta.found_threshold)
@@ -842,6 +854,27 @@ impl Detector {
             .collect())
     }
 
+    /// One decoder pass over `images` (at least one), each letterboxed whole into the model
+    /// input, with their letterboxes.
+    fn decode_whole(
+        &self,
+        embedding: &[f32],
+        images: &[&PlanarRgb],
+    ) -> (Vec<Letterbox>, crate::model::DecoderOutput) {
+        let letterboxes: Vec<Letterbox> = images
+            .iter()
+            .map(|image| Letterbox::fit((image.width(), image.height()), self.input()))
+            .collect();
+        let inputs: Vec<Tensor<4>> = images
+            .iter()
+            .zip(&letterboxes)
+            .map(|(image, lb)| self.tensor(lb.rgb(image.planar()), 3))
+            .collect();
+        let k = embedding.len();
+        let c = Tensor::from_data(TensorData::new(embedding.to_vec(), [1, k]), &self.device);
+        (letterboxes, self.model.decode(c, Tensor::cat(inputs, 0)))
+    }
+
     /// The box of the shoe in each image (edges in its pixels, [`crop::mask_box`]) from the
     /// segmentation of one decoder pass over the images as they are, letterboxed whole; `None`
     /// where too little of an image is shoe.
@@ -871,31 +904,14 @@ impl Detector {
             return Ok(Vec::new());
         }
         let (w, h) = self.input();
-        let letterboxes: Vec<Letterbox> = images
-            .iter()
-            .map(|image| Letterbox::fit((image.width(), image.height()), (w, h)))
-            .collect();
-        let inputs: Vec<Tensor<4>> = images
-            .iter()
-            .zip(&letterboxes)
-            .map(|(image, lb)| self.tensor(lb.rgb(image.planar()), 3))
-            .collect();
-        let k = embedding.len();
-        let c = Tensor::from_data(TensorData::new(embedding.to_vec(), [1, k]), &self.device);
-        let logits = self
-            .read(self.model.decode(c, Tensor::cat(inputs, 0)).segmentation)
-            .await?;
+        let (letterboxes, out) = self.decode_whole(embedding, images);
+        let logits = self.read(out.segmentation).await?;
         Ok(logits
             .chunks_exact(w * h)
             .zip(&letterboxes)
             .map(|(map, lb)| {
-                let (cw, ch) = lb.scaled;
-                let (ox, oy) = lb.offset;
-                let shoe: Vec<bool> = (0..ch)
-                    .flat_map(|y| map[(oy + y) * w + ox..(oy + y) * w + ox + cw].iter())
-                    .map(|&logit| logit > 0.0)
-                    .collect();
-                (shoe, (cw, ch), lb.source)
+                let shoe = lb.image_part(map).into_iter().map(|logit| logit > 0.0);
+                (shoe.collect(), lb.scaled, lb.source)
             })
             .collect())
     }
@@ -936,6 +952,42 @@ impl Detector {
                     })
                     .max_by_key(|&(cells, _)| cells)
                     .map(|(_, b)| b)
+            })
+            .collect())
+    }
+
+    /// The box of the shoe in each image read off the cost volume instead of the segmentation
+    /// (issue 42's "the appearance path's own correlation peak as the region"): one decoder
+    /// pass over the images letterboxed whole, the mean cosine map to the annotation
+    /// ([`cost_volume::appearance`]) over the part of the input each image fills, and the box
+    /// of its [`crop::peak_region`] at each of `drops`, in the image's pixels. Indexed
+    /// `[drop][image]`; `None` where the region has too few cells ([`crop::mask_box`]). Weights
+    /// without a cost volume cannot say.
+    pub async fn correlation_boxes(
+        &self,
+        embedding: &[f32],
+        images: &[&PlanarRgb],
+        drops: &[f32],
+    ) -> Result<Vec<Vec<Option<[f64; 4]>>>, DetectError> {
+        self.check_embedding(embedding)?;
+        let (w, h) = self.input();
+        let mut maps = Vec::with_capacity(images.len());
+        if !images.is_empty() {
+            let (letterboxes, out) = self.decode_whole(embedding, images);
+            let cosines = out.cosines.ok_or(DetectError::NoAppearancePath)?;
+            let looks = self.read(cost_volume::appearance(cosines, [h, w])).await?;
+            for (map, lb) in looks.chunks_exact(w * h).zip(&letterboxes) {
+                maps.push((lb.image_part(map), lb.scaled, lb.source));
+            }
+        }
+        Ok(drops
+            .iter()
+            .map(|&drop| {
+                maps.iter()
+                    .map(|(map, grid, size)| {
+                        crop::mask_box(&crop::peak_region(map, *grid, drop), *grid, *size)
+                    })
+                    .collect()
             })
             .collect())
     }
@@ -1049,7 +1101,7 @@ impl Detector {
                 };
                 candidate.mirrored = mirrored;
                 (candidate.presence, candidate.hidden) =
-                    presence_of(visibility.as_deref(), i * searches.len() + j);
+                    presence_of(visibility.as_deref(), i * searches.len() + j, self.hidden);
                 candidate.found = candidate.presence.zip(threshold).map(|(v, t)| v >= t);
                 let side = &mut best[usize::from(mirrored)];
                 if side.as_ref().is_none_or(|(b, _)| candidate.score > b.score) {
@@ -1086,16 +1138,9 @@ impl Detector {
 /// The detection from the model-input logits: the heatmap is cropped to the letterbox's image
 /// area, the soft-argmax taken there and mapped to the image's pixels.
 fn detection(logits: &[f32], letterbox: Letterbox, sigma: f32) -> Result<Detection, DetectError> {
-    let (w, _) = letterbox.target;
     let (cw, ch) = letterbox.scaled;
     let (ox, oy) = letterbox.offset;
-    let cropped: Vec<f32> = (0..ch)
-        .flat_map(|y| {
-            logits[(oy + y) * w + ox..(oy + y) * w + ox + cw]
-                .iter()
-                .copied()
-        })
-        .collect();
+    let cropped = letterbox.image_part(logits);
     let heatmap = Heatmap::new(cw, ch, cropped).map_err(|e| DetectError::Backend {
         backend: "model".into(),
         message: e.to_string(),
@@ -1117,13 +1162,14 @@ fn detection(logits: &[f32], letterbox: Letterbox, sigma: f32) -> Result<Detecti
 }
 
 /// Image `i`'s presence and hidden probabilities from the presence head's logits, two per image
-/// ([`crate::model::visibility::FOUND`], [`crate::model::visibility::HIDDEN`]).
-fn presence_of(logits: Option<&[f32]>, i: usize) -> (Option<f64>, Option<f64>) {
+/// ([`crate::model::visibility::FOUND`], [`crate::model::visibility::HIDDEN`]); the hidden one
+/// only when it is to be reported.
+fn presence_of(logits: Option<&[f32]>, i: usize, hidden: bool) -> (Option<f64>, Option<f64>) {
     use crate::model::visibility::{FOUND, HIDDEN};
     match logits {
         Some(v) => (
             Some(sigmoid(v[2 * i + FOUND])),
-            Some(sigmoid(v[2 * i + HIDDEN])),
+            hidden.then(|| sigmoid(v[2 * i + HIDDEN])),
         ),
         None => (None, None),
     }
@@ -1228,7 +1274,8 @@ mod tests {
     #[test]
     fn found_is_the_presence_against_the_weights_threshold() {
         // The same weights with a presence head: no threshold says nothing, a threshold of 0
-        // finds every point, one above 1 none; the point and score do not depend on it.
+        // finds every point, one above 1 none; the point and score do not depend on it. The
+        // hidden probability is there where the weights report it, or where asked for.
         let dev = Device::flex();
         let config = TackConfig::new()
             .with_trunk(crate::model::Trunk::Objectron)
@@ -1239,13 +1286,17 @@ mod tests {
             .with_visibility(true);
         let model = config.init(&dev).unwrap();
         let image = gradient(80, 60);
-        let detect = |threshold: Option<f64>| {
+        let detect_with = |threshold: Option<f64>, reports_hidden: bool, asked: bool| {
             let meta = WeightsMeta {
                 found_threshold: threshold,
+                reports_hidden,
                 ..WeightsMeta::default()
             };
             let bytes = weights::to_bytes(&model, &config, &meta).unwrap();
-            let det = Detector::from_weights(&bytes, dev.clone(), "flex").unwrap();
+            let mut det = Detector::from_weights(&bytes, dev.clone(), "flex").unwrap();
+            if asked {
+                det = det.with_hidden(true);
+            }
             let embedding = block(det.embed(&[Annotation {
                 image: &image,
                 x: 40.0,
@@ -1254,10 +1305,14 @@ mod tests {
             .unwrap();
             block(det.detect(&embedding, &image)).unwrap()
         };
+        let detect = |threshold| detect_with(threshold, true, false);
         let (none, all, nothing) = (detect(None), detect(Some(0.0)), detect(Some(1.01)));
         for p in [none.presence.unwrap(), none.hidden.unwrap()] {
             assert!((0.0..=1.0).contains(&p), "{p}");
         }
+        let quiet = detect_with(None, false, false);
+        assert_eq!((quiet.presence, quiet.hidden), (none.presence, None));
+        assert_eq!(detect_with(None, false, true).hidden, none.hidden);
         assert_eq!(
             (none.found, all.found, nothing.found),
             (None, Some(true), Some(false))

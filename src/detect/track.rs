@@ -9,8 +9,9 @@
 //!
 //! Beside the network, each point is followed by its pixels ([`super::flow`]): from where it
 //! was clicked, when that was a picture of the video's size, and from frame to frame after. The
-//! flow's point is the track's while it stays near the detector's; where it slips or is lost,
-//! the point is found again only where the detector's point looks like it did, else it is
+//! flow's point is the track's while it stays near the detector's, and while the flow holds it
+//! through a frame where the detector says it is not there; where it slips or is lost, the
+//! point is found again only where the detector's point looks like it did, else it is
 //! "not found". Positions are smoothed by a One-Euro filter per coordinate ([`OneEuro`]).
 
 use nalgebra::Point2;
@@ -368,6 +369,11 @@ impl Tracker {
         for (i, (d, flowed)) in detections.into_iter().zip(followed).enumerate() {
             let seen = d.found != Some(false);
             let (at, followed) = match (self.config.flow, &patches) {
+                // The presence head says the point is not here, its pixels say it is: the
+                // flow's point stands (the head misses a tenth of the points in sight, and
+                // it reads its cues where the network's point is, which may be elsewhere).
+                // A shoe gone from the frame takes the point out of it, and the flow with it.
+                (Some(_), Some(_)) if !seen && flowed.is_some() => (flowed.map(|(p, _)| p), true),
                 (Some(config), Some(patches)) if seen => {
                     // The click is the truth; the flow from the last frame may have drifted.
                     let near = flowed
@@ -540,6 +546,11 @@ mod tests {
     /// irrelevant by trusting the flow at any distance, the detector's point never, and
     /// searching patches everywhere.
     fn untrained() -> Detector {
+        untrained_with(None)
+    }
+
+    /// [`untrained`], with a presence head and this "found" threshold where one is given.
+    fn untrained_with(found_threshold: Option<f64>) -> Detector {
         use crate::model::weights::{self, WeightsMeta};
         let dev = burn::tensor::Device::flex();
         let config = crate::model::TackConfig::new()
@@ -547,10 +558,57 @@ mod tests {
             .with_width(64)
             .with_height(48)
             .with_base_channels(8)
-            .with_mlp_hidden(16);
+            .with_mlp_hidden(16)
+            .with_visibility(found_threshold.is_some());
         let model = config.init(&dev).unwrap();
-        let bytes = weights::to_bytes(&model, &config, &WeightsMeta::default()).unwrap();
+        let meta = WeightsMeta {
+            found_threshold,
+            ..WeightsMeta::default()
+        };
+        let bytes = weights::to_bytes(&model, &config, &meta).unwrap();
         Detector::from_weights(&bytes, dev, "flex").unwrap()
+    }
+
+    #[test]
+    fn the_flow_holds_a_point_the_presence_head_calls_not_found() {
+        // A threshold no presence reaches: the network says "not found" in every frame.
+        let det = untrained_with(Some(2.0));
+        let click = textured(0.0, false);
+        let at = Annotation {
+            image: &click,
+            x: 60.0,
+            y: 50.0,
+        };
+        let embedding = block(det.embed(&[at])).unwrap();
+        let config = TrackConfig {
+            flow: Some(FlowConfig {
+                max_disagreement: 0.0,
+                max_jump: 0.0,
+                ..FlowConfig::default()
+            }),
+            detect_every: 1,
+            ..TrackConfig::default()
+        };
+        let mut tracker = Tracker::new(vec![embedding], config);
+        tracker.clicked(0, &at).unwrap();
+        for k in 1..=4 {
+            let frame = textured(1.5 * k as f64, false);
+            let (p, d) = block(tracker.frame(&det, &frame, 0.1 * k as f64))
+                .unwrap()
+                .remove(0);
+            assert_eq!(d.map(|d| d.found), Some(Some(false)), "frame {k}");
+            assert!(p.found && p.followed, "frame {k}: {p:?}");
+            let truth = Point2::new(60.0 + 1.5 * k as f64, 50.0);
+            assert!(
+                (Point2::new(p.raw_x, p.raw_y) - truth).norm() < 0.3,
+                "frame {k}"
+            );
+        }
+        // Where the flow loses it too, it is not found.
+        let (gone, _) = block(tracker.frame(&det, &textured(9.0, true), 0.5))
+            .unwrap()
+            .remove(0);
+        assert!(!gone.found, "{gone:?}");
     }
 
     /// A 160×120 frame of smooth texture moved `dx` px to the right (grey where `flat`).

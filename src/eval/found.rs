@@ -11,6 +11,10 @@ use serde::Serialize;
 /// highest-recall threshold that reaches it.
 pub const MIN_PRECISION: f64 = 0.95;
 
+/// The ROC AUC that one minus the hidden probability must reach as a test of "in sight"
+/// (issue 42's bar) for the weights to report it ([`crate::model::weights::WeightsMeta::reports_hidden`]).
+pub const MIN_HIDDEN_AUC: f64 = 0.85;
+
 /// One threshold's outcome.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Operating {
@@ -36,6 +40,24 @@ pub struct FoundCurve {
     pub threshold: Option<Operating>,
     /// Every distinct score as a threshold, ascending.
     pub curve: Vec<Operating>,
+}
+
+impl FoundCurve {
+    /// The most precise threshold that still calls at least `recall` of the yes views found,
+    /// the higher one where precisions tie; `None` where no view is yes. A front end that
+    /// would rather miss a tenth of the right detections than say nothing about the rest
+    /// ("not found" at recall 0.9 when no threshold reaches [`MIN_PRECISION`] there).
+    pub fn at_recall(&self, recall: f64) -> Option<Operating> {
+        self.curve
+            .iter()
+            .filter(|o| self.positive > 0 && o.recall >= recall)
+            .max_by(|a, b| {
+                a.precision
+                    .total_cmp(&b.precision)
+                    .then(a.threshold.total_cmp(&b.threshold))
+            })
+            .copied()
+    }
 }
 
 /// The curve of `views` (score, label), e.g. one per novel view of an evaluation.
@@ -158,6 +180,11 @@ mod tests {
         assert_eq!((at(0.2).precision, at(0.2).recall), (0.6, 1.0));
         // Only 0.8 reaches a precision of 0.95.
         assert_eq!(c.threshold.unwrap().threshold, 0.8);
+        // Recall ≥ 0.6 is met at 0.5 (precision 2/3) and 0.2 (0.6): 0.5 is the more precise.
+        assert_eq!(c.at_recall(0.6).unwrap().threshold, 0.5);
+        assert_eq!(c.at_recall(1.0).unwrap().threshold, 0.2);
+        assert_eq!(c.at_recall(0.3).unwrap().threshold, 0.8);
+        assert!(found_curve(&[(0.4, false)]).at_recall(0.5).is_none());
     }
 
     #[test]

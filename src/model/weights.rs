@@ -38,10 +38,17 @@ pub struct WeightsMeta {
     #[serde(default)]
     pub note: String,
     /// The visibility probability at or above which a detection counts as found (issue 28),
-    /// chosen on evaluation tasks by `tack eval --set-found-threshold`: the lowest with a
-    /// precision of 0.9 ([`crate::eval::found`]). Only weights with a visibility head have one.
+    /// chosen on evaluation tasks by `tack eval --set-found-threshold`: the highest-recall one
+    /// with a precision of 0.95, or the most precise at `--found-recall`
+    /// ([`crate::eval::found`]). Only weights with a visibility head have one.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub found_threshold: Option<f64>,
+    /// Whether detections carry the head's `hidden` probability (drawn hollow, counted less in
+    /// the triangulation). `tack eval --set-found-threshold` sets it only where in sight
+    /// against hidden reaches [`crate::eval::found::MIN_HIDDEN_AUC`] on its tasks: a head at
+    /// chance there would draw random points hollow.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub reports_hidden: bool,
     /// The appearance refinement that every front end's detector uses unless told otherwise
     /// ([`crate::detect::Detector::with_appearance`]), written by `tack eval --appearance W
     /// --appearance-radius R --set-appearance`. Only weights with a cost volume have one.
@@ -183,6 +190,7 @@ mod tests {
                 tasks: 28,
                 note: "test".into(),
                 found_threshold: Some(0.25),
+                reports_hidden: true,
                 appearance: Some(Appearance {
                     weight: 15.0,
                     radius: 2.0,

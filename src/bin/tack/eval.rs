@@ -48,6 +48,11 @@ pub struct EvalArgs {
     /// a presence head: `tack train --visibility`).
     #[arg(long, requires = "weights")]
     set_found_threshold: bool,
+    /// With --set-found-threshold, choose instead the most precise threshold that still calls
+    /// this share of the views that show the point found (e.g. 0.9: "not found" on a tenth of
+    /// them at most, however many absent views pass).
+    #[arg(long, requires = "set_found_threshold")]
+    found_recall: Option<f64>,
     /// Write the appearance refinement this evaluation ran with (--appearance,
     /// --appearance-radius) into the weights file, which every front end then uses by default
     /// (needs weights with a cost volume).
@@ -105,6 +110,12 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         }
         (None, None) => bail!("give --weights or --nearest-neighbour"),
     };
+    if args
+        .found_recall
+        .is_some_and(|r| !(r.is_finite() && r > 0.0 && r <= 1.0))
+    {
+        bail!("--found-recall must lie in (0, 1]");
+    }
     if args.set_found_threshold && !config.visibility {
         bail!(
             "--set-found-threshold needs weights with a visibility head (tack train --visibility)"
@@ -112,13 +123,10 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     }
     let steps = meta.steps;
     let kept_meta = meta.clone();
-    let detector = args.search.apply(Detector::new(
-        model,
-        config,
-        meta,
-        device,
-        args.backend.name(),
-    ))?;
+    // The hidden probability is measured whatever the weights report.
+    let detector = args
+        .search
+        .apply(Detector::new(model, config, meta, device, args.backend.name()).with_hidden(true))?;
     let mirrored = detector.mirror();
     let detector_appearance = detector.appearance();
     let source = DataSource {
@@ -261,20 +269,37 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     }
     if args.set_found_threshold {
         let path = args.weights.as_ref().expect("clap requires --weights");
-        let Some(chosen) = report.found.threshold else {
-            bail!(
-                "no presence threshold reaches precision {} on these tasks; {} is unchanged",
-                found::MIN_PRECISION,
-                path.display()
-            );
+        let chosen = match args.found_recall {
+            Some(recall) => report.found.at_recall(recall).with_context(|| {
+                format!(
+                    "no view on these tasks shows the point; {} is unchanged",
+                    path.display()
+                )
+            })?,
+            None => report.found.threshold.with_context(|| {
+                format!(
+                    "no presence threshold reaches precision {} on these tasks; {} is unchanged",
+                    found::MIN_PRECISION,
+                    path.display()
+                )
+            })?,
         };
         meta.found_threshold = Some(chosen.threshold);
+        meta.reports_hidden = report.in_sight.auc >= found::MIN_HIDDEN_AUC;
         eprintln!(
-            "tack: {}: \"found\" at presence ≥ {:.3} (precision {:.3}, recall {:.3} here)",
+            "tack: {}: \"found\" at presence ≥ {:.3} (precision {:.3}, recall {:.3} here); \
+             hidden {} (in sight vs hidden ROC AUC {:.3}, bar {})",
             path.display(),
             chosen.threshold,
             chosen.precision,
-            chosen.recall
+            chosen.recall,
+            if meta.reports_hidden {
+                "reported"
+            } else {
+                "not reported"
+            },
+            report.in_sight.auc,
+            found::MIN_HIDDEN_AUC
         );
     }
     if meta != kept_meta {

@@ -52,10 +52,12 @@ pub fn run(args: &SamplesArgs) -> Result<()> {
 /// Writes photo set `i` (4 photos 640×480 of a held-out shoe on a patterned floor, as JPEG, as
 /// a phone takes them) into `photos{i}` under `out`: the page's sample without a calibration,
 /// for "Estimate cameras". Its true cameras and shoe (cameras.json, shoe.json) are for the
-/// tests; index.json gives it no cameras.
+/// tests, and so is a fifth photo, `view4.jpg`, of the room alone from the first one's place
+/// (a photo with no shoe: "not found"); index.json gives the sample no cameras and four photos.
 fn write_photos(out: &Path, i: u64) -> Result<serde_json::Value> {
     let config = PhotoSetConfig {
         views: 4,
+        away: 1,
         ..PhotoSetConfig::default()
     };
     let set = photo_set(i, &config)?;
@@ -64,7 +66,7 @@ fn write_photos(out: &Path, i: u64) -> Result<serde_json::Value> {
     Ok(serde_json::json!({
         "name": name,
         "shoe": "photos of a held-out shoe, no calibration",
-        "views": files.iter().map(|f| format!("{name}/{f}")).collect::<Vec<_>>(),
+        "views": files[..config.views].iter().map(|f| format!("{name}/{f}")).collect::<Vec<_>>(),
         "cameras": null,
         "truth": format!("{name}/shoe.json"),
         "trueCameras": format!("{name}/cameras.json"),

@@ -83,6 +83,11 @@ pub struct EvalShoesArgs {
     /// each half its size: the box of the tile with the most shoe (`Detector::tiled_boxes`).
     #[arg(long)]
     tiles: bool,
+    /// With --weights (with a cost volume), also judge the region around the cost volume's
+    /// peak: the cells connected to it whose cosine to the annotation is within each of these
+    /// drops of the peak's (`Detector::correlation_boxes`).
+    #[arg(long, value_delimiter = ',')]
+    correlation: Vec<f32>,
     /// Print one JSON object on stdout instead of the table.
     #[arg(long)]
     json: bool,
@@ -97,6 +102,13 @@ pub struct EvalShoesArgs {
 pub fn run_eval(args: &EvalShoesArgs) -> Result<()> {
     if args.tasks == 0 || !(0.0..=1.0).contains(&args.min_score) {
         bail!("--tasks must be positive and --min-score in [0, 1]");
+    }
+    if args
+        .correlation
+        .iter()
+        .any(|d| !(d.is_finite() && *d >= 0.0))
+    {
+        bail!("--correlation takes drops of cosine ≥ 0");
     }
     let device = device(args.backend)?;
     // Every box, however unsure: its best score is the "any shoe here" test's.
@@ -124,6 +136,7 @@ pub fn run_eval(args: &EvalShoesArgs) -> Result<()> {
     );
     let (mut by_detector, mut by_segmentation, mut by_both) = (Vec::new(), Vec::new(), Vec::new());
     let mut by_tiles = Vec::new();
+    let mut by_correlation = vec![Vec::new(); args.correlation.len()];
     let mut any_shoe = Vec::new();
     let (mut seconds, mut views) = (0.0, 0usize);
     for seed in EVAL_SEED..EVAL_SEED + args.tasks as u64 {
@@ -170,6 +183,13 @@ pub fn run_eval(args: &EvalShoesArgs) -> Result<()> {
                 let tiled = block_on(detector.tiled_boxes(&embedding, &refs))?;
                 by_tiles.extend(truths.iter().copied().zip(tiled));
             }
+            if !args.correlation.is_empty() {
+                let regions =
+                    block_on(detector.correlation_boxes(&embedding, &refs, &args.correlation))?;
+                for (judged, boxes) in by_correlation.iter_mut().zip(regions) {
+                    judged.extend(truths.iter().copied().zip(boxes));
+                }
+            }
         }
         bar.inc(1);
     }
@@ -178,6 +198,15 @@ pub fn run_eval(args: &EvalShoesArgs) -> Result<()> {
     let segmentation = segmenter.as_ref().map(|_| box_report(&by_segmentation));
     let both = segmenter.as_ref().map(|_| box_report(&by_both));
     let tiled = (segmenter.is_some() && args.tiles).then(|| box_report(&by_tiles));
+    let correlation: Vec<(f32, BoxReport)> = match segmenter {
+        Some(_) => args
+            .correlation
+            .iter()
+            .copied()
+            .zip(by_correlation.iter().map(|judged| box_report(judged)))
+            .collect(),
+        None => Vec::new(),
+    };
     let mut shoe_here = found_curve(&any_shoe);
     shoe_here.curve.clear();
     let per_view_ms = 1e3 * seconds / views.max(1) as f64;
@@ -192,6 +221,10 @@ pub fn run_eval(args: &EvalShoesArgs) -> Result<()> {
                 "segmentation": segmentation,
                 "detector_else_segmentation": both,
                 "segmentation_on_tiles": tiled,
+                "correlation_region": correlation
+                    .iter()
+                    .map(|(drop, r)| json!({"drop": drop, "boxes": r}))
+                    .collect::<Vec<_>>(),
                 "shoe_here": shoe_here,
             })
         );
@@ -226,6 +259,9 @@ pub fn run_eval(args: &EvalShoesArgs) -> Result<()> {
     }
     if let Some(t) = &tiled {
         row("the segmentation on 3×3 half tiles", t);
+    }
+    for (drop, r) in &correlation {
+        row(&format!("the cost volume's peak, drop {drop}"), r);
     }
     print!(
         "the detector's best score as \"a shoe here\" ({} views with one, {} without): ROC AUC {:.3}; ",
