@@ -553,8 +553,10 @@ function drawCard(card, index) {
       ctx.drawImage(overlayCanvas(d, k.colour), 0, 0, canvas.width, canvas.height);
       if (isHidden(d)) ring(ctx, px(d.x), px(d.y), 6, DETECTION);
       else cross(ctx, px(d.x), px(d.y), 7, DETECTION);
-      const seen = d.presence == null ? ''
-        : ` presence ${d.presence.toFixed(2)}, ${isHidden(d) ? '<span data-testid="hidden">hidden</span>' : 'hidden'} ${d.hidden.toFixed(2)}`;
+      // Weights whose hidden probability was not measured to tell give presence alone.
+      const hidden = d.hidden == null ? ''
+        : `, ${isHidden(d) ? '<span data-testid="hidden">hidden</span>' : 'hidden'} ${d.hidden.toFixed(2)}`;
+      const seen = d.presence == null ? '' : ` presence ${d.presence.toFixed(2)}${hidden}`;
       lines.push(`<span style="color:${k.colour}">●</span> (${d.x.toFixed(1)}, ${d.y.toFixed(1)}) score ${d.score.toFixed(2)}${seen}`);
     }
     const r = k.triangulation?.reprojected?.[img.camera];

@@ -479,7 +479,17 @@ pub fn parse_cameras(
     };
     let calibration =
         crate::calibration::parse_text(text, format, images_text.as_deref()).map_err(error)?;
-    to_js(&calibration.to_record())
+    let record = calibration.to_record();
+    // The file format leaves an empty list of warnings out; the API always gives the list.
+    #[derive(serde::Serialize)]
+    struct Parsed<'a> {
+        cameras: &'a [CameraRecord],
+        warnings: &'a [String],
+    }
+    to_js(&Parsed {
+        cameras: &record.cameras,
+        warnings: &record.warnings,
+    })
 }
 
 /// The calibration of a [`parse_cameras`] result, or of its `cameras` array.

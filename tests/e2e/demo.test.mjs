@@ -237,6 +237,64 @@ for (const mode of [
 
     // The estimator runs on the CPU in both builds: once is enough.
 
+    test('three photos, one without the shoe: "not found" there, no point drawn, the toe triangulated from the other two', CPU_ONLY, async () => {
+      await page.click('#reset');
+      const photos = join(samples, 'photos0');
+      const shoe = JSON.parse(readFileSync(join(photos, 'shoe.json'), 'utf8'));
+      await page.setInputFiles('#files', ['view0.jpg', 'view1.jpg', 'view4.jpg'].map((f) => join(photos, f)));
+      await page.waitForFunction(() => window.tackState.images.length === 3);
+      await page.setInputFiles('#calibration', join(photos, 'cameras.json'));
+      await page.waitForFunction(() => window.tackState.cameras?.cameras.length === 5);
+      assert.match(await page.textContent('#calibration-text'), /5 cameras, 3 matched/);
+      await clickImage(0, ...shoe.pixels['view0.jpg'].toe);
+      await page.waitForFunction(() => window.tackState.keypoints[0]?.triangulation);
+      await idle();
+      const k = await page.evaluate(() => {
+        const { keypoints, cameras } = window.tackState;
+        const t = keypoints[0].triangulation;
+        return {
+          found: keypoints[0].detections.map((d) => d.found),
+          presence: keypoints[0].detections.map((d) => d.presence),
+          used: t.camerasUsed.map((c) => cameras.cameras[c].name),
+          point: t.point,
+        };
+      });
+      console.log(`# not found: presence ${k.presence.map((p) => p.toFixed(3)).join(', ')}; toe from ${k.used.join(', ')}`);
+      assert.deepEqual(k.found, [true, true, false]);
+      assert.deepEqual(k.used, ['view0.jpg', 'view1.jpg']);
+      const off = Math.hypot(...k.point.map((v, i) => v - shoe.toe[i]));
+      assert.ok(off < 0.03, `the toe triangulated ${off} m off`);
+      const cards = page.locator('[data-testid="image-card"]');
+      assert.equal(await cards.nth(2).locator('[data-testid="not-found"]').count(), 1);
+      assert.equal(await cards.nth(1).locator('[data-testid="not-found"]').count(), 0);
+      // Nothing is drawn on the photo without the shoe: its card is the photo as it is, made
+      // the way the page makes a card's picture; the card of a found view is not.
+      const drawn = await page.evaluate(() => Promise.all([[1, 'view1.jpg'], [2, 'view4.jpg']].map(async ([i, name]) => {
+        const canvas = document.querySelectorAll('[data-testid="image-card"] canvas')[i];
+        // Decoded as the page decodes an upload (its own pixels have gone to the worker).
+        const bitmap = await createImageBitmap(await (await fetch(`samples/photos0/${name}`)).blob());
+        const decoded = new OffscreenCanvas(bitmap.width, bitmap.height);
+        decoded.getContext('2d').drawImage(bitmap, 0, 0);
+        const data = decoded.getContext('2d').getImageData(0, 0, bitmap.width, bitmap.height);
+        const full = new OffscreenCanvas(data.width, data.height);
+        full.getContext('2d').putImageData(data, 0, 0);
+        const plain = new OffscreenCanvas(canvas.width, canvas.height);
+        const ctx = plain.getContext('2d');
+        ctx.imageSmoothingQuality = 'high';
+        ctx.drawImage(full, 0, 0, canvas.width, canvas.height);
+        const a = plain.getContext('2d').getImageData(0, 0, canvas.width, canvas.height).data;
+        const b = canvas.getContext('2d').getImageData(0, 0, canvas.width, canvas.height).data;
+        let changed = 0;
+        for (let j = 0; j < a.length; j += 4) {
+          if (Math.abs(a[j] - b[j]) + Math.abs(a[j + 1] - b[j + 1]) + Math.abs(a[j + 2] - b[j + 2]) > 6) changed++;
+        }
+        return changed;
+      })));
+      assert.equal(drawn[1], 0, 'pixels drawn over the photo without the shoe');
+      assert.ok(drawn[0] > 100, `only ${drawn[0]} pixels drawn over a found view`);
+      await page.screenshot({ path: join(results, 'not-found.png'), fullPage: true });
+    });
+
     test('photos without calibration: estimate the cameras, set the scale, export them', CPU_ONLY, async () => {
       const photos = join(samples, 'photos0');
       const shoe = JSON.parse(readFileSync(join(photos, 'shoe.json'), 'utf8'));

@@ -26,6 +26,18 @@ const detections = [];
 for (const view of views) detections.push(await tack.detect(embedding, view));
 const cameras = await parseCameras(readFileSync(\`\${samples}/cameras.json\`, 'utf8'));
 const found = await triangulate(detections, cameras);
+// The toe of the photo sample, clicked in its first photo and looked for in a second one and
+// in a photo of the room alone (no shoe): "not found" there, and triangulated without it.
+const photo = (name) => new Uint8Array(readFileSync(\`\${photos}/\${name}\`));
+const shoe = JSON.parse(readFileSync(\`\${photos}/shoe.json\`, 'utf8'));
+const [tx, ty] = shoe.pixels['view0.jpg'].toe;
+const toe = await tack.embed([{ image: photo('view0.jpg'), x: tx, y: ty }]);
+const names = ['view0.jpg', 'view1.jpg', 'view4.jpg'];
+const toeSeen = [];
+for (const name of names) toeSeen.push(await tack.detect(toe, photo(name)));
+const photoCameras = await parseCameras(readFileSync(\`\${photos}/cameras.json\`, 'utf8'));
+const byName = Object.fromEntries(photoCameras.cameras.map((c) => [c.name, c]));
+const toeAt = await triangulate(toeSeen, names.map((name) => byName[name]));
 const outside = await tack.detect(embedding, { width: 0, height: 0, data: new Uint8Array() })
   .then(() => 'accepted', (e) => e.message);
 const grey = { width: 64, height: 48, data: new Uint8Array(64 * 48 * 4).fill(128) };
@@ -62,6 +74,10 @@ console.log(JSON.stringify({
   footwearFrom,
   greyShoes,
   cropped: [cropped.x, cropped.y],
+  toeFound: toeSeen.map((d) => d.found),
+  toePresence: toeSeen.map((d) => d.presence),
+  toeHidden: toeSeen.map((d) => d.hidden),
+  toeUsed: toeAt.camerasUsed,
 }));
 `;
 
@@ -99,6 +115,12 @@ test('the packed package runs embed, detect, triangulate and camera estimation i
     assert.equal(out.footwearFrom, 'disk');
     assert.deepEqual(out.greyShoes, []);
     assert.ok(Math.hypot(out.cropped[0] - out.annotated[0], out.cropped[1] - out.annotated[1]) < 20);
+    // The shipped weights say "not found" in the photo without the shoe (and nothing of the
+    // hidden probability, which they were not measured to tell), and triangulate without it.
+    assert.deepEqual(out.toeFound, [true, true, false], `presence ${out.toePresence}`);
+    assert.ok(out.toePresence.every((p) => p >= 0 && p <= 1), `${out.toePresence}`);
+    assert.deepEqual(out.toeHidden, [null, null, null]);
+    assert.deepEqual(out.toeUsed, [0, 1]);
     // Cameras from the photo sample's JPEGs with the package's own XFeat weights.
     assert.ok(out.placed.length >= 3, `${out.placed} placed`);
     assert.equal(out.units, 'arbitrary');

@@ -130,9 +130,14 @@ pub async fn embed_and_detect_on_a_sample() {
 /// The sample's cameras as `parseCameras` returns them.
 pub fn sample_cameras(scene: &Scene) -> JsValue {
     let text = to_tack_json(&scene.calibration);
-    parse_cameras(&text, "auto", None)
+    let parsed = parse_cameras(&text, "auto", None)
         .map_err(JsValue::from)
-        .unwrap()
+        .unwrap();
+    // A file without warnings still gives the list, empty (the page iterates it).
+    let warnings = field(&parsed, "warnings");
+    assert!(js_sys::Array::is_array(&warnings), "{warnings:?}");
+    assert_eq!(js_sys::Array::from(&warnings).length(), 0);
+    parsed
 }
 
 /// A detection object whose heatmap is a Gaussian at `x, y` of a 160×120 image, at 40×30.
