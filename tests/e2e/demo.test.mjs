@@ -293,6 +293,14 @@ for (const mode of [
       assert.equal(drawn[1], 0, 'pixels drawn over the photo without the shoe');
       assert.ok(drawn[0] > 100, `only ${drawn[0]} pixels drawn over a found view`);
       await page.screenshot({ path: join(results, 'not-found.png'), fullPage: true });
+      // The same as a bundled sample: three photos with the shoe and the room's.
+      await page.click('[data-testid="sample-room0"]');
+      await page.waitForFunction(() => window.tackState.images.length === 4 && window.tackState.scene === 'room0');
+      await clickImage(0, ...shoe.pixels['view0.jpg'].toe);
+      await page.waitForFunction(() => window.tackState.keypoints[0]?.triangulation);
+      await idle();
+      const sample = await page.evaluate(() => window.tackState.keypoints[0].detections.map((d) => d.found));
+      assert.deepEqual(sample, [true, true, true, false]);
     });
 
     test('photos without calibration: estimate the cameras, set the scale, export them', CPU_ONLY, async () => {

@@ -39,11 +39,11 @@ pub fn run(args: &SamplesArgs) -> Result<()> {
     for i in 0..scenes {
         index.push(write_scene(out, i)?);
     }
-    index.push(write_photos(out, 0)?);
+    index.extend(write_photos(out, 0)?);
     let text = serde_json::to_string_pretty(&serde_json::json!({ "scenes": index }))?;
     write(out.join("index.json"), text.as_bytes())?;
     eprintln!(
-        "tack: wrote {scenes} scenes and a photo set without calibration to {}",
+        "tack: wrote {scenes} scenes, a photo set without calibration and its room to {}",
         out.display()
     );
     Ok(())
@@ -53,8 +53,10 @@ pub fn run(args: &SamplesArgs) -> Result<()> {
 /// a phone takes them) into `photos{i}` under `out`: the page's sample without a calibration,
 /// for "Estimate cameras". Its true cameras and shoe (cameras.json, shoe.json) are for the
 /// tests, and so is a fifth photo, `view4.jpg`, of the room alone from the first one's place
-/// (a photo with no shoe: "not found"); index.json gives the sample no cameras and four photos.
-fn write_photos(out: &Path, i: u64) -> Result<serde_json::Value> {
+/// (a photo with no shoe). Its two index.json entries: the four photos without cameras, and
+/// `room{i}`, three of them and the room's photo with their true cameras, where the room's
+/// says "not found" and the point is triangulated from the others.
+fn write_photos(out: &Path, i: u64) -> Result<[serde_json::Value; 2]> {
     let config = PhotoSetConfig {
         views: 4,
         away: 1,
@@ -63,14 +65,26 @@ fn write_photos(out: &Path, i: u64) -> Result<serde_json::Value> {
     let set = photo_set(i, &config)?;
     let name = format!("photos{i}");
     let files = save_set(&out.join(&name), &set, PhotoFormat::Jpeg)?;
-    Ok(serde_json::json!({
-        "name": name,
-        "shoe": "photos of a held-out shoe, no calibration",
-        "views": files[..config.views].iter().map(|f| format!("{name}/{f}")).collect::<Vec<_>>(),
-        "cameras": null,
-        "truth": format!("{name}/shoe.json"),
-        "trueCameras": format!("{name}/cameras.json"),
-    }))
+    let views = |k: &[usize]| -> Vec<String> {
+        k.iter().map(|&k| format!("{name}/{}", files[k])).collect()
+    };
+    Ok([
+        serde_json::json!({
+            "name": name,
+            "shoe": "photos of a held-out shoe, no calibration",
+            "views": views(&[0, 1, 2, 3]),
+            "cameras": null,
+            "truth": format!("{name}/shoe.json"),
+            "trueCameras": format!("{name}/cameras.json"),
+        }),
+        serde_json::json!({
+            "name": format!("room{i}"),
+            "shoe": "three of those photos and one of the room without the shoe, with their cameras",
+            "views": views(&[0, 1, 2, config.views]),
+            "cameras": format!("{name}/cameras.json"),
+            "truth": format!("{name}/shoe.json"),
+        }),
+    ])
 }
 
 /// Writes scene `i` into its folder under `out`; its entry of index.json.
