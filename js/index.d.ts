@@ -23,7 +23,11 @@ export interface Detection {
   imageHeight: number;
   /** Probability that the point is here at all: in the frame, on the shoe (weights with a presence head; else null). */
   presence?: number | null;
-  /** Probability that the point, if here, is hidden behind the shoe (drawn hollow; else null). */
+  /**
+   * Probability that the point, if here, is hidden behind the shoe (drawn hollow). Null for
+   * weights without a presence head, and for those whose hidden output was not measured to
+   * tell (the shipped ones: they give `presence` and `found` only).
+   */
   hidden?: number | null;
   /**
    * `false` is "not found": the presence is below the threshold chosen for the weights, so
