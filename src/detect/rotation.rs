@@ -23,12 +23,9 @@ pub fn rotate_point(p: Point2<f64>, w: usize, h: usize, angle: f64) -> Point2<f6
     Point2::new(cx + c * dx - s * dy, cy + s * dx + c * dy)
 }
 
-/// `plane` (`w × h`, row-major) rotated by `angle`: each output pixel takes the bilinear value
-/// of the input where [`rotate_point`] by `−angle` sends it, and `fill` where that lies outside.
-pub fn rotate_plane(plane: &[f32], w: usize, h: usize, angle: f64, fill: f32) -> Vec<f32> {
-    if angle == 0.0 {
-        return plane.to_vec();
-    }
+/// The bilinear value of `plane` (`w × h`, row-major, pixel centres at integers) at `p`, a
+/// neighbour outside the plane counting as `fill`.
+pub fn bilinear_or(plane: &[f32], w: usize, h: usize, p: Point2<f64>, fill: f32) -> f32 {
     let at = |x: i64, y: i64| {
         if (0..w as i64).contains(&x) && (0..h as i64).contains(&y) {
             plane[y as usize * w + x as usize]
@@ -36,6 +33,20 @@ pub fn rotate_plane(plane: &[f32], w: usize, h: usize, angle: f64, fill: f32) ->
             fill
         }
     };
+    let (x0, y0) = (p.x.floor(), p.y.floor());
+    let (fx, fy) = ((p.x - x0) as f32, (p.y - y0) as f32);
+    let (x0, y0) = (x0 as i64, y0 as i64);
+    let top = at(x0, y0) * (1.0 - fx) + at(x0 + 1, y0) * fx;
+    let bottom = at(x0, y0 + 1) * (1.0 - fx) + at(x0 + 1, y0 + 1) * fx;
+    top * (1.0 - fy) + bottom * fy
+}
+
+/// `plane` (`w × h`, row-major) rotated by `angle`: each output pixel takes the bilinear value
+/// of the input where [`rotate_point`] by `−angle` sends it, and `fill` where that lies outside.
+pub fn rotate_plane(plane: &[f32], w: usize, h: usize, angle: f64, fill: f32) -> Vec<f32> {
+    if angle == 0.0 {
+        return plane.to_vec();
+    }
     (0..w * h)
         .map(|i| {
             let q = Point2::new((i % w) as f64, (i / w) as f64);
@@ -44,12 +55,7 @@ pub fn rotate_plane(plane: &[f32], w: usize, h: usize, angle: f64, fill: f32) ->
             if p.x < -0.5 || p.y < -0.5 || p.x > w as f64 - 0.5 || p.y > h as f64 - 0.5 {
                 return fill;
             }
-            let (x0, y0) = (p.x.floor(), p.y.floor());
-            let (fx, fy) = ((p.x - x0) as f32, (p.y - y0) as f32);
-            let (x0, y0) = (x0 as i64, y0 as i64);
-            let top = at(x0, y0) * (1.0 - fx) + at(x0 + 1, y0) * fx;
-            let bottom = at(x0, y0 + 1) * (1.0 - fx) + at(x0 + 1, y0 + 1) * fx;
-            top * (1.0 - fy) + bottom * fy
+            bilinear_or(plane, w, h, p, fill)
         })
         .collect()
 }
@@ -101,6 +107,19 @@ mod tests {
         assert_eq!(angles(1), vec![0.0]);
         assert_eq!(angles(4).len(), 4);
         assert!((angles(4)[1] - std::f64::consts::FRAC_PI_2).abs() < 1e-15);
+    }
+
+    #[test]
+    fn bilinear_values_by_hand() {
+        // 2 × 2: 0 1 / 2 3.
+        let plane = [0.0, 1.0, 2.0, 3.0];
+        let at = |x, y, fill| bilinear_or(&plane, 2, 2, Point2::new(x, y), fill);
+        assert_eq!(at(0.5, 0.5, 9.0), 1.5);
+        assert_eq!(at(1.0, 0.0, 9.0), 1.0);
+        assert_eq!(at(0.25, 1.0, 9.0), 2.25);
+        // Half a pixel past the right edge: half the last column, half the fill.
+        assert_eq!(at(1.5, 0.0, 9.0), 5.0);
+        assert_eq!(at(-0.5, 1.0, 0.0), 1.0);
     }
 
     #[test]

@@ -20,6 +20,7 @@ use super::reconstruct::{
     Matches, Photo, ReconstructConfig, ReconstructError, Reconstruction, Step,
 };
 use super::xfeat::{Descriptor, Keypoint, MatchConfig, XFeat, match_mutual};
+use crate::detect::rotation::bilinear_or;
 use crate::detect::{Letterbox, PlanarRgb};
 
 /// How keypoints are found and matched.
@@ -183,40 +184,25 @@ fn turned(image: &PlanarRgb, degrees: f64) -> (PlanarRgb, Turn) {
         .iter()
         .map(|p| p.iter().sum::<f32>() / p.len() as f32)
         .collect();
+    // Within the pixel centres, to a millionth of a pixel.
+    let within = |t: f64, n: usize| (-1e-6..=n as f64 - 1.0 + 1e-6).contains(&t);
     let mut out = Vec::with_capacity(3 * cw * ch);
     for (plane, &fill) in planes.iter().zip(&mean) {
         for v in 0..ch {
             for u in 0..cw {
                 let (x, y) = turn.back(u as f64, v as f64);
-                out.push(bilinear(plane, (w, h), x, y).unwrap_or(fill));
+                out.push(if within(x, w) && within(y, h) {
+                    let p = Point2::new(x.clamp(0.0, w as f64 - 1.0), y.clamp(0.0, h as f64 - 1.0));
+                    bilinear_or(plane, w, h, p, fill)
+                } else {
+                    fill
+                });
             }
         }
     }
     let canvas = PlanarRgb::from_planar(cw, ch, out)
         .unwrap_or_else(|_| unreachable!("a canvas at least as large as a valid image"));
     (canvas, turn)
-}
-
-/// The bilinear sample of a `width × height` plane at `(x, y)`, if it lies within the pixel
-/// centres (to a millionth of a pixel).
-fn bilinear(plane: &[f32], (width, height): (usize, usize), x: f64, y: f64) -> Option<f32> {
-    const SLACK: f64 = 1e-6;
-    let inside = |t: f64, n: usize| t >= -SLACK && t <= n as f64 - 1.0 + SLACK;
-    if !inside(x, width) || !inside(y, height) {
-        return None;
-    }
-    let (x, y) = (
-        x.clamp(0.0, width as f64 - 1.0),
-        y.clamp(0.0, height as f64 - 1.0),
-    );
-    let (x0, y0) = (x.floor() as usize, y.floor() as usize);
-    let (x1, y1) = ((x0 + 1).min(width - 1), (y0 + 1).min(height - 1));
-    let (fx, fy) = ((x - x0 as f64) as f32, (y - y0 as f64) as f32);
-    let at = |xx: usize, yy: usize| plane[yy * width + xx];
-    Some(
-        (1.0 - fy) * ((1.0 - fx) * at(x0, y0) + fx * at(x1, y0))
-            + fy * ((1.0 - fx) * at(x0, y1) + fx * at(x1, y1)),
-    )
 }
 
 /// The matches between every pair of photos (pairs with none are left out): each photo's own
