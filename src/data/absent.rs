@@ -4,7 +4,8 @@
 //!
 //! Two kinds: a view with no shoe at all (the background and maybe a few
 //! distractor boxes, rendered by the sampler), and a view of the shoe zoomed in so that the
-//! point lies outside the frame ([`out_of_frame_window`], [`zoom`]). The second is the hard
+//! point lies outside the frame ([`out_of_frame_window`]; the sampler draws the window again
+//! through the zoomed camera, and [`zoom`]s only the background photo). The second is the hard
 //! one: the shoe is there, its appearance near the point may be too, but the point is not.
 
 use nalgebra::Point2;

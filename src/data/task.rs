@@ -129,8 +129,9 @@ pub struct TaskConfig {
     /// The share of novel views that still show the point which are zoomed in on it as the
     /// absent close-ups are (1.3–3.3×, [`absent::in_frame_window`]), the point kept in the
     /// frame: without them only absent views are ever zoomed, and a presence head can learn
-    /// "blurred, or a big shoe" for "not here". Drawn from a stream of its own; 0 (the default)
-    /// keeps every view.
+    /// "a big shoe" for "not here". Zoomed views are drawn again through the zoomed camera, so
+    /// blur tells it nothing either. Drawn from a stream of its own; 0 (the default) keeps
+    /// every view.
     pub close_up_share: f64,
     /// Annotate only points the annotated views show, as a person clicks what they see: each
     /// render's keypoints are drawn among the surface points in sight in all of its annotated
@@ -458,38 +459,39 @@ impl TaskSampler {
             .map(|r| self.render(r))
             .collect::<Result<Vec<_>, _>>()?;
         Ok(seeds
-            .map(|s| {
-                let task =
-                    renders[(s / k - first) as usize].task((s % k) as usize, self.config.sigma);
-                self.with_close_ups(self.with_absent_views(task, s), s)
-            })
+            .map(|s| self.task_of(&renders[(s / k - first) as usize], s))
             .collect())
     }
 
     /// Draws task number `seed`.
     pub fn sample(&self, seed: u64) -> Result<Task, TaskError> {
         let k = self.config.keypoints_per_render as u64;
-        let task = self
-            .render(seed / k)?
-            .task((seed % k) as usize, self.config.sigma);
-        Ok(self.with_close_ups(self.with_absent_views(task, seed), seed))
+        Ok(self.task_of(&self.render(seed / k)?, seed))
+    }
+
+    /// Task `seed` of its `render`, with its absent views and close-ups.
+    fn task_of(&self, render: &Render, seed: u64) -> Task {
+        let k = self.config.keypoints_per_render as u64;
+        let task = render.task((seed % k) as usize, self.config.sigma);
+        let task = self.with_absent_views(task, render, seed);
+        self.with_close_ups(task, render, seed)
     }
 
     /// Task `seed` with [`TaskConfig::absent_share`] of its novel views replaced by views that
     /// do not show its point. A view too small to zoom away from its point shows no shoe instead.
-    fn with_absent_views(&self, mut task: Task, seed: u64) -> Task {
+    fn with_absent_views(&self, mut task: Task, render: &Render, seed: u64) -> Task {
         let share = self.config.absent_share;
         if share <= 0.0 {
             return task;
         }
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed ^ ABSENT_STREAM);
         let first_novel = self.config.conditioning_views.min(task.views.len());
-        for view in &mut task.views[first_novel..] {
+        for (view, drawn) in task.views.iter_mut().zip(&render.views).skip(first_novel) {
             if !rng.random_bool(share) {
                 continue;
             }
             let zoomed = if rng.random_bool(0.5) {
-                self.out_of_frame(view, &mut rng)
+                self.out_of_frame(view, render, &drawn.scene, &mut rng)
             } else {
                 None
             };
@@ -500,17 +502,17 @@ impl TaskSampler {
 
     /// Task `seed` with [`TaskConfig::close_up_share`] of the novel views that still show its
     /// point zoomed in on it (a view whose point is too near its edge stays as it is).
-    fn with_close_ups(&self, mut task: Task, seed: u64) -> Task {
+    fn with_close_ups(&self, mut task: Task, render: &Render, seed: u64) -> Task {
         let share = self.config.close_up_share;
         if share <= 0.0 {
             return task;
         }
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed ^ CLOSE_UP_STREAM);
         let first_novel = self.config.conditioning_views.min(task.views.len());
-        for view in &mut task.views[first_novel..] {
+        for (view, drawn) in task.views.iter_mut().zip(&render.views).skip(first_novel) {
             if view.present
                 && rng.random_bool(share)
-                && let Some(close) = self.close_up(view, &mut rng)
+                && let Some(close) = self.close_up(view, render, &drawn.scene, &mut rng)
             {
                 *view = close;
             }
@@ -519,26 +521,48 @@ impl TaskSampler {
     }
 
     /// `view` zoomed in so that its point is out of the frame by at least two target σ.
-    fn out_of_frame(&self, view: &View, rng: &mut Xoshiro256PlusPlus) -> Option<View> {
+    fn out_of_frame(
+        &self,
+        view: &View,
+        render: &Render,
+        scene: &Scene,
+        rng: &mut Xoshiro256PlusPlus,
+    ) -> Option<View> {
         let (w, h) = (view.camera.width as usize, view.camera.height as usize);
         let margin = 2.0 * f64::from(self.config.sigma);
         let window = absent::out_of_frame_window(&view.mask, w, h, view.point, margin, rng)?;
-        Some(self.zoomed(view, &window))
+        Some(self.zoomed(view, render, scene, &window, rng))
     }
 
     /// `view` zoomed in as [`Self::out_of_frame`] does, its point kept two target σ inside the
     /// frame ([`TaskConfig::close_up_share`]).
-    fn close_up(&self, view: &View, rng: &mut Xoshiro256PlusPlus) -> Option<View> {
+    fn close_up(
+        &self,
+        view: &View,
+        render: &Render,
+        scene: &Scene,
+        rng: &mut Xoshiro256PlusPlus,
+    ) -> Option<View> {
         let (w, h) = (view.camera.width as usize, view.camera.height as usize);
         let margin = 2.0 * f64::from(self.config.sigma);
         let window = absent::in_frame_window(w, h, view.point, margin, rng)?;
-        Some(self.zoomed(view, &window))
+        Some(self.zoomed(view, render, scene, &window, rng))
     }
 
-    /// The `window` of `view` zoomed to the view's size, with the camera of the zoomed image;
-    /// the point is still shown (its target redrawn at the configured σ) if it lands in the
-    /// frame, and the correspondences that land there are kept.
-    fn zoomed(&self, view: &View, window: &absent::Window) -> View {
+    /// The `window` of `view` as the view's size, through the camera of the zoomed image: its
+    /// render's shoe and the view's `scene` drawn again through that camera, so the close-up is
+    /// as sharp as the view (only the background photo is upsampled, as a near focus blurs a
+    /// real one), and camera effects drawn anew. The point is still shown (its target redrawn at
+    /// the configured σ) if it lands in the frame, and the correspondences that land there are
+    /// kept.
+    fn zoomed(
+        &self,
+        view: &View,
+        render: &Render,
+        scene: &Scene,
+        window: &absent::Window,
+        rng: &mut Xoshiro256PlusPlus,
+    ) -> View {
         let (w, h) = (view.camera.width as usize, view.camera.height as usize);
         let s = window.width / w as f64;
         let k = view.camera.intrinsics;
@@ -561,14 +585,33 @@ impl TaskSampler {
                     .filter(|p| camera.contains(p))
             })
             .collect();
+        let shoe = render.skinned.as_ref().unwrap_or(&self.shoes[render.mesh]);
+        let mut frame = Frame::new(w, h, [0.0; 3]);
+        frame
+            .draw(
+                &shoe.mesh,
+                &view.world_from_object,
+                &camera,
+                &scene.light,
+                1,
+            )
+            .expect("validated mesh, matching camera");
+        draw_distractors(&mut frame, &scene.distractors, &camera, &scene.light);
+        let (mut image, objects) = shift(&frame.rgb, &frame.object, w, h, 0, 0);
+        if let Some(background) = &scene.background {
+            composite(&mut image, &objects, &zoom_pixels(background, w, h, window));
+        }
+        if self.config.camera_effects {
+            CameraEffects::random(rng).apply(&mut image, w, h, rng);
+        }
         View {
-            image: absent::zoom(&view.image, 3, w, h, window),
+            image,
             heatmap: if present {
                 gaussian_target(w, h, point.x as f32, point.y as f32, self.config.sigma)
             } else {
                 vec![0.0; w * h]
             },
-            mask: absent::zoom(&view.mask, 1, w, h, window),
+            mask: shoe_mask(&objects),
             point,
             visible: present && view.visible,
             present,
@@ -586,12 +629,10 @@ impl TaskSampler {
         let mut frame = Frame::with_background(w, h, background).expect("w · h pixels");
         let light = random_light(self.config.lighting, rng);
         let depth = view.world_from_object.translation.vector.z;
-        for d in 0..rng.random_range(0..=3u8) {
-            let (mesh, at) = distractor(&view.camera, depth, rng);
-            frame
-                .draw(&mesh, &at, &view.camera, &light, 2 + d)
-                .expect("generated mesh, matching camera");
-        }
+        let distractors: Vec<_> = (0..rng.random_range(0..=3u8))
+            .map(|_| distractor(&view.camera, depth, rng))
+            .collect();
+        draw_distractors(&mut frame, &distractors, &view.camera, &light);
         let (mut image, _) = shift(&frame.rgb, &frame.object, w, h, 0, 0);
         if self.config.camera_effects {
             CameraEffects::random(rng).apply(&mut image, w, h, rng);
@@ -618,28 +659,40 @@ impl TaskSampler {
         let mut own = Xoshiro256PlusPlus::seed_from_u64(seed ^ SKIN_STREAM);
         let skinned = self.skinned(&self.shoes[mesh], &mut own);
         let shoe = skinned.as_ref().unwrap_or(&self.shoes[mesh]);
+        let mut render = self.render_shoe(mesh, shoe, seed, &mut rng, &mut own)?;
+        render.skinned = skinned;
+        Ok(render)
+    }
+
+    /// The keypoints and views of render `seed` of `shoe` (mesh number `mesh`, maybe skinned).
+    fn render_shoe(
+        &self,
+        mesh: usize,
+        shoe: &Shoe,
+        seed: u64,
+        rng: &mut Xoshiro256PlusPlus,
+        own: &mut Xoshiro256PlusPlus,
+    ) -> Result<Render, TaskError> {
         let share = self.config.pair_share;
         if let Some(pairs) = self.config.pairs
             && (share >= 1.0 || (share > 0.0 && own.random_bool(share)))
         {
-            return self.render_pairs(mesh, shoe, pairs, &mut rng, &mut own);
+            return self.render_pairs(mesh, shoe, pairs, rng, own);
         }
         if self.config.annotate_in_sight {
-            return self.render_in_sight(mesh, shoe, &mut rng);
+            return self.render_in_sight(mesh, shoe, rng);
         }
         let keypoints: Vec<(Point3<f64>, Point3<f64>)> = (0..self.config.keypoints_per_render)
             .map(|_| {
-                let surface_point = sample_surface(shoe, &mut rng);
+                let surface_point = sample_surface(shoe, rng);
                 let keypoint = match self.config.off_surface_sigma {
-                    Some(sigma) => {
-                        surface_point + Vector3::from_fn(|_, _| normal(&mut rng) * sigma)
-                    }
+                    Some(sigma) => surface_point + Vector3::from_fn(|_, _| normal(rng) * sigma),
                     None => surface_point,
                 };
                 (keypoint, surface_point)
             })
             .collect();
-        let q_task = random_quaternion(&mut rng);
+        let q_task = random_quaternion(rng);
         let points: Vec<Point3<f64>> = keypoints.iter().map(|(k, _)| *k).collect();
         let mut correspondence_rng =
             Xoshiro256PlusPlus::seed_from_u64(seed ^ CORRESPONDENCE_STREAM);
@@ -650,11 +703,12 @@ impl TaskSampler {
         let views = (0..count)
             .map(|_| {
                 let orientation = Orientation::Around(&q_task);
-                self.view(shoe, &points, &correspondences, orientation, &mut rng)
+                self.view(shoe, &points, &correspondences, orientation, rng)
             })
             .collect::<Result<Vec<_>, _>>()?;
         Ok(Render {
             mesh,
+            skinned: None,
             keypoints,
             views,
         })
@@ -693,6 +747,7 @@ impl TaskSampler {
             }
             return Ok(Render {
                 mesh,
+                skinned: None,
                 keypoints: keypoints.iter().map(|&p| (p, p)).collect(),
                 views,
             });
@@ -740,6 +795,7 @@ impl TaskSampler {
             };
             return Ok(Render {
                 mesh,
+                skinned: None,
                 keypoints: seen
                     .iter()
                     .map(|&c| (candidates[c], candidates[c]))
@@ -829,12 +885,10 @@ impl TaskSampler {
                 .draw(&shoe.mesh, &pose, &camera, &light, 1)
                 .expect("validated mesh, matching camera");
             let shoe_depth = pose.translation.vector.z;
-            for d in 0..rng.random_range(0..=self.config.max_distractors) {
-                let (mesh, at) = distractor(&camera, shoe_depth, rng);
-                frame
-                    .draw(&mesh, &at, &camera, &light, 2 + d as u8)
-                    .expect("generated mesh, matching camera");
-            }
+            let distractors: Vec<_> = (0..rng.random_range(0..=self.config.max_distractors))
+                .map(|_| distractor(&camera, shoe_depth, rng))
+                .collect();
+            draw_distractors(&mut frame, &distractors, &camera, &light);
             // Visibility uses the unshifted render, where the point projects without the shift.
             let points = keypoints
                 .iter()
@@ -855,16 +909,13 @@ impl TaskSampler {
             let (mut image, objects) = shift(&frame.rgb, &frame.object, w, h, dx, dy);
             // The background goes behind the shifted objects, so the pad-and-crop border is
             // background too, not a black frame around a light picture.
-            if let Some(background) = background {
-                composite(&mut image, &objects, &background);
+            if let Some(background) = &background {
+                composite(&mut image, &objects, background);
             }
             if self.config.camera_effects {
                 CameraEffects::random(rng).apply(&mut image, w, h, rng);
             }
-            let mask = objects
-                .iter()
-                .map(|&o| f32::from(u8::from(o == 1)))
-                .collect();
+            let mask = shoe_mask(&objects);
             return Ok(RenderedView {
                 image,
                 mask,
@@ -872,6 +923,11 @@ impl TaskSampler {
                 camera: shifted,
                 world_from_object: pose,
                 correspondences,
+                scene: Scene {
+                    light,
+                    distractors,
+                    background,
+                },
             });
         }
         Err(TaskError::NoView { tries: TRIES })
@@ -979,6 +1035,8 @@ fn seen_in_all(views: &mut [RenderedView], candidates: usize, k: usize) -> Optio
 /// One set of rendered views of a shoe with several keypoints: the tasks of one render.
 struct Render {
     mesh: usize,
+    /// The mesh as it was drawn, where it wore a skin ([`TaskConfig::skins`]).
+    skinned: Option<Shoe>,
     /// Each keypoint and the surface point it was drawn around.
     keypoints: Vec<(Point3<f64>, Point3<f64>)>,
     views: Vec<RenderedView>,
@@ -994,6 +1052,19 @@ struct RenderedView {
     world_from_object: Isometry3<f64>,
     /// Where each correspondence point is seen, if it is.
     correspondences: Vec<Option<Point2<f64>>>,
+    /// What else went into the picture, so that a zoomed view can be drawn again.
+    scene: Scene,
+}
+
+/// What a view was drawn with besides the shoe, its pose and camera: enough to draw it again
+/// through a zoomed camera, sharp as a real close-up is, where upsampling the view would blur
+/// it and so tell a presence head which views are zoomed.
+struct Scene {
+    light: Light,
+    /// The distractor boxes and where they stood.
+    distractors: Vec<(Mesh, Isometry3<f64>)>,
+    /// The picture behind the objects, row-major; `None` for black.
+    background: Option<Vec<[f32; 3]>>,
 }
 
 impl Render {
@@ -1314,6 +1385,32 @@ fn distractor(
     )
 }
 
+/// Draws `distractors` (mesh, world from object) into `frame`, the `d`-th with object id 2 + d.
+fn draw_distractors(
+    frame: &mut Frame,
+    distractors: &[(Mesh, Isometry3<f64>)],
+    camera: &Camera,
+    light: &Light,
+) {
+    for (d, (mesh, at)) in distractors.iter().enumerate() {
+        frame
+            .draw(mesh, at, camera, light, 2 + d as u8)
+            .expect("generated mesh, matching camera");
+    }
+}
+
+/// The `window` of a row-major `w × h` picture zoomed back to `w × h` ([`absent::zoom`]).
+fn zoom_pixels(pixels: &[[f32; 3]], w: usize, h: usize, window: &absent::Window) -> Vec<[f32; 3]> {
+    let planar: Vec<f32> = (0..3)
+        .flat_map(|c| pixels.iter().map(move |p| p[c]))
+        .collect();
+    let zoomed = absent::zoom(&planar, 3, w, h, window);
+    let n = w * h;
+    (0..n)
+        .map(|i| [zoomed[i], zoomed[n + i], zoomed[2 * n + i]])
+        .collect()
+}
+
 /// A closed box centred on the origin.
 fn box_mesh(size: Vector3<f64>, colour: [f32; 3]) -> Mesh {
     let h = (size / 2.0).cast::<f32>();
@@ -1379,6 +1476,14 @@ fn shift(
         }
     }
     (image, shifted)
+}
+
+/// 1 where the shoe (object id 1) was drawn, 0 elsewhere.
+fn shoe_mask(objects: &[u8]) -> Vec<f32> {
+    objects
+        .iter()
+        .map(|&o| f32::from(u8::from(o == 1)))
+        .collect()
 }
 
 /// Puts `background` wherever no object was drawn (id 0) in a planar `[3, H, W]` image.
@@ -1695,6 +1800,16 @@ mod tests {
         assert_eq!(none.sample(5).unwrap(), plain.sample(5).unwrap());
     }
 
+    /// The sum of squared differences between pixels side by side in a planar picture `w`
+    /// wide: an edge spread over n pixels gives 1/n of a sharp one's.
+    fn gradient_energy(planar: &[f32], w: usize) -> f64 {
+        planar
+            .chunks(w)
+            .flat_map(|row| row.windows(2))
+            .map(|p| f64::from(p[1] - p[0]).powi(2))
+            .sum()
+    }
+
     #[test]
     fn close_ups_zoom_in_on_a_point_they_still_show() {
         let config = TaskConfig {
@@ -1706,7 +1821,7 @@ mod tests {
             close_up_share: 1.0,
             ..config
         });
-        let mut zoomed = 0;
+        let (mut zoomed, mut sharp, mut blurred) = (0, 0.0, 0.0);
         for seed in 0..8 {
             let (a, b) = (plain.sample(seed).unwrap(), close.sample(seed).unwrap());
             assert_eq!(a.views[..3], b.views[..3]);
@@ -1738,9 +1853,29 @@ mod tests {
                 let world = u.world_from_object * b.keypoint;
                 let projected = v.camera.project(&world).unwrap().pixel;
                 assert!((projected - p).norm() < 1e-6, "{projected} vs {p}");
+                // Drawn again through the zoomed camera: its mask is the plain view's zoomed
+                // (but at the edges), its picture sharper than the plain one upsampled.
+                let (ku, kv) = (u.camera.intrinsics, v.camera.intrinsics);
+                let s = ku.fx / kv.fx;
+                let window = absent::Window {
+                    x: ku.cx + 0.5 - (kv.cx + 0.5) * s,
+                    y: ku.cy + 0.5 - (kv.cy + 0.5) * s,
+                    width: w as f64 * s,
+                };
+                let upsampled_mask = absent::zoom(&u.mask, 1, w, h, &window);
+                let agree = v
+                    .mask
+                    .iter()
+                    .zip(&upsampled_mask)
+                    .filter(|(a, b)| (*a - *b).abs() < 0.5)
+                    .count();
+                assert!(agree as f64 > 0.97 * (w * h) as f64, "{agree} of {}", w * h);
+                sharp += gradient_energy(&v.image, w);
+                blurred += gradient_energy(&absent::zoom(&u.image, 3, w, h, &window), w);
             }
         }
         assert!(zoomed >= 16, "{zoomed} of 24 novel views zoomed");
+        assert!(sharp > 1.5 * blurred, "{sharp} against {blurred} upsampled");
         // A share of 0 changes nothing.
         let none = sampler(TaskConfig {
             close_up_share: 0.0,
