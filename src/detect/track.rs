@@ -12,7 +12,9 @@
 //! flow's point is the track's while it stays near the detector's, and while the flow holds it
 //! through a frame where the detector says it is not there; where it slips or is lost, the
 //! point is found again only where the detector's point looks like it did, else it is
-//! "not found". Positions are smoothed by a One-Euro filter per coordinate ([`OneEuro`]).
+//! "not found". While the flow holds every point found, the network rests in most frames
+//! ([`TrackConfig::detect_every`], [`TrackConfig::search_every`] while others are lost).
+//! Positions are smoothed by a One-Euro filter per coordinate ([`OneEuro`]).
 
 use nalgebra::Point2;
 use serde::{Deserialize, Serialize};
@@ -115,6 +117,12 @@ pub struct TrackConfig {
     /// frame's cost (in the page's wasm 0.2–0.3 s at 320×240, the flow a tenth of that), and
     /// it is needed only to check that the flow has not slipped off the point.
     pub detect_every: usize,
+    /// While some points are lost and the flow holds every other, the network looks at one
+    /// frame in this many, whole, for the lost ones. Without it one lost point of three sent
+    /// every frame to the network whole, and the page fell from 11 frames/s to 1.5–2.3 for
+    /// all three; a look at one frame in four comes about as often in seconds as one at every
+    /// frame did, since the three frames between cost the flow alone.
+    pub search_every: usize,
 }
 
 impl Default for TrackConfig {
@@ -125,12 +133,16 @@ impl Default for TrackConfig {
             smoothing: OneEuroConfig::default(),
             flow: Some(FlowConfig::default()),
             detect_every: DETECT_EVERY,
+            search_every: SEARCH_EVERY,
         }
     }
 }
 
 /// [`TrackConfig::detect_every`]'s default.
 pub const DETECT_EVERY: usize = 8;
+
+/// [`TrackConfig::search_every`]'s default.
+pub const SEARCH_EVERY: usize = 4;
 
 /// The window around `points` (pixels of a `frame`-sized image): their bounding box grown by
 /// `margin` times the frame's longer side on each side, inside the frame. `None` (search the
@@ -218,11 +230,20 @@ pub struct Tracker {
     looks: Vec<Looks>,
     /// Frames since the network last looked, all followed by flow since.
     rested: usize,
-    /// Whether every point was followed by flow in the last frame.
-    all_followed: bool,
-    /// Each point's score, presence and hidden from the network's last look: what a frame it
-    /// rests in reports.
-    seen: Vec<(f64, Option<f64>, Option<f64>)>,
+    /// Whether in the last frame the flow followed every point found, and at least one was.
+    held: bool,
+    /// What the network's last look said of each point.
+    seen: Vec<Seen>,
+}
+
+/// What the network's last look said of a point: what a frame it rests in reports.
+#[derive(Debug, Clone, Copy)]
+struct Seen {
+    /// The detector's point, where a lost point is reported.
+    point: Point2<f64>,
+    score: f64,
+    presence: Option<f64>,
+    hidden: Option<f64>,
 }
 
 impl Tracker {
@@ -240,8 +261,16 @@ impl Tracker {
             flow: Flow::default(),
             looks: vec![Looks::default(); n],
             rested: 0,
-            all_followed: false,
-            seen: vec![(0.0, None, None); n],
+            held: false,
+            seen: vec![
+                Seen {
+                    point: Point2::origin(),
+                    score: 0.0,
+                    presence: None,
+                    hidden: None,
+                };
+                n
+            ],
         }
     }
 
@@ -324,25 +353,39 @@ impl Tracker {
             Some(gray) => self.followed(gray),
             None => vec![None; self.len()],
         };
-        let rest = self.all_followed
-            && self.rested + 1 < self.config.detect_every
-            && followed
-                .iter()
-                .all(|f| f.is_some_and(|(_, clicked)| !clicked));
+        let lost = self.last.iter().any(Option::is_none);
+        let every = if lost {
+            self.config.search_every
+        } else {
+            self.config.detect_every
+        };
+        // The flow still follows every point found (from the last frame, not a click).
+        let holds = followed
+            .iter()
+            .zip(&self.last)
+            .all(|(f, last)| last.is_none() || f.is_some_and(|(_, clicked)| !clicked));
+        let rest = self.held && self.rested + 1 < every && holds;
         if let (true, Some(config), Some(gray)) = (rest, self.config.flow, &gray) {
             self.rested += 1;
             // The frame reduced to the patches' scale only when a patch is due.
             let due = self.looks.iter().any(|l| l.due(&config));
             let patches = due.then(|| PatchFrame::of(gray));
-            let points = followed.into_iter().flatten().map(|(p, _)| p);
-            return Ok(points
+            return Ok(followed
+                .into_iter()
                 .enumerate()
-                .map(|(i, p)| {
-                    match &patches {
-                        Some(patches) => self.looks[i].remember(patches, p, &config),
-                        None => self.looks[i].pass(),
+                .map(|(i, f)| match f {
+                    Some((p, _)) => {
+                        match &patches {
+                            Some(patches) => self.looks[i].remember(patches, p, &config),
+                            None => self.looks[i].pass(),
+                        }
+                        (self.place(i, t, Some(p), p, true, false), None)
                     }
-                    (self.place(i, t, Some(p), p, true, false), None)
+                    // Lost, and searched for at the network's next look.
+                    None => (
+                        self.place(i, t, None, self.seen[i].point, false, false),
+                        None,
+                    ),
                 })
                 .collect());
         }
@@ -364,7 +407,7 @@ impl Tracker {
             })
         };
         self.search_whole = false;
-        let mut all_followed = true;
+        let (mut held, mut any_followed) = (true, false);
         let mut points = Vec::with_capacity(self.len());
         for (i, (d, flowed)) in detections.into_iter().zip(followed).enumerate() {
             let seen = d.found != Some(false);
@@ -408,13 +451,19 @@ impl Tracker {
                 }
                 (_, _) => (seen.then_some(d.point), false),
             };
-            self.seen[i] = (d.score, d.presence, d.hidden);
+            self.seen[i] = Seen {
+                point: d.point,
+                score: d.score,
+                presence: d.presence,
+                hidden: d.hidden,
+            };
             self.search_whole |= at.is_none() || at_edge(d.point);
-            all_followed &= at.is_some() && followed;
+            held &= at.is_none() || followed;
+            any_followed |= at.is_some() && followed;
             let point = self.place(i, t, at, d.point, followed, region.is_none());
             points.push((point, Some(d)));
         }
-        self.all_followed = all_followed;
+        self.held = held && any_followed;
         Ok(points)
     }
 
@@ -430,7 +479,12 @@ impl Tracker {
         followed: bool,
         whole_frame: bool,
     ) -> TrackPoint {
-        let (score, presence, hidden) = self.seen[i];
+        let Seen {
+            score,
+            presence,
+            hidden,
+            ..
+        } = self.seen[i];
         let [fx, fy] = &mut self.filters[i];
         let found = at.is_some();
         let raw = at.unwrap_or(otherwise);
@@ -609,6 +663,62 @@ mod tests {
             .unwrap()
             .remove(0);
         assert!(!gone.found, "{gone:?}");
+    }
+
+    #[test]
+    fn while_a_point_is_lost_the_network_searches_one_frame_in_search_every() {
+        // The head calls every point "not found"; the flow holds the one on the texture, and
+        // the one on the grey right half is lost from the start.
+        let det = untrained_with(Some(2.0));
+        let click = half_textured(0.0);
+        let ats = [(40.0, 50.0), (130.0, 60.0)].map(|(x, y)| Annotation {
+            image: &click,
+            x,
+            y,
+        });
+        let embeddings = ats.iter().map(|at| block(det.embed(&[*at])).unwrap());
+        let config = TrackConfig {
+            flow: Some(FlowConfig {
+                max_disagreement: 0.0,
+                max_jump: 0.0,
+                ..FlowConfig::default()
+            }),
+            search_every: 3,
+            ..TrackConfig::default()
+        };
+        let mut tracker = Tracker::new(embeddings.collect(), config);
+        for (i, at) in ats.iter().enumerate() {
+            tracker.clicked(i, at).unwrap();
+        }
+        let mut looked = Vec::new();
+        for k in 1..=7 {
+            let frame = half_textured(1.5 * k as f64);
+            let points = block(tracker.frame(&det, &frame, 0.1 * k as f64)).unwrap();
+            let [(held, d), (lost, _)] = <[_; 2]>::try_from(points).unwrap();
+            looked.push(d.is_some());
+            assert!(held.found && held.followed, "frame {k}: {held:?}");
+            let truth = Point2::new(40.0 + 1.5 * k as f64, 50.0);
+            let at = Point2::new(held.raw_x, held.raw_y);
+            assert!((at - truth).norm() < 0.3, "frame {k}: {at}");
+            assert!(!lost.found && !lost.followed, "frame {k}: {lost:?}");
+            // Searched for whole at every look.
+            assert_eq!(lost.whole_frame, d.is_some(), "frame {k}");
+        }
+        // The network looks at the clicks' frame, then at one in three (not one in eight, as
+        // while every point is held).
+        assert_eq!(looked, [true, false, false, true, false, false, true]);
+    }
+
+    /// [`textured`] on the left half of the frame, grey on the right (from column 80 on).
+    fn half_textured(dx: f64) -> PlanarRgb {
+        let (w, h) = (160, 120);
+        let mut planar = textured(dx, false).planar().to_vec();
+        for plane in planar.chunks_mut(w * h) {
+            for row in plane.chunks_mut(w) {
+                row[80..].fill(0.5);
+            }
+        }
+        PlanarRgb::from_planar(w, h, planar).unwrap()
     }
 
     /// A 160×120 frame of smooth texture moved `dx` px to the right (grey where `flat`).

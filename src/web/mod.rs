@@ -264,8 +264,9 @@ impl Model {
     /// wholeFrame, heatmap, width, height}` per keypoint, `x, y` smoothed, `found: false` for a
     /// point not in sight (draw none). `heatmap` (and its size) only in the frames the network
     /// looked at: while optical flow follows every point it looks at one in
-    /// [`DETECT_EVERY`](crate::detect::track::DETECT_EVERY), and score, presence and hidden are
-    /// its last look's. One frame at a time: drop frames that arrive meanwhile.
+    /// [`DETECT_EVERY`](crate::detect::track::DETECT_EVERY) (one in
+    /// [`SEARCH_EVERY`](crate::detect::track::SEARCH_EVERY) while some points are lost), and
+    /// score, presence and hidden are its last look's. One frame at a time: drop frames that arrive meanwhile.
     #[wasm_bindgen(js_name = trackFrame)]
     pub async fn track_frame(&self, image: JsValue, time_ms: f64) -> Result<JsValue, JsError> {
         let frame = image_from_js(image, "frame")?;

@@ -57,6 +57,11 @@ pub struct TrackArgs {
     /// every frame; default the page's, `TrackConfig::default`).
     #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
     detect_every: Option<u64>,
+    /// While some points are lost and optical flow follows every other, let the network look
+    /// at one frame in N, whole, for the lost ones (1: every frame; default the page's,
+    /// `TrackConfig::default`).
+    #[arg(long, value_name = "N", value_parser = clap::value_parser!(u64).range(1..))]
+    search_every: Option<u64>,
     /// Compute backend.
     #[arg(long, value_enum, default_value = "flex")]
     backend: BackendArg,
@@ -132,6 +137,9 @@ pub fn run(args: &TrackArgs) -> Result<()> {
         detect_every: args
             .detect_every
             .map_or(defaults.detect_every, |n| n as usize),
+        search_every: args
+            .search_every
+            .map_or(defaults.search_every, |n| n as usize),
         ..defaults
     };
     if !(config.margin.is_finite() && config.margin > 0.0) {
