@@ -1198,6 +1198,11 @@ fn shoes_are_found_where_the_scanned_shoe_is_and_nowhere_in_grey() {
         !ok && err.lines().count() == 1 && err.contains("notes.png"),
         "{err}"
     );
+    // eval-shoes' judges of the network's own boxes say they need its weights.
+    for judge in ["--tiles", "--correlation=0.3"] {
+        let (ok, err) = tack(&[&os("eval-shoes"), &os("--tasks"), &os("1"), &os(judge)]);
+        assert!(!ok && err.contains("--weights"), "{judge}: {err}");
+    }
 }
 
 /// A whole photo (a side over 1000 px) is cropped around its shoe by default, as the page does,

@@ -81,12 +81,12 @@ pub struct EvalShoesArgs {
     weights: Option<PathBuf>,
     /// With --weights, also judge the segmentation run on 3×3 overlapping tiles of each view,
     /// each half its size: the box of the tile with the most shoe (`Detector::tiled_boxes`).
-    #[arg(long)]
+    #[arg(long, requires = "weights")]
     tiles: bool,
     /// With --weights (with a cost volume), also judge the region around the cost volume's
     /// peak: the cells connected to it whose cosine to the annotation is within each of these
     /// drops of the peak's (`Detector::correlation_boxes`).
-    #[arg(long, value_delimiter = ',')]
+    #[arg(long, value_delimiter = ',', requires = "weights")]
     correlation: Vec<f32>,
     /// Print one JSON object on stdout instead of the table.
     #[arg(long)]
