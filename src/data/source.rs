@@ -156,8 +156,9 @@ pub struct DataSource {
     #[arg(long, default_value_t = DataSource::default().absent_share)]
     pub absent_share: f64,
     /// The share of the novel views that still show the point which are zoomed in on it
-    /// (1.3–3.3×, as the absent close-ups are), the point kept in the frame: so that a
-    /// close-up says nothing to the presence head of whether the point is in it.
+    /// (1.3–3.3×, as the absent close-ups are, and like them drawn through the zoomed camera,
+    /// not upsampled), the point kept in the frame: so that a close-up says nothing to the
+    /// presence head of whether the point is in it.
     #[arg(long, default_value_t = DataSource::default().close_up_share)]
     pub close_up_share: f64,
     /// Annotate only points in sight in the annotated views, as a person clicks what they see
