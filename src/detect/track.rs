@@ -230,7 +230,8 @@ pub struct Tracker {
     looks: Vec<Looks>,
     /// Frames since the network last looked, all followed by flow since.
     rested: usize,
-    /// Whether in the last frame the flow followed every point found, and at least one was.
+    /// Whether in the last frame the flow followed every point found, or it was found where it
+    /// looks as remembered, and at least one was: the flow may carry them on alone.
     held: bool,
     /// What the network's last look said of each point.
     seen: Vec<Seen>,
@@ -407,16 +408,20 @@ impl Tracker {
             })
         };
         self.search_whole = false;
-        let (mut held, mut any_followed) = (true, false);
+        let (mut held, mut one_held) = (true, false);
         let mut points = Vec::with_capacity(self.len());
         for (i, (d, flowed)) in detections.into_iter().zip(followed).enumerate() {
             let seen = d.found != Some(false);
-            let (at, followed) = match (self.config.flow, &patches) {
+            // Where the point is, whether the flow carried it there, and whether the flow may
+            // carry it on alone from there (carried, or found where it looks as remembered).
+            let (at, followed, sure) = match (self.config.flow, &patches) {
                 // The presence head says the point is not here, its pixels say it is: the
                 // flow's point stands (the head misses a tenth of the points in sight, and
                 // it reads its cues where the network's point is, which may be elsewhere).
                 // A shoe gone from the frame takes the point out of it, and the flow with it.
-                (Some(_), Some(_)) if !seen && flowed.is_some() => (flowed.map(|(p, _)| p), true),
+                (Some(_), Some(_)) if !seen && flowed.is_some() => {
+                    (flowed.map(|(p, _)| p), true, true)
+                }
                 (Some(config), Some(patches)) if seen => {
                     // The click is the truth; the flow from the last frame may have drifted.
                     let near = flowed
@@ -447,9 +452,9 @@ impl Tracker {
                     if let Some(p) = at.filter(|_| sure) {
                         looks.remember(patches, p, &config);
                     }
-                    (at, near.is_some())
+                    (at, near.is_some(), sure)
                 }
-                (_, _) => (seen.then_some(d.point), false),
+                (_, _) => (seen.then_some(d.point), false, false),
             };
             self.seen[i] = Seen {
                 point: d.point,
@@ -458,12 +463,12 @@ impl Tracker {
                 hidden: d.hidden,
             };
             self.search_whole |= at.is_none() || at_edge(d.point);
-            held &= at.is_none() || followed;
-            any_followed |= at.is_some() && followed;
+            held &= at.is_none() || sure;
+            one_held |= at.is_some() && sure;
             let point = self.place(i, t, at, d.point, followed, region.is_none());
             points.push((point, Some(d)));
         }
-        self.held = held && any_followed;
+        self.held = held && one_held;
         Ok(points)
     }
 
@@ -821,11 +826,11 @@ mod tests {
         assert!(next.found && next.followed, "{next:?}");
         assert!((Point2::new(next.raw_x, next.raw_y) - Point2::new(74.5, 50.0)).norm() < 1.5);
         // The network looked at the click's frame, then at one frame in three while the flow
-        // followed; at every frame while the point was lost, at the one found again and at
-        // the first followed after it.
+        // followed; at every frame while the point was lost and at the one found again, where
+        // it looks as remembered, so the flow carries it on alone from there.
         let every = [true, false, false, true, false, false];
         assert_eq!(looked[..6], every);
-        assert!(looked[6..].iter().all(|&d| d), "{looked:?}");
+        assert_eq!(looked[6..], [true, true, true, true, false], "{looked:?}");
     }
 
     #[test]
