@@ -14,7 +14,6 @@ pub mod feature_match;
 pub mod footwear;
 pub mod objectron;
 pub mod pretrained;
-pub mod refiner;
 pub mod shared;
 pub mod visibility;
 pub mod weights;
@@ -114,10 +113,6 @@ pub struct TackConfig {
     /// Whether the cost volume also correlates each view's mirror image.
     #[config(default = false)]
     pub cost_volume_mirror: bool,
-    /// Hidden channels of the learnt local refinement on the cost volume's correlations
-    /// ([`refiner`], issue 40, after TAPIR's second stage; 0: none).
-    #[config(default = 0)]
-    pub refiner: usize,
 }
 
 impl TackConfig {
@@ -272,12 +267,6 @@ impl TackConfig {
             "mirror channels need a cost volume",
         )?;
         check(
-            "refiner",
-            self.refiner,
-            self.refiner == 0 || (self.refiner <= 64 && self.cost_volume > 0),
-            "0, or up to 64 with a cost volume",
-        )?;
-        check(
             "trunk_stride",
             self.trunk_stride,
             self.trunk_stride == 16 || (self.trunk_stride == 32 && self.trunk == Trunk::Objectron),
@@ -416,7 +405,6 @@ impl TackConfig {
         .with_trunk_stride(self.trunk_stride)
         .with_cost_volume(self.cost_volume)
         .with_cost_volume_mirror(self.cost_volume_mirror)
-        .with_refiner(self.refiner)
     }
 
     /// A [`Trunk::Objectron`] or [`Trunk::ObjectronNearest`] model whose trunk holds the
@@ -534,16 +522,6 @@ impl Tack {
         self
     }
 
-    /// The model with a learnt refinement whose output is shut added to its pretrained-trunk
-    /// decoder ([`Pretrained::with_refiner`]), so `config` (the model's own with `refiner` set)
-    /// describes it and it detects exactly as before; a model without that decoder is returned
-    /// as it is.
-    pub fn with_refiner(mut self, config: &TackConfig, device: &Device) -> Self {
-        let head = config.pretrained_config();
-        self.pretrained = self.pretrained.map(|net| net.with_refiner(&head, device));
-        self
-    }
-
     /// The model with a longer embedding ([`Pretrained::with_embedding_size`]): `config` is the
     /// model's own with `embedding_size` raised, and it detects exactly as before until training
     /// gives the new numbers weight. Only a pretrained-trunk decoder grows its embedding this way
@@ -565,11 +543,6 @@ impl Tack {
     /// The cost volume, if the model has one (a training run steps it at its own rate).
     pub fn cost_volume(&self) -> Option<&cost_volume::CostVolume> {
         self.pretrained.as_ref().and_then(Pretrained::cost_volume)
-    }
-
-    /// The learnt refinement, if the model has one (a training run steps it at its own rate).
-    pub fn refiner(&self) -> Option<&refiner::Refiner> {
-        self.pretrained.as_ref().and_then(Pretrained::refiner)
     }
 
     /// The model with every parameter frozen but its visibility head's (a run that trains the

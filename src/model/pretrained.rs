@@ -25,7 +25,6 @@ use super::condition::{ConditionConfig, Conditioning, concat_embedding};
 use super::cost_volume::{CostVolume, CostVolumeConfig};
 use super::decoder::{BlockConfig, DecoderBlock, DecoderOutput, head_output};
 use super::objectron::{FEATURE_CHANNELS, ObjectronTrunk, STRIDE32_CHANNELS, TrunkFeatures};
-use super::refiner::Refiner;
 use super::visibility::VisibilityHead;
 use super::widen::{self, Layout, WidenError};
 
@@ -59,9 +58,6 @@ pub struct PretrainedConfig {
     /// Whether the cost volume correlates the flipped view too.
     #[config(default = false)]
     pub cost_volume_mirror: bool,
-    /// Hidden channels of the learnt local [`Refiner`] (0: none; it needs a cost volume).
-    #[config(default = 0)]
-    pub refiner: usize,
 }
 
 /// The pretrained trunk, the pooling encoder and the conditioned pyramid decoder.
@@ -83,8 +79,6 @@ pub struct Pretrained {
     visibility: Option<VisibilityHead>,
     /// The appearance path, whose query follows the embedding's K numbers.
     cost_volume: Option<CostVolume>,
-    /// The learnt local refinement of the heatmap, on the cost volume's correlations.
-    refiner: Option<Refiner>,
     /// K, where the embedding ends and a cost volume's query begins.
     embedding_size: usize,
     concat: bool,
@@ -120,14 +114,9 @@ impl PretrainedConfig {
                 .visibility
                 .then(|| VisibilityHead::new(c, TRUNK_CHANNELS, self.embedding_size, device)),
             cost_volume: self.cost_volume_config().map(|cv| cv.init(device)),
-            refiner: self.refiner_of(device),
             embedding_size: self.embedding_size,
             concat,
         }
-    }
-
-    fn refiner_of(&self, device: &Device) -> Option<Refiner> {
-        (self.refiner > 0).then(|| Refiner::new(self.channels, self.refiner, device))
     }
 
     fn cost_volume_config(&self) -> Option<CostVolumeConfig> {
@@ -273,16 +262,6 @@ impl Pretrained {
         }
     }
 
-    /// The network with a new [`Refiner`] whose output is shut (`config` is the one that built
-    /// it, with `refiner` set), so it detects exactly as before. A network that has one keeps
-    /// it.
-    pub fn with_refiner(self, config: &PretrainedConfig, device: &Device) -> Self {
-        Self {
-            refiner: self.refiner.or_else(|| config.refiner_of(device)),
-            ..self
-        }
-    }
-
     /// The network with a longer embedding: `config.embedding_size` numbers where it had K (the
     /// paper's appendix finds training stable up to K = 32). The encoder's new outputs start
     /// from `config`'s initialisation and every weight that reads them (each level's FiLM, the
@@ -357,11 +336,6 @@ impl Pretrained {
     /// The cost volume, if the network has one.
     pub fn cost_volume(&self) -> Option<&CostVolume> {
         self.cost_volume.as_ref()
-    }
-
-    /// The learnt refinement, if the network has one.
-    pub fn refiner(&self) -> Option<&Refiner> {
-        self.refiner.as_ref()
     }
 
     /// The features of the flipped images when the cost volume correlates them, else `None`.
@@ -504,16 +478,6 @@ impl Pretrained {
         let x = self.levels[1].forward(s8.clone() + upsample_to(x, &s8), Some(&embedding));
         let x = self.levels[2].forward(s4.clone() + upsample_to(x, &s4), Some(&embedding));
         let out = self.out.forward(x.clone());
-        let out = match (&self.refiner, &cosines) {
-            (Some(refiner), Some(cosines)) => Tensor::cat(
-                vec![
-                    refiner.forward(out.clone().narrow(1, 0, 1), x.clone(), cosines),
-                    out.narrow(1, 1, 1),
-                ],
-                1,
-            ),
-            _ => out,
-        };
         let visibility = self.visibility.as_ref().map(|head| {
             head.forward(
                 x,

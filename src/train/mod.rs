@@ -99,10 +99,6 @@ pub struct TrainConfig {
     /// stride-32 level it joins trained weights untrained, behind gates that start at zero.
     #[serde(default = "default_stride32_lr_factor")]
     pub cost_volume_lr_factor: f64,
-    /// The learnt refinement's learning rate as a multiple of the run's (`--refiner`): it too
-    /// joins trained weights untrained, its output at zero.
-    #[serde(default = "default_stride32_lr_factor")]
-    pub refiner_lr_factor: f64,
     /// Show about half of each render's novel views mirrored left to right, their targets with
     /// them ([`mirror`]): mirror-aware training, so the network cannot find a part by which
     /// way the shoe faces (off by default: the paper's data).
@@ -172,7 +168,6 @@ impl TrainConfig {
             visibility_lr_factor: default_visibility_lr_factor(),
             stride32_lr_factor: default_stride32_lr_factor(),
             cost_volume_lr_factor: default_stride32_lr_factor(),
-            refiner_lr_factor: default_stride32_lr_factor(),
             mirror_views: false,
         }
     }
@@ -219,7 +214,6 @@ impl TrainConfig {
             ("visibility_lr_factor", self.visibility_lr_factor),
             ("stride32_lr_factor", self.stride32_lr_factor),
             ("cost_volume_lr_factor", self.cost_volume_lr_factor),
-            ("refiner_lr_factor", self.refiner_lr_factor),
         ] {
             if !(f.is_finite() && f > 0.0 && self.lr_start.max(self.lr_end) * f < 1.0) {
                 return bad(format!(

@@ -251,8 +251,8 @@ pub fn train(
                 return Err(TrainError::Diverged { step, total });
             }
             let mut grads = l.total.backward();
-            // The visibility head, the stride-32 level, the cost volume and the refiner first,
-            // each at its own rate; what is left is the rest's.
+            // The visibility head, the stride-32 level and the cost volume first, each at its
+            // own rate; what is left is the rest's.
             let head = model
                 .visibility_head()
                 .map(|p| GradientsParams::from_module(&mut grads, p));
@@ -262,14 +262,10 @@ pub fn train(
             let cost_volume = model
                 .cost_volume()
                 .map(|p| GradientsParams::from_module(&mut grads, p));
-            let refiner = model
-                .refiner()
-                .map(|p| GradientsParams::from_module(&mut grads, p));
             for (grads, factor) in [
                 (head, config.visibility_lr_factor),
                 (level, config.stride32_lr_factor),
                 (cost_volume, config.cost_volume_lr_factor),
-                (refiner, config.refiner_lr_factor),
             ] {
                 if let Some(grads) = grads {
                     model = optim.step(lr * factor, model, grads);
@@ -405,13 +401,6 @@ fn initial_weights(
     {
         // A trained detector given the appearance path, its gates shut.
         return Ok(model.with_cost_volume(expected, device));
-    }
-    if config.refiner == 0
-        && expected.refiner > 0
-        && same_layers(&config.clone().with_refiner(expected.refiner), expected)
-    {
-        // A trained detector given the learnt refinement, its output shut.
-        return Ok(model.with_refiner(expected, device));
     }
     if expected.embedding_size > config.embedding_size
         && same_layers(
@@ -965,42 +954,6 @@ mod tests {
             trunk_features(&stepped, &image),
             trunk_features(&joined, &image)
         );
-    }
-
-    #[test]
-    fn a_refiner_joins_trained_weights_and_changes_none_of_their_heatmaps() {
-        // Weights with a cost volume start a --refiner run: its output starts shut, so the
-        // heatmaps are the trained weights' own, and two steps open it.
-        let dir = tempfile::tempdir().unwrap();
-        let (trained, config, _, image) = trained_weights_file(dir.path());
-        let dev = Device::flex();
-        let config = config.with_cost_volume(8);
-        let trained = trained.with_cost_volume(&config, &dev);
-        let path = dir.path().join("cv.tack");
-        write_weights(&path, &trained, &config);
-        let trained = initial_weights(&path, &config, &dev).unwrap();
-        let refined = config.clone().with_refiner(4);
-        assert!(
-            config
-                .clone()
-                .with_cost_volume(0)
-                .with_refiner(4)
-                .validate()
-                .is_err()
-        );
-        let joined = initial_weights(&path, &refined, &dev).unwrap();
-        assert!(joined.refiner().is_some());
-        let embedding = Tensor::<2>::random([1, 28], Distribution::Normal(0.0, 1.0), &dev);
-        let heatmap = |m: &Tack| {
-            m.decode(embedding.clone(), image.clone())
-                .heatmap
-                .into_data()
-        };
-        assert_eq!(heatmap(&joined), heatmap(&trained));
-        assert_eq!(joined.refiner().unwrap().output_norm(), 0.0);
-        let stepped = two_steps_from(&path, refined, 0, &dir.path().join("refiner"));
-        assert!(stepped.refiner().unwrap().output_norm() > 0.0);
-        assert_ne!(heatmap(&stepped), heatmap(&joined));
     }
 
     #[test]

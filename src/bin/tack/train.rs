@@ -137,11 +137,6 @@ pub struct TrainArgs {
     /// The cost volume also correlates each view's mirror image (the shoe's other side).
     #[arg(long)]
     cost_volume_mirror: bool,
-    /// Give the decoder a learnt local refinement of N hidden channels on the cost volume's
-    /// correlations around its first estimate (TAPIR's second stage); from weights without one
-    /// (--init) its output starts at zero, so they detect as before.
-    #[arg(long, value_name = "N")]
-    refiner: Option<usize>,
     /// Give the decoder a presence head (--trunk objectron), which learns whether the point is
     /// in the view at all (train with --absent-share) and whether it is hidden behind the shoe,
     /// from the sampler's truth; started from weights without one, it is added untrained and
@@ -211,7 +206,6 @@ impl TrainArgs {
             || self.trunk_stride.is_some()
             || self.cost_volume.is_some()
             || self.cost_volume_mirror
-            || self.refiner.is_some()
             || self.mirror_views
             || self.visibility
             || self.data_given()
@@ -263,7 +257,6 @@ impl TrainArgs {
         m.trunk_stride = self.trunk_stride.unwrap_or(m.trunk_stride);
         m.cost_volume = self.cost_volume.unwrap_or(m.cost_volume);
         m.cost_volume_mirror |= self.cost_volume_mirror;
-        m.refiner = self.refiner.unwrap_or(m.refiner);
         c.steps = self.steps.unwrap_or(c.steps);
         c.batch_tasks = self.batch.unwrap_or(c.batch_tasks);
         c.lr_start = self.lr_start.unwrap_or(c.lr_start);
@@ -327,7 +320,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         .init(&burn::tensor::Device::flex())?
         .num_params();
     eprintln!(
-        "tack: training {}×{} base {} stages {} cap {} {:?} trunk{}{}{} stem stride {} ({params} parameters), batch {} tasks, steps → {end} of {}; data: {}{}",
+        "tack: training {}×{} base {} stages {} cap {} {:?} trunk{}{} stem stride {} ({params} parameters), batch {} tasks, steps → {end} of {}; data: {}{}",
         config.model.width,
         config.model.height,
         config.model.base_channels,
@@ -344,10 +337,6 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             (0, _) => String::new(),
             (d, false) => format!(", a cost volume of {d} channels a level"),
             (d, true) => format!(", a cost volume of {d} channels a level with mirror channels"),
-        },
-        match config.model.refiner {
-            0 => String::new(),
-            n => format!(", a learnt refinement of {n} channels"),
         },
         config.model.stem_stride,
         config.batch_tasks,
