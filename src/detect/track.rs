@@ -628,6 +628,17 @@ mod tests {
         Detector::from_weights(&bytes, dev, "flex").unwrap()
     }
 
+    /// Flow that the network's point never confirms or replaces (no disagreement or jump
+    /// allowed): where the head calls every point "not found", a point is where the flow
+    /// carries it, or lost.
+    fn flow_alone() -> FlowConfig {
+        FlowConfig {
+            max_disagreement: 0.0,
+            max_jump: 0.0,
+            ..FlowConfig::default()
+        }
+    }
+
     #[test]
     fn the_flow_holds_a_point_the_presence_head_calls_not_found() {
         // A threshold no presence reaches: the network says "not found" in every frame.
@@ -640,11 +651,7 @@ mod tests {
         };
         let embedding = block(det.embed(&[at])).unwrap();
         let config = TrackConfig {
-            flow: Some(FlowConfig {
-                max_disagreement: 0.0,
-                max_jump: 0.0,
-                ..FlowConfig::default()
-            }),
+            flow: Some(flow_alone()),
             detect_every: 1,
             ..TrackConfig::default()
         };
@@ -683,11 +690,7 @@ mod tests {
         });
         let embeddings = ats.iter().map(|at| block(det.embed(&[*at])).unwrap());
         let config = TrackConfig {
-            flow: Some(FlowConfig {
-                max_disagreement: 0.0,
-                max_jump: 0.0,
-                ..FlowConfig::default()
-            }),
+            flow: Some(flow_alone()),
             search_every: 3,
             ..TrackConfig::default()
         };
